@@ -37,7 +37,7 @@ test-vcan: $(STAMP)
 	  (apt-get update -qq && apt-get install -y -qq --no-install-recommends qemu-system-x86 busybox-static)
 	VCAN_TIMEOUT=$${VCAN_TIMEOUT:-1800} tools/vcan-vm/run-in-vcan-vm.sh \
 	  env HYPOTHESIS_STORAGE_DIRECTORY=/tmp/hypothesis \
-	  $(CURDIR)/$(BIN)/python -m pytest -m vcan -q -p no:cacheprovider tests/test_vcan.py
+	  $(CURDIR)/$(BIN)/python -m pytest -m vcan -q -p no:cacheprovider tests/monitor/test_vcan.py
 
 ## Mutation testing of the proved functions: every mutant must fail `safeacc prove` or be
 ## listed, with its reason, in tools/mutants_harmless.toml (tools/mutate.py).

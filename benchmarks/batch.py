@@ -8,12 +8,12 @@ processes used, :func:`time.process_time` or the children's ``getrusage``), whic
 jobs on the machine disturb much less.
 
 Scenarios: ``--scenarios`` (default 10,000) sixty-second Hybrid runs, default
-configuration (declared uncertainty of ``safeacc.config``), default world (the model
+configuration (declared uncertainty of ``safeacc.core.config``), default world (the model
 itself), drawn with a fixed seed: a third sinusoids (A in [0, 12] m/s, T in [8, 40] s), a
 third sudden brakes (rate 2-12 m/s^2 at 5-50 s), a third sinusoids with an instant stop
 (at 5-55 s); random initial gaps (5-40 m) and ego speeds (0-15 m/s).
 
-1. **Target**: all scenarios through :func:`safeacc.batch.simulate_batch` with
+1. **Target**: all scenarios through :func:`safeacc.sim.batch.simulation.simulate_batch` with
    ``workers`` (default 2) processes, wall time of the call (worker start-up included) ->
    scenarios per minute, the fastest of ``--repeats`` (default 3) runs; the workers' CPU
    time; peak RSS of the workers.
@@ -30,13 +30,13 @@ third sudden brakes (rate 2-12 m/s^2 at 5-50 s), a third sinusoids with an insta
    noise at the bounds, random latency up to the declared one, lag at its maximum),
    seeded per scenario: the cost of the random streams, against the default world.
 5. **Agreement**: the batched run of the baseline scenarios (recorded) against the
-   one-by-one traces of measure 2 (:class:`safeacc.batch_compare.Agreement`), and how
+   one-by-one traces of measure 2 (:class:`safeacc.sim.batch.compare.Agreement`), and how
    many of those one-by-one runs the one-by-one simulator does not reproduce itself to
    1e-3 m/s^2 from an initial gap 1 µm longer or shorter
-   (:func:`safeacc.batch_compare.perturbation_horizon`).
+   (:func:`safeacc.sim.batch.compare.perturbation_horizon`).
 6. **MPC solvers**: the programs of ``--qp-scenarios`` (default 2000) recorded Hybrid
    runs, replayed period by period through (a) the batched working-set solver with its
-   warm start (:class:`safeacc.batch_qp.ActiveSetQP`, the production path), (b) DAQP
+   warm start (:class:`safeacc.sim.batch.qp.ActiveSetQP`, the production path), (b) DAQP
    row by row (what the one-by-one MPC and the fallback run), and (c) an estimate for a
    batched ADMM over one factorisation (OSQP's iteration with relaxation 1.6): the cost
    of one such iteration for all rows, measured, times the iterations OSQP itself (the
@@ -47,7 +47,7 @@ third sudden brakes (rate 2-12 m/s^2 at 5-50 s), a third sinusoids with an insta
    OSQP adapts its step size per program, which a shared factorisation cannot, so both
    are lower bounds.
 7. **Lead sampling**: the leads of the measure-4 scenarios on their control grid, by
-   :func:`safeacc.batch_leads.lead_grid` (numpy, per scenario) against calling each
+   :func:`safeacc.sim.batch.leads.lead_grid` (numpy, per scenario) against calling each
    scenario's ``lead(t)`` at every instant (what a scenario class unknown to lead_grid
    costs), and against the batched run's own time.
 """
@@ -74,22 +74,22 @@ import daqp
 import numpy as np
 
 import safeacc
-from safeacc import scenarios
-from safeacc.batch import seeded_worlds, simulate_batch
-from safeacc.batch_compare import (
+from safeacc.control.mpc import MPC
+from safeacc.control.qp_solvers import DAQP_OPTIMAL
+from safeacc.core.config import Config
+from safeacc.sim import scenarios
+from safeacc.sim.batch.compare import (
     Agreement,
     perturbation_horizon,
     perturbed_runs,
     tie_aligned_run,
 )
-from safeacc.batch_leads import lead_grid
-from safeacc.batch_mpc import BatchMPC
-from safeacc.batch_qp import ActiveSetQP
-from safeacc.config import Config
-from safeacc.mpc import MPC
-from safeacc.qp_solvers import DAQP_OPTIMAL
-from safeacc.scenarios import Scenario
-from safeacc.world import World
+from safeacc.sim.batch.leads import lead_grid
+from safeacc.sim.batch.mpc import BatchMPC
+from safeacc.sim.batch.qp import ActiveSetQP
+from safeacc.sim.batch.simulation import seeded_worlds, simulate_batch
+from safeacc.sim.scenarios import Scenario
+from safeacc.sim.world import World
 
 DURATION = 60.0
 """[s] of every scenario."""

@@ -1,7 +1,7 @@
 """A random falsification campaign at scale: ``python -m benchmarks.campaign [--n N]``.
 
 Run from the repository root (``make bench``).  What ``safeacc falsify --backend batch``
-runs (:func:`safeacc.falsify.random_campaign`), timed:
+runs (:func:`safeacc.falsify.campaign.random_campaign`), timed:
 
 1. **Baseline**: the first ``--baseline`` scenarios (default 300) one by one
    (``backend="single"``, one ``safeacc.simulate`` per scenario) on the same executor, in
@@ -39,14 +39,14 @@ from typing import Any
 
 import numpy as np
 
-from safeacc import jsonout
-from safeacc.config import Config
-from safeacc.executors import make_executor
-from safeacc.falsify import Campaign, random_campaign
-from safeacc.falsify_batch import BATCH_CHUNK, Records
-from safeacc.falsify_cli import DEFAULT_CYCLES
-from safeacc.falsify_report import clopper_pearson, columns, write
-from safeacc.families import FAMILIES, PARAMETRIC, Context, load_cycles
+from safeacc.cli.falsify import DEFAULT_CYCLES
+from safeacc.core.config import Config
+from safeacc.falsify.batch import BATCH_CHUNK, Records
+from safeacc.falsify.campaign import Campaign, random_campaign
+from safeacc.falsify.families import FAMILIES, PARAMETRIC, Context, load_cycles
+from safeacc.falsify.report import clopper_pearson, columns, write
+from safeacc.sim import jsonout
+from safeacc.sim.executors import make_executor
 
 MPC_N = 200_000
 """Default MPC subsample: the first scenarios of the Hybrid's campaign."""

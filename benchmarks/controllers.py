@@ -7,7 +7,7 @@ ratios roughly do).  Inputs are deterministic: fixed scenarios of the paper grid
 random numbers.  Times are wall-clock (:func:`time.perf_counter`) with the garbage
 collector paused inside timed loops.
 
-1. **MPC step** (:meth:`safeacc.mpc.MPC.solve`).  The observations that the MPC of the
+1. **MPC step** (:meth:`safeacc.control.mpc.MPC.solve`).  The observations that the MPC of the
    Hybrid Controller (default configuration, so the default ``mpc.solver``) received in
    closed-loop drives (``simulate("hybrid", scenario)`` on a few nominal and sudden-brake
    scenarios of the paper grid) are recorded, then the same sequence is replayed, with a
@@ -23,7 +23,7 @@ collector paused inside timed loops.
        matrices once; each step pays for ``build``, the q and h conversion and the solve;
    (d) OSQP's Python wrapper (``OSQP.update(q=, l=, u=)`` + ``OSQP.solve()``) against the
        direct call into OSQP's extension object that the OSQP path uses
-       (:func:`safeacc.qp_solvers.run_osqp`), both on a first-solver-only instance (no
+       (:func:`safeacc.control.qp_solvers.run_osqp`), both on a first-solver-only instance (no
        retry) fed the same programs, so their ADMM iterations are identical and the
        difference is the wrapper's overhead.
 
@@ -41,12 +41,12 @@ collector paused inside timed loops.
    and the largest difference between the replayed u0 of the default solver and the
    drive's own (0 when the replay is faithful).
 2. **Controller step**: ``HybridController.step`` and ``SafeController.step``
-   (:mod:`safeacc.controllers`) on the same observations, in passes of their own as in
+   (:mod:`safeacc.control.controllers`) on the same observations, in passes of their own as in
    measure 1, against ``MPC.solve`` alone with the default solver (the Hybrid's overhead
    over its MPC: the Safe Controller, v_max, the Switch and the command).  The Safe
    Controller here steps on the Hybrid's observations, not on its own closed loop.
-3. **Evaluation wall time**: :func:`safeacc.evaluate.run_all` on the paper grid (36
-   scenarios x 3 controllers, :func:`safeacc.evaluate.build_jobs` without the other
+3. **Evaluation wall time**: :func:`safeacc.paper.evaluate.run_all` on the paper grid (36
+   scenarios x 3 controllers, :func:`safeacc.paper.evaluate.build_jobs` without the other
    readings) with 1 worker against ``--workers`` (default 2) worker processes; the ratio
    is the speed-up.  With ``--quick`` six shortened jobs are timed instead and the full
    grid's time is extrapolated from them per simulated period (the report says which).
@@ -83,15 +83,15 @@ import numpy as np
 import osqp
 
 import safeacc
-from safeacc import scenarios
-from safeacc.config import Config
-from safeacc.controllers import HybridController, SafeController
-from safeacc.evaluate import CONTROLLER_NAMES, Run, build_jobs, run_all
-from safeacc.interface import Observation
-from safeacc.mpc import MPC, MPCResult, QPData
-from safeacc.qp_solvers import OSQPSolver, full_hessian, run_osqp
-from safeacc.scenarios import Scenario
-from safeacc.simulation import simulate
+from safeacc.control.controllers import HybridController, SafeController
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPC, MPCResult, QPData
+from safeacc.control.qp_solvers import OSQPSolver, full_hessian, run_osqp
+from safeacc.core.config import Config
+from safeacc.paper.evaluate import CONTROLLER_NAMES, Run, build_jobs, run_all
+from safeacc.sim import scenarios
+from safeacc.sim.scenarios import Scenario
+from safeacc.sim.simulation import simulate
 
 ObsTuple = tuple[float, float, float, float, float]
 """(gap [m], ego speed [m/s], ego acceleration [m/s^2], lead speed [m/s], lead accel)."""

@@ -54,15 +54,15 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
-from can_bridge import BusError, Codec, FrameError, open_bus, stamp
-from monitor.bus_sim import run_bus_sim
-from monitor.clock import LockstepClock
-from monitor.loop import Monitor
-from safeacc import scenarios
-from safeacc.config import Config
-from safeacc.controllers import MPCController
-from safeacc.interface import Observation
-from safeacc.simulation import Trace
+from safeacc.can_bridge import BusError, Codec, FrameError, open_bus, stamp
+from safeacc.control.controllers import MPCController
+from safeacc.control.interface import Observation
+from safeacc.core.config import Config
+from safeacc.monitor.bus_sim import run_bus_sim
+from safeacc.monitor.clock import LockstepClock
+from safeacc.monitor.loop import Monitor
+from safeacc.sim import scenarios
+from safeacc.sim.simulation import Trace
 
 
 def _row(name: str, values: Sequence[float]) -> dict[str, float | int | str | None]:

@@ -4,10 +4,10 @@ Issue 7's table, rerun.  Adversarial lead profiles (instant stops of sinusoids a
 instants, hard brakes of 8 to 30 m/s^2 at random instants, and 60 s windows of the drive
 cycles in ``../shared/data/drive-cycles`` ending in an instant stop; seeded) are driven
 by the Safe and the Hybrid Controller in worlds that differ from the model
-(:class:`safeacc.world.World`): latency, sensor error (adversarial: at the bound, the
+(:class:`safeacc.sim.world.World`): latency, sensor error (adversarial: at the bound, the
 sign switching at random instants), the true lag.  Each world is driven by
 
-* the controller *declaring* the default bounds (``safeacc.config.UncertaintyConfig()``),
+* the controller *declaring* the default bounds (``safeacc.core.config.UncertaintyConfig()``),
   the configuration users get, and
 * the baseline: the same controller declaring the paper's idealisation
   (``examples/paper.toml``: no latency, exact measurements, the lag known), which is what
@@ -34,11 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
-from safeacc import scenarios
-from safeacc.config import Config, load_config
-from safeacc.scenarios import Scenario
-from safeacc.simulation import simulate
-from safeacc.world import SensorError, World
+from safeacc.core.config import Config, load_config
+from safeacc.sim import scenarios
+from safeacc.sim.scenarios import Scenario
+from safeacc.sim.simulation import simulate
+from safeacc.sim.world import SensorError, World
 
 ROOT = Path(__file__).resolve().parent.parent
 CYCLES = ROOT.parent / "shared" / "data" / "drive-cycles"

@@ -12,7 +12,7 @@ Public API:
   with CRC and alive-counter handling; ``reset()``.
 * :class:`FrameError` with a :class:`Reason` - why a frame or value was refused.
 * :func:`stamp`, :func:`instant`, :class:`Freshness` - the ``SampleTime`` signal
-  (:mod:`can_bridge.timebase`): freshness value and sample time.
+  (:mod:`safeacc.can_bridge.timebase`): freshness value and sample time.
 * :func:`open_bus` - ``can.Bus`` with python-can's configuration; :class:`BusError`.
 
 Example::

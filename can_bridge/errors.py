@@ -26,7 +26,7 @@ class Reason(StrEnum):
     """Extended-id, remote, error or CAN FD frame where a classic 11-bit data frame is expected."""
     NOT_FRESH = "NOT_FRESH"
     """``SampleTime`` not newer than that of the last accepted frame of this message: a
-    replayed, repeated or reordered frame (:mod:`can_bridge.timebase`)."""
+    replayed, repeated or reordered frame (:mod:`safeacc.can_bridge.timebase`)."""
     FROM_FUTURE = "FROM_FUTURE"
     """``SampleTime`` later than the receiver's clock allows (its clock error included)."""
 

@@ -22,7 +22,7 @@ solver's modules, so a worker starts in milliseconds), and talks to the loop ove
 The solver is built in the worker by a *factory*: a picklable callable without arguments
 that returns an object with ``solve(Observation) -> MPCResult`` (default
 ``functools.partial(MPCController, config)``); a factory of fault injection
-(:mod:`monitor.faults`) wraps it.
+(:mod:`safeacc.monitor.faults`) wraps it.
 """
 
 from __future__ import annotations
@@ -36,13 +36,13 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any, Protocol
 
-from monitor.logfmt import event
-from safeacc.interface import Observation
-from safeacc.mpc import MPCResult
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPCResult
+from safeacc.monitor.logfmt import event
 
 log = logging.getLogger("monitor.advanced")
 
-PRELOAD = ["monitor.advanced", "safeacc.controllers"]
+PRELOAD = ["safeacc.monitor.advanced", "safeacc.control.controllers"]
 """Modules the forkserver imports once, before it forks any worker."""
 START_TIMEOUT = 120.0
 """[s]: how long :meth:`AdvancedWorker.start` waits for the first worker (imports under
@@ -80,7 +80,7 @@ def _serve(conn: Connection, factory: Factory, first_call: int) -> None:
 
     ``first_call`` is the number of observations earlier workers were sent; a solver with
     a ``resume(first_call)`` method is told it (fault injection counts calls across
-    restarts, :class:`monitor.faults.SolverFault`)."""
+    restarts, :class:`safeacc.monitor.faults.SolverFault`)."""
     try:
         solver = factory()
         resume = getattr(solver, "resume", None)

@@ -3,7 +3,7 @@
 :class:`BusSim` is a :class:`safeacc.Controller` whose ``step`` puts the observation on
 the bus (``LeadObject``, ``EgoState``) and returns the ``SpeedCommand`` the monitor
 answers with.  :func:`run_bus_sim` hands it to :func:`safeacc.simulate`, so the plant
-(:class:`safeacc.model.Plant`), the scenario's lead, the world (true lag, latency), the
+(:class:`safeacc.core.model.Plant`), the scenario's lead, the world (true lag, latency), the
 collision detection, the :class:`safeacc.Trace` and its metrics are exactly those of
 ``safeacc simulate``; only the controller is replaced by "the bus and whatever answers
 on it".
@@ -19,7 +19,7 @@ RelativeSpeed, Speed, Accel), the way the monitor's declared errors see them;
 
 Pacing:
 
-* lock-step (a :class:`monitor.clock.LockstepClock` shared with a Monitor in the same
+* lock-step (a :class:`safeacc.monitor.clock.LockstepClock` shared with a Monitor in the same
   process): after sending period k's frames bus-sim releases the monitor's period k at
   the simulated instant k Delta and waits (up to ``answer_timeout`` of wall time) for its
   SpeedCommand and MonitorStatus.  Deterministic, faster than real time; with ``pace``
@@ -56,17 +56,17 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from can_bridge import Codec, FrameError, signal, stamp
-from monitor.clock import LockstepClock
-from monitor.faults import Fault, apply_all
-from monitor.logfmt import event
-from monitor.options import MonitorOptions, half_step, validate_options
-from safeacc.config import Config, validate
-from safeacc.interface import Command, Observation
-from safeacc.numeric import clip
-from safeacc.scenarios import Scenario
-from safeacc.simulation import Trace, simulate
-from safeacc.world import SENSOR_KINDS, World
+from safeacc.can_bridge import Codec, FrameError, signal, stamp
+from safeacc.control.interface import Command, Observation
+from safeacc.core.config import Config, validate
+from safeacc.core.numeric import clip
+from safeacc.monitor.clock import LockstepClock
+from safeacc.monitor.faults import Fault, apply_all
+from safeacc.monitor.logfmt import event
+from safeacc.monitor.options import MonitorOptions, half_step, validate_options
+from safeacc.sim.scenarios import Scenario
+from safeacc.sim.simulation import Trace, simulate
+from safeacc.sim.world import SENSOR_KINDS, World
 
 log = logging.getLogger("monitor.bus_sim")
 
@@ -91,7 +91,7 @@ class BusSimError(RuntimeError):
 class BusErrors:
     """Sensor error on the bus signals, before the codec's quantisation (SI units).
 
-    ``kind`` as :class:`safeacc.world.SensorError`: "none", "uniform", "bias" (every error
+    ``kind`` as :class:`safeacc.sim.world.SensorError`: "none", "uniform", "bias" (every error
     at its bound on the optimistic side: Distance and RelativeSpeed read high, Speed and
     Accel read low) or "adversarial" (at the bound, the sign switching at random instants,
     seeded).  The lead speed the monitor derives, Speed + RelativeSpeed, is off by the sum
@@ -164,7 +164,7 @@ def bus_world(
     Speed by ego_speed_error, Accel by ego_accel_error, RelativeSpeed by the monitor's
     relative_speed_error (so the lead speed by at most lead_speed_error).  Errors at
     their bounds in every channel at once are more than
-    :meth:`safeacc.world.World.inside` can say for the lead and ego speed together: there
+    :meth:`safeacc.sim.world.World.inside` can say for the lead and ego speed together: there
     they are independent, and their sum, the RelativeSpeed error, would exceed
     relative_speed_error.
     """
@@ -227,7 +227,7 @@ class BusSim:
         options: the monitor options that describe the vehicle and sensors
             (``sensor_range``, ``command_timeout``); default values.
         clock: the monitor's :class:`LockstepClock` for lock-step, None for real time.
-        faults: :class:`monitor.faults.Fault` to apply to the frames before sending.
+        faults: :class:`safeacc.monitor.faults.Fault` to apply to the frames before sending.
         errors: :class:`BusErrors` of the sensor signals (default none).
         answer_timeout: lock-step: longest wait [s] of wall time for the monitor's answer.
         start_timeout: real time: longest wait [s] for the monitor's first command.
@@ -465,7 +465,7 @@ def run_bus_sim(
     """Play ``scenario`` on ``bus`` against whatever monitor answers; return the Trace.
 
     ``clock``: the Monitor's :class:`LockstepClock` for lock-step, None for real time.
-    ``world``: what differs from the model (:class:`safeacc.world.World`: the plant's true
+    ``world``: what differs from the model (:class:`safeacc.sim.world.World`: the plant's true
     lag, the latency of the commands, sensor error on the observation); ``errors``:
     sensor error on the bus signals (:class:`BusErrors`; :func:`bus_world` gives both at
     the declared bounds).  ``kwargs`` go to :class:`BusSim` (``answer_timeout``,

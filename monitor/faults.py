@@ -9,7 +9,7 @@ Two families, both in periods (or solver calls) ``first..last`` (inclusive):
   counter), so each fault reaches the monitor as exactly one refusal reason or as a
   valid but wrong value;
 * **solver faults** (:class:`SolverFault`): a factory of the MPC for the monitor's worker
-  process (:mod:`monitor.advanced`) whose solver is slow, hangs, fails, raises, or holds
+  process (:mod:`safeacc.monitor.advanced`) whose solver is slow, hangs, fails, raises, or holds
   the interpreter lock, on some of its calls.
 
 :func:`parse` reads ``safeacc bus-sim --fault``, :func:`parse_solver` ``safeacc monitor
@@ -48,10 +48,10 @@ from typing import Any
 import can
 from cantools.autosar import apply_profile2_crc
 
-from can_bridge import Codec, data_id, database
-from can_bridge.timebase import STEPS
-from safeacc.interface import Observation
-from safeacc.mpc import MPCResult
+from safeacc.can_bridge import Codec, data_id, database
+from safeacc.can_bridge.timebase import STEPS
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPCResult
 
 
 def _frame_name(msg: can.Message) -> str | None:

@@ -1,10 +1,10 @@
 """From two frames sampled at different instants to the decision's measurements.
 
-The decision (``safeacc.hybrid.decide``) takes one set of measurements, all at one
+The decision (``safeacc.core.hybrid.decide``) takes one set of measurements, all at one
 instant, and an ``age``: how much older that instant is than the latency allows.  The
 monitor has a LeadObject sampled at t_l and an EgoState sampled at t_e (their
 ``SampleTime`` stamps), and its own clock.  These functions, written against
-:class:`safeacc.numeric.Ops` so that z3 proves the very code that runs (obligations 9a
+:class:`safeacc.core.numeric.Ops` so that z3 proves the very code that runs (obligations 9a
 and 9b, ``proofs/monitor_glue.py``), make that one instant the lead frame's:
 
 * :func:`offset_bounds`: the true offset t_l - t_e is only known to an interval: each
@@ -18,7 +18,7 @@ and 9b, ``proofs/monitor_glue.py``), make that one instant the lead frame's:
   (ego speed + RelativeSpeed) lowered (never below 0: the lead does not reverse), the
   acceleration raised; the gap is the lead frame's own.  With the declared errors
   (``ego_speed_error + relative_speed_error <= lead_speed_error``, checked by
-  :mod:`monitor.options`) the bounds the decision computes from the result hold for the
+  :mod:`safeacc.monitor.options`) the bounds the decision computes from the result hold for the
   true state at t_l (9a);
 * :func:`age_excess`: how much older than ``latency`` allows the lead frame is at the
   decision, counting the monitor's fixed path after the tick (send, actuation, the
@@ -30,11 +30,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from can_bridge.timebase import RESOLUTION
-from monitor.options import MonitorOptions
-from safeacc.config import Config
-from safeacc.numeric import FLOAT, Num, Ops
-from safeacc.uncertainty import Measured
+from safeacc.can_bridge.timebase import RESOLUTION
+from safeacc.core.config import Config
+from safeacc.core.numeric import FLOAT, Num, Ops
+from safeacc.core.uncertainty import Measured
+from safeacc.monitor.options import MonitorOptions
 
 
 @dataclass(frozen=True)
@@ -113,9 +113,10 @@ def align(
     ``gap`` [m] and ``relative_speed`` [m/s] from the LeadObject, ``ego_speed`` [m/s] and
     ``ego_accel`` [m/s^2] from the EgoState, ``offset`` = :func:`offset_bounds` [s].
     ``margins`` (each >= 0) move the result further to the safe side: the plausibility
-    checks' reactions (:mod:`monitor.plausibility`).  ``accel_rate`` [m/s^3] bounds |a'|
+    checks' reactions (:mod:`safeacc.monitor.plausibility`).  ``accel_rate`` [m/s^3] bounds |a'|
     between the two instants when something tighter than ``p.accel_rate`` is known (the
-    lag model over the requests acting, :meth:`monitor.plausibility.EgoObserver.accel_rate`).
+    lag model over the requests acting,
+    :meth:`safeacc.monitor.plausibility.EgoObserver.accel_rate`).
     """
     mg = margins or Margins()
     rate = p.accel_rate if accel_rate is None else accel_rate

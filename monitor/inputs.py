@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import can
 
-from can_bridge import Codec, FrameError, Reason
-from monitor.logfmt import event
+from safeacc.can_bridge import Codec, FrameError, Reason
+from safeacc.monitor.logfmt import event
 
 log = logging.getLogger("monitor.inputs")
 

@@ -1,24 +1,24 @@
 """The runtime monitor: :class:`Monitor` reads CAN, runs the Hybrid Controller, sends commands.
 
-Each period (``control.period``; :mod:`monitor.clock` says when periods run), at the
+Each period (``control.period``; :mod:`safeacc.monitor.clock` says when periods run), at the
 tick instant "now" on the frames' time base:
 
 1. **Inputs.**  Every LeadObject and EgoState accepted by the codec since the last period
    (CRC, alive counter within the DBC's MaxDeltaCounter, ranges) is judged against now
    by its ``SampleTime`` (:class:`can_bridge.Freshness`: not newer than the last one, or
    from the future, is refused and counted) and fed, in order, to the plausibility
-   observers (:mod:`monitor.plausibility`).  The newest of each is the input.
+   observers (:mod:`safeacc.monitor.plausibility`).  The newest of each is the input.
 2. **Measurements.**  The two frames are combined at the lead frame's instant
-   (:func:`monitor.glue.align`, obligation 9a), moved to the safe side by the observers'
+   (:func:`safeacc.monitor.glue.align`, obligation 9a), moved to the safe side by the observers'
    reactions (the smaller gap, the larger speed and acceleration, the smaller lead speed),
    and the lead frame's age beyond what ``uncertainty.latency`` allows after the
-   monitor's own path is the decision's ``age`` (:func:`monitor.glue.age_excess`, 9b):
+   monitor's own path is the decision's ``age`` (:func:`safeacc.monitor.glue.age_excess`, 9b):
    ``decide`` moves the bounds forward by it (7a).  The values are passed as measured;
    the decision honours the declared errors (``[uncertainty]``).  LeadObject Valid = 0
    (no object within ``monitor.sensor_range``) is a virtual object at that range moving
    at ``mpc.max_speed``: the car cruises.
 3. **The advanced proposal**, unless a fault withholds it (:data:`WITHHOLD`): the built-in
-   MPC in its worker process (:class:`monitor.advanced.AdvancedWorker`) answers by
+   MPC in its worker process (:class:`safeacc.monitor.advanced.AdvancedWorker`) answers by
    ``mpc_budget`` after the tick or not at all this period (FaultMpc); or, with
    ``advanced = "can"``, the latest ``AdvancedCommand.TargetSpeed`` v_c (FaultAdvancedStale
    after ``stale_periods`` without one), realised by the tracking law ``u_c = track(v_c,
@@ -34,7 +34,7 @@ tick instant "now" on the frames' time base:
    regime, then the previous fallback request): a fallback never brakes less than the
    request before it until the gap stops closing or the fault ends.
 6. **Outputs**: ``SpeedCommand`` (Mode MPC / SAFE / VMAX, EMERGENCY when the emergency rule
-   fires; values rounded to the safe side, :mod:`monitor.outputs`), then
+   fires; values rounded to the safe side, :mod:`safeacc.monitor.outputs`), then
    ``MonitorStatus``.  The request sent is what the decision's memory of pending requests
    holds (``SafeController.pending``) and what the ego observer's lag model is driven by.
    On the wall clock the time from the tick to the SpeedCommand is measured against
@@ -61,20 +61,20 @@ from dataclasses import dataclass, field
 
 import can
 
-from can_bridge import Codec, FrameError, Freshness, Reason
-from monitor import glue
-from monitor.advanced import AdvancedWorker, Factory, Proposal
-from monitor.clock import PeriodClock, Tick, WallClock
-from monitor.inputs import Frame, InputStore, Snapshot
-from monitor.logfmt import event
-from monitor.options import MonitorOptions, validate_options
-from monitor.outputs import MODES, Output
-from monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, Violation
-from safeacc.config import Config, validate
-from safeacc.controllers import MPCController, SafeController
-from safeacc.interface import Observation
-from safeacc.mpc import MPCResult
-from safeacc.tracking import track
+from safeacc.can_bridge import Codec, FrameError, Freshness, Reason
+from safeacc.control.controllers import MPCController, SafeController
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPCResult
+from safeacc.core.config import Config, validate
+from safeacc.core.tracking import track
+from safeacc.monitor import glue
+from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal
+from safeacc.monitor.clock import PeriodClock, Tick, WallClock
+from safeacc.monitor.inputs import Frame, InputStore, Snapshot
+from safeacc.monitor.logfmt import event
+from safeacc.monitor.options import MonitorOptions, validate_options
+from safeacc.monitor.outputs import MODES, Output
+from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, Violation
 
 log = logging.getLogger("monitor")
 
@@ -95,7 +95,7 @@ class PeriodRecord:
     time: float
     """[s]: the tick instant on the frames' time base."""
     mode: str
-    """SpeedCommand.Mode sent (one of :data:`monitor.outputs.MODES`)."""
+    """SpeedCommand.Mode sent (one of :data:`safeacc.monitor.outputs.MODES`)."""
     target_speed: float
     """TargetSpeed as sent [m/s] (quantised)."""
     accel_request: float
@@ -115,7 +115,7 @@ class PeriodRecord:
     violations: tuple[Violation, ...]
     """Plausibility violations found this period."""
     advanced: str | None
-    """The advanced controller's status (:class:`monitor.advanced.Proposal`), None when
+    """The advanced controller's status (:class:`safeacc.monitor.advanced.Proposal`), None when
     it was not asked."""
     mpc_time: float | None
     """[s] wall time of the solve in the worker, None without an answer."""
@@ -185,9 +185,9 @@ class Monitor:
     Args:
         bus: an open python-can bus; the monitor never shuts it down (its owner does).
         config: the safeacc configuration (default: the package defaults).
-        options: :class:`monitor.options.MonitorOptions` (default values).
-        clock: when periods run; default a :class:`monitor.clock.WallClock` at
-            ``control.period``; a :class:`monitor.clock.LockstepClock` for simulation.
+        options: :class:`safeacc.monitor.options.MonitorOptions` (default values).
+        clock: when periods run; default a :class:`safeacc.monitor.clock.WallClock` at
+            ``control.period``; a :class:`safeacc.monitor.clock.LockstepClock` for simulation.
         solver: for ``advanced = "mpc"``, a picklable factory of the solver run in the
             worker process (default ``functools.partial(MPCController, config)``).
 
@@ -244,7 +244,7 @@ class Monitor:
         """Start the advanced worker (waiting until it is ready), the Notifier and the
         loop thread; returns self.
 
-        The built-in MPC runs in a worker process (:mod:`monitor.advanced`); as with any
+        The built-in MPC runs in a worker process (:mod:`safeacc.monitor.advanced`); as with any
         use of :mod:`multiprocessing`, a script that starts a Monitor must do so under
         ``if __name__ == "__main__":``.
 

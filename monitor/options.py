@@ -20,7 +20,7 @@ Every key, its unit and its default::
     barrier_timeout = 5.0       # s, lock-step only: longest wait for the period's frames
     history = 100000            # periods of PeriodRecord kept in memory
 
-**The latency budget.**  The decision (``safeacc.hybrid.decide``) assumes every
+**The latency budget.**  The decision (``safeacc.core.hybrid.decide``) assumes every
 measurement reaches the actuator, as a request computed from it, within
 ``uncertainty.latency`` L of its sampling.  The monitor splits L into the age of a frame at
 the tick (from its ``SampleTime``, whose clock may be off by ``clock_error``) and the
@@ -31,7 +31,7 @@ fixed path after the tick::
 (the last term: the vehicle keeps a request up to ``command_timeout`` after its arrival,
 not just one period, when the next one is lost).  A frame that is older at the tick than
 ``L - clock_error - path`` is used with ``age`` = its excess, and the decision moves the
-bounds forward by it (``safeacc.uncertainty.propagate``, obligation 7a; the accounting is
+bounds forward by it (``safeacc.core.uncertainty.propagate``, obligation 7a; the accounting is
 obligation 9b).  ``clock_error + path`` > L is refused: no frame would ever be on time.
 With the defaults that is 60.5 ms, so a frame may be 39.5 ms old at the tick.
 
@@ -46,9 +46,9 @@ RelativeSpeed: the radar measures the relative speed, so the declared lead-speed
 is the sum of the ego's and the radar's; by default the radar's is what the declared
 values leave, ``lead_speed_error - ego_speed_error``.
 
-The plausibility thresholds (:mod:`monitor.plausibility`) are derived from the declared
+The plausibility thresholds (:mod:`safeacc.monitor.plausibility`) are derived from the declared
 errors and lag range, ``relative_speed_error`` and the lead's acceleration class; the rest
-of the file is the ordinary :mod:`safeacc.config` configuration.
+of the file is the ordinary :mod:`safeacc.core.config` configuration.
 """
 
 from __future__ import annotations
@@ -59,8 +59,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from can_bridge import signal
-from safeacc.config import Config, ConfigError, config_from_dict, read_toml
+from safeacc.can_bridge import signal
+from safeacc.core.config import Config, ConfigError, config_from_dict, read_toml
 
 ADVANCED = ("mpc", "can")
 COMMAND_JITTER = 0.01
@@ -103,7 +103,7 @@ class MonitorOptions:
     """[m/s^2]: the lead's largest acceleration (plausibility class between two frames)."""
     lead_max_brake: float = 12.0
     """[m/s^2]: the lead's largest deceleration (plausibility; a harder stop is an
-    isolated event, taken on the safe side, see :mod:`monitor.plausibility`)."""
+    isolated event, taken on the safe side, see :mod:`safeacc.monitor.plausibility`)."""
     stale_periods: int = 3
     """Control periods after which an input without a newer frame sets FaultLeadStale /
     FaultEgoStale / FaultAdvancedStale (and an AdvancedCommand is no longer used)."""
@@ -112,7 +112,7 @@ class MonitorOptions:
     barrier_timeout: float = 5.0
     """[s]: lock-step only; longest wait for the frames of a period before running it."""
     history: int = 100_000
-    """Number of :class:`monitor.loop.PeriodRecord` kept (oldest dropped first)."""
+    """Number of :class:`safeacc.monitor.loop.PeriodRecord` kept (oldest dropped first)."""
 
     def rel_error(self, config: Config) -> float:
         """[m/s]: the RelativeSpeed error bound for ``config``."""

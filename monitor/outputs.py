@@ -22,8 +22,8 @@ import math
 from dataclasses import dataclass
 from decimal import Decimal
 
-from can_bridge import signal
-from safeacc.numeric import clip
+from safeacc.can_bridge import signal
+from safeacc.core.numeric import clip
 
 MODES = ("MPC", "SAFE", "VMAX", "EMERGENCY", "FAULT")
 """SpeedCommand.Mode names (DBC choices 0..4)."""

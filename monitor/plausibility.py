@@ -42,7 +42,7 @@ acceleration of the two for as long as the set stays wide, i.e. until consistent
 narrow it again.  A slow lag and a weak brake are latched with their estimates (the
 longest lag of the smallest band that explains the frames; the largest deceleration seen
 under full braking, b_obs): from then on the ego speed handed to the decision is raised so
-that its braking-equivalent speed w = v + (a + b) tau (safeacc.vmax) covers the slower
+that its braking-equivalent speed w = v + (a + b) tau (safeacc.core.vmax) covers the slower
 lag, ``(a + b)(tau_eff - tau_max)``, and the weaker brake, ``w (sqrt(b / b_obs) - 1)``
 (then w^2 / (2 b) is the stopping distance at b_obs).  A later full-braking frame that
 allows b (Accel - ego_accel_error <= -b) clears the brake latch.
@@ -100,9 +100,9 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from can_bridge.timebase import RESOLUTION
-from monitor.options import MonitorOptions
-from safeacc.config import Config
+from safeacc.can_bridge.timebase import RESOLUTION
+from safeacc.core.config import Config
+from safeacc.monitor.options import MonitorOptions
 
 LAG_BANDS = (2.0, 4.0, 8.0)
 """Multiples of actuator_lag_max of the slower-lag observers behind ``lag_slow``."""

@@ -14,7 +14,7 @@ from v_i to v covers A(v_i, v).  The claim is the invariant of each phase:
 so B(v_level) <= d with v_level the level being held or approached (B(v_{i+1}) <= d at
 the end of a climb, B(v_{i-1}) <= B(v) <= d while braking).
 
-3b, sampled time (the code).  :func:`safeacc.safe_controller.level_step` on z3 terms:
+3b, sampled time (the code).  :func:`safeacc.core.safe_controller.level_step` on z3 terms:
 after every step at any gap d >= 0, B(v_level) <= d, the level is one of 0..n, climbs
 at most one level, and climbs only when d >= D of the new level.
 """
@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import z3
 
-from proofs.core import Obligation, Query
-from proofs.symbols import exact_ladder, fresh_ops, level_var, reals
-from proofs.z3ops import real
-from safeacc import safe_controller
-from safeacc.config import Config
+from safeacc.core import safe_controller
+from safeacc.core.config import Config
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import exact_ladder, fresh_ops, level_var, reals
+from safeacc.proofs.z3ops import real
 
 
 def continuous(config: Config) -> Query:

@@ -11,11 +11,11 @@ The world (what the proofs assume; :class:`World`, by default the declared
 * Each request reaches the actuator at most ``latency`` L after the sample it was
   computed from; requests arrive in order and until one arrives the previous keeps
   acting.  So the request issued i periods ago can act until L - (i - 1) Delta after
-  the present sample (:func:`safeacc.vmax.envelope`).
+  the present sample (:func:`safeacc.core.vmax.envelope`).
 * Measurements err by at most the declared bounds: |gap_m - d| <= gap_error,
   |v_m - v| <= ego_speed_error with v_m >= 0, |a_m - a_seen| <= ego_accel_error where
   a_seen is the actuator state a, or 0 for a car standing still with a <= 0 (that is
-  what the vehicle reports; see :class:`safeacc.model.Plant`).
+  what the vehicle reports; see :class:`safeacc.core.model.Plant`).
 
 The safety invariant
 --------------------
@@ -25,7 +25,7 @@ With b the emergency braking rate and the braking-equivalent speed w = v + (a + 
     Inv:   v >= 0,  -b <= a <= a_m,  R(v, a, envelope(-b, p), tau) < d,
 
 "if every request from now on is -b, the car stops before the place where the car ahead
-is now" (R: :func:`safeacc.vmax.reach`, the code's function).
+is now" (R: :func:`safeacc.core.vmax.reach`, the code's function).
 
 The argument
 ------------
@@ -80,9 +80,12 @@ from types import SimpleNamespace
 
 import z3
 
-from proofs.core import Obligation, Query
-from proofs.replay import replay_stop
-from proofs.symbols import (
+from safeacc.core import hybrid, uncertainty, vmax
+from safeacc.core.config import Config
+from safeacc.core.uncertainty import Bounds
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.replay import replay_stop
+from safeacc.proofs.symbols import (
     exact,
     exact_params,
     exp_neg_enclosure,
@@ -92,11 +95,8 @@ from proofs.symbols import (
     reals,
     symbolic_decision,
 )
-from proofs.z3ops import Z3Ops, real
-from safeacc import hybrid, uncertainty, vmax
-from safeacc.config import Config
-from safeacc.scenarios import INITIAL_GAP
-from safeacc.uncertainty import Bounds
+from safeacc.proofs.z3ops import Z3Ops, real
+from safeacc.sim.scenarios import INITIAL_GAP
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,7 +104,7 @@ class World:
     """What the proofs assume of the world: the errors, latency and lag range.
 
     Normally the declared ``[uncertainty]``; the negative controls
-    (``tests/test_proofs.py``) let the world exceed what the controller declares.
+    (``tests/proofs/test_proofs.py``) let the world exceed what the controller declares.
     """
 
     latency: Fraction

@@ -22,8 +22,8 @@ from typing import Any
 
 import z3
 
-from proofs.z3ops import Z3Ops
-from safeacc.config import Config
+from safeacc.core.config import Config
+from safeacc.proofs.z3ops import Z3Ops
 
 PROVED, COUNTEREXAMPLE, UNKNOWN, VACUOUS = "proved", "counterexample", "unknown", "vacuous"
 

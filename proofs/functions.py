@@ -1,7 +1,7 @@
 """Obligation 1: the braking and accelerating functions (paper section 2.2).
 
 Proved for the symbolic definitions the code uses (the Safe Controller's nominal
-functions, :meth:`safeacc.safe_controller.Ladder.from_config`), over all non-negative
+functions, :meth:`safeacc.core.safe_controller.Ladder.from_config`), over all non-negative
 real speeds.
 """
 
@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import z3
 
-from proofs.core import Obligation, Query
-from proofs.symbols import fresh_ops, reals
-from safeacc.config import Config
-from safeacc.safe_controller import Ladder
+from safeacc.core.config import Config
+from safeacc.core.safe_controller import Ladder
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import fresh_ops, reals
 
 
 def zero_iff_equal(config: Config) -> Query:
@@ -69,7 +69,7 @@ def distances(config: Config) -> Query:
 
     * B(v, 0) + b_n tau^2 / 2 >= (v + b_n tau)^2 / (2 b_n): a car at steady speed v
       braking at b_n through the lag has the braking-equivalent speed w = v + b_n tau,
-      which falls at exactly b_n, so it stops within w^2 / (2 b_n) (:mod:`safeacc.vmax`);
+      which falls at exactly b_n, so it stops within w^2 / (2 b_n) (:mod:`safeacc.core.vmax`);
       the constant b_n tau^2 / 2 is left to SAFE mode's nominal reach test;
     * B(v, v') >= (v^2 - v'^2) / (2 b_n): from v to v' no shorter than at the rate itself;
     * A(v', v) >= (v^2 - v'^2) / (2 a_n): accelerating from v' to v at a_n covers that.

@@ -2,7 +2,7 @@
 
 The runtime monitor may decide on a frame older than the latency allows (a late, lost
 or queued frame); ``hybrid.decide`` then moves the bounds forward by the excess ``age``
-(:func:`safeacc.uncertainty.propagate`, through ``hybrid.state_bounds``).  7a proves
+(:func:`safeacc.core.uncertainty.propagate`, through ``hybrid.state_bounds``).  7a proves
 that sound for every true evolution the proofs' world allows over that time.
 """
 
@@ -12,12 +12,12 @@ from types import SimpleNamespace
 
 import z3
 
-from proofs.closed_loop import Loop, World
-from proofs.core import Obligation, Query
-from proofs.symbols import fresh_ops, reals
-from proofs.z3ops import real
-from safeacc import hybrid, uncertainty
-from safeacc.config import Config
+from safeacc.core import hybrid, uncertainty
+from safeacc.core.config import Config
+from safeacc.proofs.closed_loop import Loop, World
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import fresh_ops, reals
+from safeacc.proofs.z3ops import real
 
 
 def propagated(config: Config, world: World | None = None) -> Query:

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import z3
 
-from proofs.core import Obligation, Query
-from proofs.symbols import exact_ladder, fresh_ops, reals
-from proofs.z3ops import real
-from safeacc.config import Config
-from safeacc.safe_controller import Ladder
+from safeacc.core.config import Config
+from safeacc.core.safe_controller import Ladder
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import exact_ladder, fresh_ops, reals
+from safeacc.proofs.z3ops import real
 
 
 def _bounds(config: Config):

@@ -1,13 +1,13 @@
 """Obligation 8: the runtime monitor's glue between CAN frames and the decision.
 
 The monitor combines a LeadObject and an EgoState sampled at different instants into one
-set of measurements at the lead frame's instant (:func:`monitor.glue.align`, with the
-offset interval of :func:`monitor.glue.offset_bounds`), and counts the lead frame's age
-against the latency (:func:`monitor.glue.age_excess`); ``hybrid.decide`` then moves the
+set of measurements at the lead frame's instant (:func:`safeacc.monitor.glue.align`, with the
+offset interval of :func:`safeacc.monitor.glue.offset_bounds`), and counts the lead frame's age
+against the latency (:func:`safeacc.monitor.glue.age_excess`); ``hybrid.decide`` then moves the
 bounds forward by that age (7a).  9a proves the alignment sound, 9b the time accounting.
 Both run the monitor's own functions on z3 terms; the monitor's own keys (clock error,
 budgets, timeouts, ``relative_speed_error``) are left free within what
-:mod:`monitor.options` accepts.
+:mod:`safeacc.monitor.options` accepts.
 """
 
 from __future__ import annotations
@@ -16,14 +16,14 @@ import dataclasses
 
 import z3
 
-from monitor.glue import GlueParams, Margins, age_excess, align, offset_bounds
-from monitor.options import MonitorOptions
-from proofs.closed_loop import Loop
-from proofs.core import Obligation, Query
-from proofs.symbols import exact, fresh_ops, q, reals
-from proofs.z3ops import real
-from safeacc import hybrid
-from safeacc.config import Config
+from safeacc.core import hybrid
+from safeacc.core.config import Config
+from safeacc.monitor.glue import GlueParams, Margins, age_excess, align, offset_bounds
+from safeacc.monitor.options import MonitorOptions
+from safeacc.proofs.closed_loop import Loop
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import exact, fresh_ops, q, reals
+from safeacc.proofs.z3ops import real
 
 
 def _params(config: Config) -> GlueParams:
@@ -110,7 +110,7 @@ def aligned_sound(config: Config) -> Query:
 
 
 def timing_sound(config: Config) -> Query:
-    """Assume any monitor keys :mod:`monitor.options` accepts (clock_error ce,
+    """Assume any monitor keys :mod:`safeacc.monitor.options` accepts (clock_error ce,
     send_budget, actuation_delay >= 0, command_timeout >= control.period Delta); the lead
     frame's stamp T_l [s] and the ego frame's T_e, each the start of the millisecond its
     sample fell in on a clock within ce of the monitor's: the true samples s_l in [T_l -

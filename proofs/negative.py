@@ -8,7 +8,7 @@ the world's error bounds, its lag, its latency, a full-throttle request in fligh
 declared controller, put at its own admissibility boundary at speed behind a car that
 has just stopped dead, collides.  The lead speed error is the exception: v_max assumes
 the lead may stop dead, so no safety obligation depends on it, no counterexample exists,
-and the replay does not collide (``tests/test_proofs.py`` checks both).
+and the replay does not collide (``tests/proofs/test_proofs.py`` checks both).
 """
 
 from __future__ import annotations
@@ -17,16 +17,16 @@ import dataclasses
 from dataclasses import dataclass
 from fractions import Fraction
 
-from proofs import closed_loop, glue
-from proofs.core import COUNTEREXAMPLE, Obligation, Result, prove
-from proofs.replay import FirstRequest
-from safeacc import scenarios
-from safeacc.config import Config
-from safeacc.hybrid import DecisionParams, state_bounds
-from safeacc.simulation import simulate
-from safeacc.uncertainty import Measured
-from safeacc.vmax import v_max
-from safeacc.world import BOUNDS, World
+from safeacc.core.config import Config
+from safeacc.core.hybrid import DecisionParams, state_bounds
+from safeacc.core.uncertainty import Measured
+from safeacc.core.vmax import v_max
+from safeacc.proofs import closed_loop, glue
+from safeacc.proofs.core import COUNTEREXAMPLE, Obligation, Result, prove
+from safeacc.proofs.replay import FirstRequest
+from safeacc.sim import scenarios
+from safeacc.sim.simulation import simulate
+from safeacc.sim.world import BOUNDS, World
 
 _FIELD = {
     "latency": "latency",

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from proofs import (
+from safeacc.core.config import Config
+from safeacc.proofs import (
     automaton,
     closed_loop,
     functions,
@@ -13,8 +14,7 @@ from proofs import (
     switch,
     vmax_meaning,
 )
-from proofs.core import Obligation, Result, prove
-from safeacc.config import Config
+from safeacc.proofs.core import Obligation, Result, prove
 
 OBLIGATIONS: tuple[Obligation, ...] = (
     *functions.OBLIGATIONS,

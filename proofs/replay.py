@@ -5,7 +5,7 @@ and the request u the controller let through.  The replay starts the simulated p
 there behind a car ahead that has just stopped dead (the worst case of the assumption
 class), in the worst world the declared uncertainty admits (every sensor error biased
 at its bound, the lag at its largest, the latency with u in flight:
-:meth:`safeacc.world.World.inside`); in the first period an advanced controller
+:meth:`safeacc.sim.world.World.inside`); in the first period an advanced controller
 requests u (safety must not depend on it, so the worst one is fair), afterwards the
 Hybrid Controller drives.  It reports what the plant does: a collision, or the smallest
 gap it kept.
@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 
-from safeacc import scenarios
-from safeacc.config import Config, ConfigError
-from safeacc.controllers import HybridController
-from safeacc.interface import Command, Observation
-from safeacc.simulation import simulate
-from safeacc.world import World
+from safeacc.control.controllers import HybridController
+from safeacc.control.interface import Command, Observation
+from safeacc.core.config import Config, ConfigError
+from safeacc.sim import scenarios
+from safeacc.sim.simulation import simulate
+from safeacc.sim.world import World
 
 REPLAY_SECONDS = 15.0
 

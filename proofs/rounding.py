@@ -4,7 +4,7 @@ The running code evaluates the admissibility test in IEEE 754 double precision; 
 other obligations prove the exact (real-number) test safe.  Near the boundary a float
 test could pass where the exact one fails (from gap = U(w) plus one ulp, braking at b,
 the exact plant touches the car ahead).  The code therefore tests
-``R + mu < gap`` (mu = :data:`safeacc.vmax.ROUNDING_MARGIN`), and
+``R + mu < gap`` (mu = :data:`safeacc.core.vmax.ROUNDING_MARGIN`), and
 this obligation proves that whenever that float test passes, the exact R < gap holds.
 
 How: a forward error analysis (the technique of tools such as Daisy or FPTaylor),
@@ -31,12 +31,12 @@ from typing import Any
 
 import z3
 
-from proofs.core import Obligation, Query
-from proofs.symbols import exact, fresh_ops, q
-from proofs.z3ops import Z3Ops, real
-from safeacc import hybrid, vmax
-from safeacc.config import Config
-from safeacc.uncertainty import Measured, UncertaintyParams
+from safeacc.core import hybrid, vmax
+from safeacc.core.config import Config
+from safeacc.core.uncertainty import Measured, UncertaintyParams
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import exact, fresh_ops, q
+from safeacc.proofs.z3ops import Z3Ops, real
 
 UNIT = Fraction(1, 2**53)
 """Unit roundoff of binary64."""
@@ -138,7 +138,7 @@ class Approx:
 
 
 class ApproxOps(Z3Ops):
-    """:class:`safeacc.numeric.Ops` on :class:`Approx` values (min and max only: the
+    """:class:`safeacc.core.numeric.Ops` on :class:`Approx` values (min and max only: the
     admissibility test uses no other branching).  Both are exact and 1-Lipschitz in each
     argument, so their float error is the larger of the arguments'."""
 

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import z3
 
-from proofs.core import COUNTEREXAMPLE, Obligation, Query
-from proofs.symbols import fresh_ops, reals, symbolic_decision
-from proofs.z3ops import real
-from safeacc import switch as sw
-from safeacc.config import Config
+from safeacc.core import switch as sw
+from safeacc.core.config import Config
+from safeacc.proofs.core import COUNTEREXAMPLE, Obligation, Query
+from safeacc.proofs.symbols import fresh_ops, reals, symbolic_decision
+from safeacc.proofs.z3ops import real
 
 
 def _speeds() -> tuple[z3.ArithRef, z3.ArithRef, z3.ArithRef, dict[str, z3.ArithRef]]:
@@ -78,7 +78,7 @@ def guarded(config: Config) -> Query:
 def command_bounded(config: Config) -> Query:
     """Assume any automaton level, gap d >= 0, speed v >= 0, measured acceleration,
     lead speed >= 0, and any MPC output (v_mpc, u_mpc, success flag) whatsoever.  Claim:
-    the target speed of the Hybrid Controller's decision (safeacc.hybrid.decide) is at
+    the target speed of the Hybrid Controller's decision (safeacc.core.hybrid.decide) is at
     most the v_max it computes, and v_max >= 0."""
     ops = fresh_ops()
     _, dec, inputs, domain = symbolic_decision(config, ops)

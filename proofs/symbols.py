@@ -8,11 +8,11 @@ from types import SimpleNamespace
 
 import z3
 
-from proofs.z3ops import Z3Ops
-from safeacc import hybrid, uncertainty, vmax
-from safeacc.config import Config
-from safeacc.safe_controller import Ladder
-from safeacc.uncertainty import UncertaintyParams
+from safeacc.core import hybrid, uncertainty, vmax
+from safeacc.core.config import Config
+from safeacc.core.safe_controller import Ladder
+from safeacc.core.uncertainty import UncertaintyParams
+from safeacc.proofs.z3ops import Z3Ops
 
 
 def reals(names: str) -> list[z3.ArithRef]:
@@ -129,7 +129,7 @@ def symbolic_decision(
     """``hybrid.decide`` on free symbols: any level, measurements (gap, speed, acceleration,
     lead speed), age, pending requests in [-b, a_m], and ANY MPC output (v_mpc, u_mpc,
     success flag).  The measurements reach ``decide`` through the glue the controllers
-    use, :func:`safeacc.uncertainty.measured`.
+    use, :func:`safeacc.core.uncertainty.measured`.
 
     Returns the parameters, the symbolic decision, the inputs by name (for the
     counterexample) and the domain: a valid level, measured speed >= 0, lead speed >= 0,

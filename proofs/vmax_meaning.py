@@ -1,6 +1,6 @@
 """Obligation 6a-6b: what v_max means, so "v <= v_max" is a safety statement.
 
-v_max (:func:`safeacc.vmax.v_max`) is a bound on the *measured* speed.  The design card's
+v_max (:func:`safeacc.core.vmax.v_max`) is a bound on the *measured* speed.  The design card's
 claim "the target speed never exceeds v_max" (4e) is only worth something if v_max is
 the right number:
 
@@ -21,11 +21,11 @@ from types import SimpleNamespace
 
 import z3
 
-from proofs.core import Obligation, Query
-from proofs.symbols import exact_params, fresh_ops, pending_vars, reals
-from proofs.z3ops import real
-from safeacc import hybrid, uncertainty, vmax
-from safeacc.config import Config
+from safeacc.core import hybrid, uncertainty, vmax
+from safeacc.core.config import Config
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
+from safeacc.proofs.z3ops import real
 
 TIGHTNESS = 0.1
 """[m/s]: how close to the largest admissible speed v_max must be (6b)."""

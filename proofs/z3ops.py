@@ -1,9 +1,9 @@
-"""The numeric interface of :mod:`safeacc.numeric` on z3 terms.
+"""The numeric interface of :mod:`safeacc.core.numeric` on z3 terms.
 
 Every value is a z3 *real* (integers such as level indices and mode codes become real
 constants), so each query stays in non-linear real arithmetic, which z3 decides.
 ``sqrt`` introduces a fresh variable s with s >= 0 and s^2 = x under the condition
-x >= 0, and remembers x: :func:`proofs.core.prove` checks separately that no square
+x >= 0, and remembers x: :func:`safeacc.proofs.core.prove` checks separately that no square
 root is ever taken of a negative number, so a side condition can never make a query
 vacuously true.  ``cases`` likewise remembers the condition "the index is one of
 0..count-1"; the prover checks it always holds (on floats an index out of range raises,
@@ -57,7 +57,7 @@ def _leaves_within(term: z3.ExprRef, count: int) -> bool:
 
 
 class Z3Ops:
-    """:class:`safeacc.numeric.Ops` on z3 terms; collects the square roots it creates."""
+    """:class:`safeacc.core.numeric.Ops` on z3 terms; collects the square roots it creates."""
 
     def __init__(self) -> None:
         self.roots: list[tuple[z3.ArithRef, z3.ArithRef]] = []

@@ -6,12 +6,12 @@ that takes the best of both while never exceeding the maximal safe speed v_max
 SI units throughout: m, s, m/s, m/s^2.
 """
 
-from safeacc import scenarios
-from safeacc.config import Config, ConfigError, config_from_dict, load_config, validate
-from safeacc.controllers import HybridController, MPCController, SafeController
-from safeacc.interface import Command, Controller, Observation
-from safeacc.scenarios import Scenario, ScenarioError
-from safeacc.simulation import Trace, simulate
+from safeacc.control.controllers import HybridController, MPCController, SafeController
+from safeacc.control.interface import Command, Controller, Observation
+from safeacc.core.config import Config, ConfigError, config_from_dict, load_config, validate
+from safeacc.sim import scenarios
+from safeacc.sim.scenarios import Scenario, ScenarioError
+from safeacc.sim.simulation import Trace, simulate
 
 __all__ = [
     "Command",

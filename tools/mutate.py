@@ -14,7 +14,7 @@ their functions makes one mutant at a time:
 * a float constant moved up (x 1.1, or 0 to +0.1) and down (x 0.9, or 0 to -0.1).
 
 Each mutant is written into a copy of the ``safeacc`` and ``proofs`` packages in a
-temporary folder and proved there (``python -m proofs --fail-fast``, on the default
+temporary folder and proved there (``python -m safeacc prove --fail-fast``, on the default
 configuration, then on :data:`EXAMPLES` while it survives).  A mutant is
 *killed* when ``prove`` fails (a counterexample, unknown or a timeout are all failures,
 as they are in CI) or crashes; it *survives* when every configuration is proved.
@@ -46,20 +46,23 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGETS = {
-    "safeacc/vmax.py": None,
-    "safeacc/hybrid.py": None,
-    "safeacc/uncertainty.py": None,
-    "safeacc/switch.py": None,
-    "safeacc/safe_controller.py": None,
-    "safeacc/braking.py": None,
-    "safeacc/tracking.py": None,
+    "safeacc/core/vmax.py": None,
+    "safeacc/core/hybrid.py": None,
+    "safeacc/core/uncertainty.py": None,
+    "safeacc/core/switch.py": None,
+    "safeacc/core/safe_controller.py": None,
+    "safeacc/core/braking.py": None,
+    "safeacc/core/tracking.py": None,
 }
 """Module -> functions to mutate (None: every function and method in it)."""
 MODULE_CONSTANTS = {"ROUNDING_MARGIN"}
 """Module-level float constants the proved functions use, mutated like literals."""
 SKIP_FUNCTIONS = {"from_config", "initial_pending", "pending_requests", "__post_init__"}
 """Configuration plumbing, not proved logic (its validation is tested elsewhere)."""
-READING_FUNCTIONS = {("safeacc/safe_controller.py", "bounds"), ("safeacc/vmax.py", "envelope")}
+READING_FUNCTIONS = {
+    ("safeacc/core/safe_controller.py", "bounds"),
+    ("safeacc/core/vmax.py", "envelope"),
+}
 """Functions with code that the defaults and the paper do not reach: the relative
 reading's closing-speed bounds, and the envelope's pieces for a latency of more than
 one period that is not a multiple of it.  Their survivors are also proved on
@@ -67,14 +70,14 @@ one period that is not a multiple of it.  Their survivors are also proved on
 READING_EXAMPLE = ROOT / "examples" / "relative_reading.toml"
 HARMLESS = ROOT / "tools" / "mutants_harmless.toml"
 JUDGE_TESTS = (
-    "tests/test_core_vmax.py",
-    "tests/test_core_hybrid.py",
-    "tests/test_core_safe.py",
-    "tests/test_core_switch.py",
-    "tests/test_core_braking.py",
-    "tests/test_core_controllers.py",
-    "tests/test_proofs_differential.py",
-    "tests/test_robust.py",
+    "tests/core/test_vmax.py",
+    "tests/core/test_hybrid.py",
+    "tests/core/test_safe_controller.py",
+    "tests/core/test_switch.py",
+    "tests/core/test_braking.py",
+    "tests/control/test_controllers.py",
+    "tests/proofs/test_differential.py",
+    "tests/sim/test_robust.py",
 )
 """A second judge for the prover's survivors: the fast tests of the core (a survivor they
 kill changes behaviour the proofs do not claim, such as efficiency)."""
@@ -229,7 +232,7 @@ def mutants(path: str, functions: set[str] | None) -> list[tuple[Mutant, str]]:
 
 
 def _prove(workdir: Path, config: Path | None, timeout: float) -> tuple[bool, str]:
-    cmd = [sys.executable, "-m", "proofs", "--fail-fast", "--timeout", str(timeout)]
+    cmd = [sys.executable, "-m", "safeacc", "prove", "--fail-fast", "--timeout", str(timeout)]
     if config is not None:
         cmd += ["--config", str(config)]
     env = dict(os.environ, PYTHONPATH=str(workdir))
@@ -265,7 +268,10 @@ def run_one(
         work = Path(tmp)
         for folder in ("safeacc", "proofs", "tests", "examples", "monitor", "can_bridge"):
             shutil.copytree(
-                ROOT / folder, work / folder, ignore=shutil.ignore_patterns("__pycache__")
+                ROOT / folder,
+                work / folder,
+                symlinks=True,  # safeacc/proofs, monitor, can_bridge link to the folders
+                ignore=shutil.ignore_patterns("__pycache__"),
             )
         shutil.copy(ROOT / "pyproject.toml", work / "pyproject.toml")
         (work / mutant.path).write_text(source)

@@ -1,5 +1,0 @@
-import sys
-
-from proofs.cli import main
-
-sys.exit(main())

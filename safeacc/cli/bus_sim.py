@@ -1,0 +1,116 @@
+"""``safeacc bus-sim``: a scenario played on the bus against a monitor; the metrics.
+
+Exit status: 0 on success (also when the scenario collided; the metrics say so), 1 when
+the bus cannot be opened or no monitor answers, 2 for a bad configuration or scenario
+(reported by :func:`safeacc.cli.main.main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from safeacc.cli.common import (
+    add_scenario_flags,
+    add_world_flags,
+    bus_flags,
+    format_metrics,
+    mpc_fault_flag,
+    open_bus_or_none,
+    scenario_from_args,
+    setup_logging,
+    solver_factory,
+    world_from_args,
+)
+
+
+def add_subcommand(sub: argparse._SubParsersAction) -> None:
+    """Register ``safeacc bus-sim``."""
+    p = sub.add_parser(
+        "bus-sim",
+        help="play a scenario on the bus against a monitor; print the metrics",
+        description="Simulates the lead and the ego vehicle, sends LeadObject and EgoState "
+        "each period and applies the monitor's SpeedCommand. In real time it locks onto "
+        "a monitor already running on the bus; --with-monitor runs one in this process "
+        "in lock-step (e.g. on the virtual interface).",
+    )
+    bus_flags(p)
+    add_scenario_flags(p)
+    add_world_flags(p)
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND[:FIRST[:LAST]]",
+        help="inject a fault in periods FIRST..LAST (see safeacc.monitor.faults), repeatable",
+    )
+    p.add_argument(
+        "--bus-errors", choices=("none", "uniform", "bias", "adversarial"), default="none",
+        help="sensor error on the bus signals at the declared bounds "
+        "(safeacc.monitor.bus_sim.bus_world)",
+    )  # fmt: skip
+    p.add_argument(
+        "--with-monitor", action="store_true", help="run a monitor in this process, lock-step"
+    )
+    mpc_fault_flag(p)
+    p.add_argument("--start-timeout", type=float, default=30.0, help="[s] to wait for the monitor")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.set_defaults(handler=cmd_bus_sim)
+
+
+def cmd_bus_sim(args: argparse.Namespace) -> int:
+    """Play the scenario; print the metrics; 1 if the bus cannot open or no monitor answers."""
+    from safeacc.monitor import faults
+    from safeacc.monitor.bus_sim import BusSimError, bus_world, run_bus_sim
+    from safeacc.monitor.clock import LockstepClock
+    from safeacc.monitor.loop import Monitor
+    from safeacc.monitor.options import load
+    from safeacc.sim import jsonout
+
+    setup_logging(args.log_level)
+    config, options = load(args.config)
+    scenario = scenario_from_args(args)
+    world = world_from_args(args, config)
+    try:
+        injected = [faults.parse(spec, config.control.period) for spec in args.fault]
+        solver = solver_factory(args, config)
+    except ValueError as exc:
+        print(f"safeacc bus-sim: error: {exc}", file=sys.stderr)
+        return 2
+    errors = bus_world(config, options, kind=args.bus_errors)[1]
+    bus = open_bus_or_none(args, "bus-sim")
+    if bus is None:
+        return 1
+    monitor_bus = None
+    try:
+        if args.with_monitor:
+            monitor_bus = open_bus_or_none(args, "bus-sim")
+            if monitor_bus is None:
+                return 1
+            clock = LockstepClock()
+            with Monitor(monitor_bus, config, options, clock=clock, solver=solver):
+                trace = run_bus_sim(
+                    bus, scenario, config, options, clock=clock, faults=injected, world=world,
+                    errors=errors,
+                )  # fmt: skip
+        else:
+            trace = run_bus_sim(
+                bus, scenario, config, options, faults=injected,
+                start_timeout=args.start_timeout, world=world, errors=errors,
+            )  # fmt: skip
+    except BusSimError as exc:
+        print(f"safeacc bus-sim: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        bus.shutdown()
+        if monitor_bus is not None:
+            monitor_bus.shutdown()
+    metrics = trace.metrics()
+    if args.json:
+        stats = dataclasses.asdict(trace.extra["bus"].stats)
+        print(jsonout.dumps({**metrics, "bus": stats}))
+    else:
+        print(f"bus-sim on {scenario.name}:")
+        print(format_metrics(metrics))
+    return 0

@@ -1,0 +1,79 @@
+"""``safeacc evaluate``: the paper's grid, its figures, tables and claims, and the studies."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+from safeacc.cli.common import config_from_args
+from safeacc.core.config import CONFIG_HELP
+from safeacc.sim import jsonout
+
+
+def add_subcommand(sub: argparse._SubParsersAction) -> None:
+    """Register ``safeacc evaluate``."""
+    p = sub.add_parser("evaluate", help="the paper's whole evaluation grid, figures and report")
+    p.add_argument("--config", type=Path, help=CONFIG_HELP)
+    p.add_argument("--out", type=Path, default=Path("results"))
+    p.add_argument("--cycles", type=Path, help="folder of lead speed profiles (time_s,speed_mps)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
+    p.add_argument(
+        "--executor", choices=("local", "ray"), default="local",
+        help="local processes, or Ray (a local instance, or the cluster at --address)",
+    )  # fmt: skip
+    p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    p.set_defaults(handler=cmd_evaluate)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """The paper's grid, its figures, tables and claims, and the two studies (report.md)."""
+    from safeacc.paper import baseline_study, evaluate, plots, report, robustness, sensitivity
+    from safeacc.sim.executors import make_executor
+
+    config = config_from_args(args)
+    source = f"`{args.config}`" if args.config else "the package defaults"
+    cycles = evaluate.cycle_scenarios(args.cycles) if args.cycles else []
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = (
+        evaluate.build_jobs(config, cycles)
+        + sensitivity.build_jobs(config)
+        + robustness.build_jobs(config)
+        + baseline_study.build_jobs(config)
+    )
+    unique = len({job.simulation() for job in jobs})
+    start = time.perf_counter()
+    with make_executor(args.executor, args.address, args.workers) as executor:
+        results = evaluate.run_all(jobs, mapper=executor.map)
+    elapsed = time.perf_counter() - start
+    records = [r.record() for r in results]
+    evaluate.write_metrics(records, out)
+    (out / "records.json").write_text(jsonout.dumps(records))
+    figures = plots.paper_figures([r.trace for r in results if r.trace is not None], out)
+    studies = [
+        report.StudyFigure(
+            "sensitivity.png",
+            "MPC collisions per lead braking rate against each assumption (dotted: the paper)",
+        ),
+        report.StudyFigure(
+            "robustness.png",
+            "The price of robustness: change of the nominal means against the idealisation",
+        ),
+    ]
+    plots.sensitivity_figure(sensitivity.summarise(config, records), out / studies[0].file)
+    plots.robustness_figure(robustness.summarise(records), out / studies[1].file)
+    run_time = (
+        f"{len(records)} records from {unique} distinct simulations in {elapsed:.1f} s "
+        f"on {args.workers or os.cpu_count()} {args.executor} workers (simulation only; figures "
+        "and report extra)."
+    )
+    text = report.render(records, config, figures, studies, source, run_time)
+    (out / "report.md").write_text(text)
+    print(
+        f"{unique} simulations ({len(records)} records) in {elapsed:.1f} s; wrote "
+        f"{out}/report.md, metrics.json, metrics.csv, records.json and "
+        f"{len(figures) + len(studies)} figures"
+    )
+    return 0

@@ -1,0 +1,203 @@
+"""``safeacc falsify``: random or CMA-ES falsification campaigns against controllers."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from safeacc.core.config import CONFIG_HELP, Config, load_config
+from safeacc.falsify import margin as falsify_margin
+from safeacc.falsify.batch import BACKENDS, BATCH_CHUNK, BATCHABLE
+from safeacc.falsify.campaign import OBJECTIVES, random_campaign, search_campaign, worst
+from safeacc.falsify.families import FAMILIES, PARAMETRIC, Context, load_cycles
+from safeacc.falsify.report import write
+from safeacc.sim import jsonout
+from safeacc.sim.executors import KINDS, make_executor
+from safeacc.sim.scenarios import ScenarioError
+
+DEFAULT_CYCLES = Path("../shared/data/drive-cycles")
+"""Drive cycles used when ``--cycles`` is not given and this folder exists (as make evaluate)."""
+
+
+MARGIN_SCENARIOS = 10
+"""The campaign's worst scenarios the robustness margin is searched on."""
+
+
+def _controllers(names: list[str] | None) -> list[str]:
+    from safeacc.sim.simulation import CONTROLLERS
+
+    chosen = names or ["hybrid"]
+    if "all" in chosen:
+        return list(CONTROLLERS)
+    return list(dict.fromkeys(chosen))  # drop repeats, keep the order
+
+
+def _families(arg: str | None, cycles_available: bool) -> list[str]:
+    if arg is None:
+        return list(FAMILIES) if cycles_available else list(PARAMETRIC)
+    names = [s.strip() for s in arg.split(",") if s.strip()]
+    for name in names:
+        if name not in FAMILIES:
+            raise ScenarioError(
+                f"--families: unknown family {name!r}; expected some of {', '.join(FAMILIES)}"
+            )
+    if "drive_cycle" in names and not cycles_available:
+        raise ScenarioError("--families drive_cycle needs --cycles DIR (no drive cycles found)")
+    return names
+
+
+def cmd_falsify(args: argparse.Namespace) -> int:
+    try:
+        return _falsify(args)
+    except (ValueError, RuntimeError) as exc:  # bad --n or --workers, Ray missing, bad config
+        print(f"safeacc falsify: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _falsify(args: argparse.Namespace) -> int:
+    if args.worst < 0:
+        raise ValueError(f"--worst must be >= 0, got {args.worst}")
+    if args.batch_size < 1:
+        raise ValueError(
+            f"--batch-size: the batch size must be a positive integer, got {args.batch_size}"
+        )
+    config = load_config(args.config) if args.config else Config()
+    cycles_dir = args.cycles
+    if cycles_dir is None and DEFAULT_CYCLES.is_dir():
+        cycles_dir = DEFAULT_CYCLES
+    cycles = load_cycles(cycles_dir) if cycles_dir is not None else ()
+    families = _families(args.families, bool(cycles))
+    if cycles_dir is None and args.families is None:
+        print(f"no drive cycles ({DEFAULT_CYCLES} absent, no --cycles): parametric families only")
+    controllers = _controllers(args.controller)
+    ctx = Context(config, cycles)
+    start = time.perf_counter()
+    with make_executor(args.executor, args.address, args.workers) as ex:
+        started = time.perf_counter()  # the executor is up (Ray's start-up takes seconds)
+        if args.search:
+            camp = search_campaign(
+                controllers, args.n, args.seed, ctx, ex, families, args.objective, not args.quiet
+            )
+        else:
+            camp = random_campaign(
+                controllers, args.n, args.seed, ctx, ex, families, not args.quiet,
+                backend=args.backend, chunk=args.batch_size,
+            )  # fmt: skip
+        workers = ex.workers
+        done = time.perf_counter()
+        margins, margin_s = None, 0.0
+        if args.margin:
+            hyb = "hybrid" if "hybrid" in camp.records else camp.controllers[0]
+            picks = worst(camp.records[hyb], MARGIN_SCENARIOS)
+            chosen = [camp.specs[hyb][i].scenario() for i in picks]
+            margins = falsify_margin.margin(config, chosen, ex, controller=hyb)
+            margin_s = time.perf_counter() - done
+    wall = time.perf_counter() - start - margin_s
+    busy = done - started
+    runs = sum(len(r) for r in camp.records.values())
+    meta = {
+        "n": args.n,
+        "backend": args.backend,
+        "batch_size": args.batch_size,
+        "executor": args.executor,
+        "address": args.address,
+        "workers": workers,
+        "config": str(args.config) if args.config else "defaults",
+        "cycles": str(cycles_dir) if cycles else None,
+        "runs": runs,
+        "wall_time_s": wall,
+        "executor_overhead_s": wall - busy,
+        "runs_per_minute": 60.0 * runs / busy,
+        "margin_search_s": margin_s,
+    }
+    summary = write(camp, args.out, config, meta, args.worst)
+    if margins is not None:
+        summary["robustness_margin"] = margins
+        (args.out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
+        for bound, m in margins.items():
+            broke = m["breaking_value"]
+            print(
+                f"  margin {bound:17s} declared {m['declared']:g}: "
+                + ("collides INSIDE the declared bounds" if m["collides_inside_the_bounds"]
+                   else f"safe up to +{m['safe_excess']:.3g}, "
+                   + (f"collides at {broke:.3g} ({m['breaking_scenario']})"
+                      if broke is not None else "never collided up to the search's limit"))
+            )  # fmt: skip
+    print(
+        f"{runs} runs in {busy:.1f} s ({60.0 * runs / busy:.0f} per minute) on {workers} "
+        f"{args.executor} worker(s), {wall - busy:.1f} s to start and stop the executor; "
+        f"wrote {args.out}/summary.json"
+    )
+    for name, s in summary["controllers"].items():
+        inside, outside = s["inside_invariant"], s["outside_invariant"]
+        ci = inside.get("ci95")
+        ci_text = f" (95 % CI {ci[0]:.4f}-{ci[1]:.4f})" if ci else ""
+        gap = s["min_gap_inside_invariant"]
+        print(
+            f"  {name:12s} inside the invariant {inside['collisions']:5d} / "
+            f"{inside['scenarios']} collisions{ci_text}, min gap "
+            f"{'-' if gap is None else f'{gap:.3f} m'}; cut-ins outside it: "
+            f"{outside['collisions']} / {outside['scenarios']}"
+        )
+    return 0
+
+
+def add_subcommand(sub: argparse._SubParsersAction) -> None:
+    """Register ``safeacc falsify``."""
+    from safeacc.sim.simulation import CONTROLLERS
+
+    p = sub.add_parser("falsify", help="falsification campaigns (random or CMA-ES search)")
+    p.add_argument(
+        "--controller",
+        action="append",
+        choices=(*CONTROLLERS, "all"),
+        help="controller to falsify (repeatable; 'all' for every one; default hybrid)",
+    )
+    p.add_argument(
+        "--n",
+        type=int,
+        default=1000,
+        help="scenarios per controller (search: evaluations, split over families)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    p.add_argument(
+        "--margin", action="store_true",
+        help="also search the robustness margin: the smallest excess over each declared "
+        "uncertainty bound that makes the Hybrid collide (safeacc.falsify.margin)",
+    )  # fmt: skip
+    p.add_argument("--out", type=Path, default=Path("results/falsify"))
+    p.add_argument(
+        "--search",
+        action="store_true",
+        help="CMA-ES search minimising --objective instead of random sampling",
+    )
+    p.add_argument("--objective", choices=OBJECTIVES, default="min_gap")
+    p.add_argument(
+        "--families",
+        default=None,
+        help=f"comma-separated subset of {','.join(FAMILIES)} (default all)",
+    )
+    p.add_argument(
+        "--cycles",
+        type=Path,
+        default=None,
+        help=f"drive-cycle folder (default {DEFAULT_CYCLES} when it exists)",
+    )
+    p.add_argument("--config", type=Path, help=CONFIG_HELP)
+    p.add_argument("--executor", choices=KINDS, default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (--executor ray)")
+    p.add_argument("--workers", type=int, default=None, help="parallel workers (default: cores)")
+    p.add_argument("--worst", type=int, default=5, help="worst cases kept per controller")
+    p.add_argument(
+        "--backend", choices=BACKENDS, default="batch",
+        help=f"batch (default): {', '.join(BATCHABLE)} on the batched simulator (random "
+        "mode), the baselines one by one; single: every controller one by one",
+    )  # fmt: skip
+    p.add_argument(
+        "--batch-size", type=int, default=BATCH_CHUNK,
+        help=f"scenarios per batch (one executor item; default {BATCH_CHUNK})",
+    )  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=cmd_falsify)

@@ -1,0 +1,75 @@
+"""``safeacc prove``: run every obligation, print a table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from safeacc.core.config import CONFIG_HELP, Config, ConfigError, load_config
+from safeacc.proofs.core import Result
+from safeacc.proofs.registry import run_all
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help=CONFIG_HELP)
+    p.add_argument("--json", type=Path, metavar="OUT", help="also write the results as JSON")
+    p.add_argument("--timeout", type=float, default=60.0, help="z3 time limit per obligation [s]")
+    p.add_argument("--only", help="run only the obligations whose number starts with this")
+    p.add_argument(
+        "--fail-fast", action="store_true", help="stop at the first obligation that fails"
+    )
+
+
+def render(results: Sequence[Result]) -> str:
+    """The results table, then the details of every counterexample or failure."""
+    width = max(len(r.title) for r in results)
+    lines = [f"{'#':3s} {'obligation':{width}s}  {'result':26s} {'seconds':>7s}"]
+    for r in results:
+        status = r.status + (" (expected)" if r.passed and r.status != "proved" else "")
+        if not r.passed:
+            status += " FAIL"
+        lines.append(f"{r.number:3s} {r.title:{width}s}  {status:26s} {r.seconds:7.2f}")
+    for r in results:
+        if r.status == "proved":
+            continue
+        lines.append("")
+        lines.append(f"{r.number} {r.title}: {r.status}" + (" (expected)" if r.passed else ""))
+        if r.reason:
+            lines.append(f"  reason: {r.reason}")
+        for name, v in r.counterexample.items():
+            lines.append(f"  {name} = {v:.6g}")
+        if r.replay:
+            lines.append(f"  {r.replay}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config) if args.config else Config()
+    except (ConfigError, FileNotFoundError) as exc:
+        print(f"safeacc prove: error: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    results = run_all(config, timeout_s=args.timeout, only=args.only, fail_fast=args.fail_fast)
+    if not results:
+        print(f"safeacc prove: error: no obligation matches --only {args.only}", file=sys.stderr)
+        return 2
+    print(f"configuration: {args.config or 'built-in defaults (declared uncertainty)'}")
+    print(render(results))
+    passed = sum(r.passed for r in results)
+    print(f"\n{passed} of {len(results)} obligations passed in {time.perf_counter() - start:.1f} s")
+    if args.json:
+        args.json.write_text(json.dumps([r.to_json() for r in results], indent=1))
+    return 0 if passed == len(results) else 1
+
+
+def add_subcommand(sub: argparse._SubParsersAction) -> None:
+    """Register ``prove`` on the ``safeacc`` command."""
+    p = sub.add_parser("prove", help="prove the Safe Controller, the Switch and the closed loop")
+    add_arguments(p)
+    p.set_defaults(handler=run)
+

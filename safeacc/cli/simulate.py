@@ -1,0 +1,73 @@
+"""``safeacc simulate``: one scenario, one controller; the trace and a plot."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+from safeacc.cli.common import (
+    add_scenario_flags,
+    add_world_flags,
+    config_from_args,
+    format_metrics,
+    scenario_from_args,
+    world_from_args,
+)
+from safeacc.core.config import CONFIG_HELP
+from safeacc.sim import jsonout
+
+
+def add_subcommand(sub: argparse._SubParsersAction) -> None:
+    """Register ``safeacc simulate``."""
+    from safeacc.sim.simulation import CONTROLLERS
+
+    p = sub.add_parser("simulate", help="run one scenario; write the trace and a plot")
+    p.add_argument("--controller", choices=tuple(CONTROLLERS), default="hybrid")
+    p.add_argument("--config", type=Path, help=CONFIG_HELP)
+    p.add_argument("--out", type=Path, default=Path("results/simulate"))
+    p.add_argument("--format", choices=("csv", "json"), default="csv")
+    add_scenario_flags(p)
+    add_world_flags(p)
+    p.set_defaults(handler=cmd_simulate)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from safeacc.paper.plots import plot_trace
+    from safeacc.sim.simulation import simulate
+
+    config, recorded = config_from_args(args), None
+    if args.scenario_file is not None:
+        from safeacc.falsify.report import read_scenario_file
+
+        replay = read_scenario_file(args.scenario_file)
+        config = config if args.config else replay.config  # the campaign's configuration
+        recorded = replay.outcome
+    trace = simulate(
+        args.controller, scenario_from_args(args), config, world_from_args(args, config)
+    )
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    rows = trace.rows()
+    if args.format == "json":
+        (out / "trace.json").write_text(
+            jsonout.dumps({"metrics": trace.metrics(), "rows": rows}, indent=1)
+        )
+    else:
+        with (out / "trace.csv").open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    plot_trace(trace, out / "trace.png")
+    print(f"{trace.controller} on {trace.scenario.name}:")
+    print(format_metrics(trace.metrics()))
+    print(f"wrote {out / ('trace.' + args.format)} and {out / 'trace.png'}")
+    if recorded is not None and recorded.get("controller") == args.controller:
+        m = trace.metrics()
+        same = m["collided"] == recorded["collided"] and m["min_gap"] == recorded["min_gap"]
+        print(
+            f"replay of {args.scenario_file}: collided {m['collided']} (recorded "
+            f"{recorded['collided']}), min gap {m['min_gap']!r} m (recorded "
+            f"{recorded['min_gap']!r} m): {'reproduced' if same else 'DIFFERENT'}"
+        )
+    return 0

@@ -1,0 +1,228 @@
+"""The MPC Controller's quadratic program (paper section 2.1, eq. 6-9).
+
+Prediction over N steps of the exact discretisation x_{k+1} = A_d x_k + B_d u_k (eq. 4-5)
+of the ego state x = [p, v, a], with p measured from the ego's current position.  The
+car ahead is predicted with its measured acceleration held until it stops (it never
+reverses).  With z_k = [d_k - d_c, v_k - v_a,k, a_k] (gap error [m], speed error
+[m/s], acceleration [m/s^2]) the cost is (eq. 7-8)
+
+    J = sum_{k=1..N} z_k^T Q z_k + r u_{k-1}^2,     Q = diag(50, 400, 1), r = 1,
+
+subject to (eq. 9) u_min <= u_k <= u_max and v_min <= v_k <= v_max.  A speed bound
+that no admissible input can meet (for instance v >= 0 while the lag still brakes a
+car at standstill) is relaxed to the nearest reachable speed, so the program is always
+feasible.
+
+Condensed form: stacking X = Phi x_0 + Gamma U gives a QP in U alone,
+min 1/2 U^T P U + q^T U s.t. l <= A U <= u, where P and A are constant.  While the car
+ahead does not stop within the horizon, q and the speed bounds are affine in
+(v, a, gap, v_lead, a_lead): one product with a constant matrix builds them.  The solver
+(``mpc.solver``: DAQP by default, or OSQP; :mod:`safeacc.control.qp_solvers`) is set up once;
+each step only q, l and u are updated in place, and it warm-starts from the previous
+step.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+
+from safeacc.control.qp_solvers import DAQPSolver, OSQPSolver, QPSolver
+from safeacc.core.config import Config
+from safeacc.core.model import discretise
+
+
+@dataclass(frozen=True)
+class MPCResult:
+    """The outcome of one MPC step."""
+
+    ok: bool
+    """True when the solver solved the program."""
+    v_mpc: float
+    """Predicted ego speed one period ahead [m/s] under the first input."""
+    u0: float
+    """First acceleration command of the plan [m/s^2]."""
+    status: str
+    """The solver's status text (e.g. "solved", "maximum iterations reached")."""
+    iterations: int
+    """Solver iterations: DAQP's working-set changes, or OSQP's ADMM iterations (both
+    OSQP solvers' when the retry ran)."""
+    solve_time_s: float
+    """The solver's own solve time [s] (both OSQP solvers' when the retry ran)."""
+    retried: bool = False
+    """True when OSQP's fixed-rho retry solver ran in this step (never with DAQP)."""
+
+
+@dataclass(frozen=True)
+class QPData:
+    """The program of one step: min 1/2 U'PU + q'U, lower <= AU <= upper.
+
+    P is the upper triangle (OSQP's form).  q, lower and upper are the MPC's own buffers,
+    overwritten by its next ``build`` or ``solve``: copy them to keep them.
+    """
+
+    P: sparse.csc_matrix
+    q: np.ndarray
+    A: sparse.csc_matrix
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+class MPC:
+    """The condensed QP of eq. 7-9 for one configuration, on the solver ``mpc.solver``."""
+
+    def __init__(self, config: Config) -> None:
+        m = config.mpc
+        disc = discretise(config.vehicle.actuator_lag, config.control.period)
+        n = m.horizon
+        self.horizon = n
+        self.period = config.control.period
+        self.gap_target = m.gap_target
+        self.u_min, self.u_max = m.min_accel, m.max_accel
+        self.v_min, self.v_max = m.min_speed, m.max_speed
+
+        # Phi (3N x 3) and Gamma (3N x N): X = Phi x0 + Gamma U.
+        phi = np.zeros((3 * n, 3))
+        gamma = np.zeros((3 * n, n))
+        power = np.eye(3)
+        for k in range(n):
+            power = disc.A @ power
+            phi[3 * k : 3 * k + 3] = power
+            for j in range(k + 1):
+                gamma[3 * k : 3 * k + 3, j] = np.linalg.matrix_power(disc.A, k - j) @ disc.B
+        # z = S X + c with S = diag(-1, 1, 1) per step (the gap falls as p grows).
+        s = np.tile([-1.0, 1.0, 1.0], n)
+        gamma_z = s[:, None] * gamma
+        qbar = np.tile(np.asarray(m.weights, dtype=float), n)
+        hess = gamma_z.T @ (qbar[:, None] * gamma_z) + m.input_weight * np.eye(n)
+        g = gamma_z.T * qbar  # N x 3N: gradient map from z-offset to q
+        # q = q_x x0 + q_gap (lead position - d_c) - q_speed (lead speed), x0 = [0, v, a].
+        q_x = 2.0 * g @ (s[:, None] * phi)
+        self._q_gap = q_gap = 2.0 * g[:, 0::3]
+        self._q_speed = q_speed = 2.0 * g[:, 1::3]
+        phi_v = phi[1::3]
+        gamma_v = gamma[1::3]
+        gamma_v_sum = gamma_v.sum(axis=1)
+        # v_1 = a_v speed + a_a accel + b_v u0: the speed one period ahead.
+        self._v1 = (float(phi[1, 1]), float(phi[1, 2]), float(gamma[1, 0]))
+        self._times = t = self.period * np.arange(1, n + 1)
+
+        # [q; v_min - v_free; v_max - v_free] = K_j theta, theta = [v, a, gap, v_lead,
+        # a_lead, 1, v_lead t_stop], when the lead (v_lead >= 0) stops after j of the N
+        # steps (j = N: it keeps moving).  Before it stops the lead is at
+        # gap + v_lead t_k + a_lead t_k^2 / 2 with speed v_lead + a_lead t_k; after it,
+        # at gap + v_lead t_stop / 2 with speed 0 (lead_prediction).
+        ones = np.ones(n)
+        self._k: list[np.ndarray] = []
+        for j in range(n + 1):
+            k_mat = np.zeros((3 * n, 7))
+            k_mat[:n, 0:2] = q_x[:, 1:3]
+            k_mat[:n, 2] = q_gap @ ones
+            k_mat[:n, 3] = q_gap[:, :j] @ t[:j] - q_speed[:, :j] @ ones[:j]
+            k_mat[:n, 4] = 0.5 * (q_gap[:, :j] @ (t[:j] * t[:j])) - q_speed[:, :j] @ t[:j]
+            k_mat[:n, 5] = -self.gap_target * (q_gap @ ones)
+            k_mat[:n, 6] = 0.5 * (q_gap[:, j:] @ ones[j:])
+            for rows, bound in ((slice(n, 2 * n), self.v_min), (slice(2 * n, None), self.v_max)):
+                k_mat[rows, 0:2] = -phi_v[:, 1:3]
+                k_mat[rows, 5] = bound
+            self._k.append(k_mat)
+        self._time_list = [float(x) for x in t]
+        self._theta = np.zeros(7)
+        self._theta[5] = 1.0
+        self._affine = np.zeros(3 * n)
+        self._q = self._affine[:n]
+        self._v_min_free, self._v_max_free = self._affine[n : 2 * n], self._affine[2 * n :]
+        # Each speed bound relaxed to what the admissible inputs can reach.
+        self._reach_hi = gamma_v_sum * self.u_max
+        self._reach_lo = gamma_v_sum * self.u_min
+
+        self._P = sparse.csc_matrix(2.0 * np.triu(hess))
+        self._A = sparse.csc_matrix(np.vstack([np.eye(n), gamma_v]))
+        self._l = np.concatenate([np.full(n, self.u_min), np.zeros(n)])
+        self._u = np.concatenate([np.full(n, self.u_max), np.zeros(n)])
+        self._l_speed, self._u_speed = self._l[n:], self._u[n:]
+        self.solver: QPSolver
+        if m.solver == "daqp":
+            self.solver = DAQPSolver(self._P, self._q, self._A, self._l, self._u, m)
+        else:
+            q0, l0, u0 = self._q.copy(), self._l.copy(), self._u.copy()
+            # The retry is set up with the program it exists for (standstill, 1 m
+            # behind a stopped car).
+            queue = self.build(1.0, 0.0, 0.0, 0.0, 0.0)
+            self.solver = OSQPSolver(
+                self._P, q0, self._A, l0, u0, (queue.q, queue.lower, queue.upper), m
+            )
+
+    def lead_prediction(
+        self, gap: float, lead_speed: float, lead_accel: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted lead position [m, from the ego] and speed [m/s] at steps 1..N.
+
+        The measured acceleration is held; a braking lead stops and stays stopped.
+        """
+        t = self._times
+        speed = lead_speed + lead_accel * t
+        travel = lead_speed * t + 0.5 * lead_accel * t * t
+        if lead_accel < 0.0:
+            t_stop = lead_speed / -lead_accel
+            stopped = t > t_stop
+            speed = np.where(stopped, 0.0, speed)
+            travel = np.where(stopped, 0.5 * lead_speed * t_stop, travel)
+        return gap + travel, np.maximum(speed, 0.0)
+
+    def _fill(
+        self, gap: float, speed: float, accel: float, lead_speed: float, lead_accel: float
+    ) -> None:
+        """Write q, l and u of the observation (SI units) into the MPC's buffers."""
+        theta = self._theta
+        if lead_speed >= 0.0:
+            # One product with the constant matrix of the step the lead stops at.
+            stop, stop_travel = self.horizon, 0.0
+            if lead_accel < 0.0:
+                t_stop = lead_speed / -lead_accel
+                stop = bisect.bisect_right(self._time_list, t_stop)  # steps t_k <= t_stop
+                if stop < self.horizon:  # (t_stop may be inf for a tiny deceleration)
+                    stop_travel = lead_speed * t_stop
+            theta[0:5] = speed, accel, gap, lead_speed, lead_accel
+            theta[6] = stop_travel
+            np.matmul(self._k[stop], theta, out=self._affine)
+        else:  # a negative measured lead speed: lead_prediction's clipping
+            theta[0:5] = speed, accel, gap, 0.0, 0.0
+            np.matmul(self._k[self.horizon], theta, out=self._affine)
+            travel, lead_speed_k = self.lead_prediction(0.0, lead_speed, lead_accel)
+            self._q += self._q_gap @ travel - self._q_speed @ lead_speed_k
+        # v_min <= v_free + Gamma_v U <= v_max, each bound relaxed to what the inputs can
+        # reach (so the program is always feasible).
+        np.minimum(self._v_min_free, self._reach_hi, out=self._l_speed)
+        np.maximum(self._v_max_free, self._reach_lo, out=self._u_speed)
+
+    def build(
+        self, gap: float, speed: float, accel: float, lead_speed: float, lead_accel: float
+    ) -> QPData:
+        """Fill q, l, u for the observation (SI units) and return the program."""
+        self._fill(gap, speed, accel, lead_speed, lead_accel)
+        return QPData(self._P, self._q, self._A, self._l, self._u)
+
+    def solve(
+        self, gap: float, speed: float, accel: float, lead_speed: float, lead_accel: float
+    ) -> MPCResult:
+        """Solve one step; never raises on a solver failure (``ok`` is False then).
+
+        A non-finite observation is refused (``ok`` False) before it reaches the
+        solver, whose warm start it would spoil.
+        """
+        # The sum is finite exactly when every term is (short of overflow at 1e308).
+        if not math.isfinite(gap + speed + accel + lead_speed + lead_accel):
+            return MPCResult(False, math.nan, math.nan, "non-finite observation", 0, 0.0)
+        self._fill(gap, speed, accel, lead_speed, lead_accel)
+        ok, u0, status, iterations, solve_time, retried = self.solver.solve(
+            self._q, self._l, self._u, speed <= 0.0
+        )
+        a_v, a_a, b_v = self._v1
+        return MPCResult(
+            ok, a_v * speed + a_a * accel + b_v * u0, u0, status, iterations, solve_time, retried
+        )

@@ -1,0 +1,1 @@
+"""The proved core: the functions the proofs verify and every controller runs."""

@@ -1,0 +1,446 @@
+"""Configuration: typed dataclasses with the paper's defaults, loaded from TOML.
+
+Every key, its unit and its default (paper section 2 unless said otherwise)::
+
+    [vehicle]
+    actuator_lag = 0.3      # s, tau of the first-order actuator lag a' = (u - a)/tau (eq. 3)
+    max_accel = 3.0         # m/s^2, largest acceleration the vehicle can produce
+    max_brake = 12.0        # m/s^2 (positive), largest deceleration the vehicle can produce
+
+    [control]
+    period = 0.1            # s, control (sampling) period Delta of every controller
+    tracking_gain = 2.0     # 1/s, gain k of the speed-tracking law u = k (v_target - v - a tau)
+
+    [safe]
+    levels = [0, 4, 8, 12, 16, 20, 24, 28, 32]   # m/s, the automaton's speed levels
+    nominal_accel = 3.0     # m/s^2, rate of A(v, v') in nominal conditions
+    nominal_brake = 3.0     # m/s^2, rate of B(v, v') in nominal conditions
+    emergency_brake = 12.0  # m/s^2, braking assumed by v_max (out-of-nominal conditions)
+    vmax_model = "sampled"  # "sampled" (lag- and period-aware, default) or "ideal" (sqrt(2 b d))
+    reading = "absolute"    # how Control(d, v_e - v_a) becomes a speed: "absolute",
+                            # "closing" or "relative" (see safeacc.core.safe_controller)
+
+    [mpc]
+    horizon = 10            # steps, prediction horizon N
+    gap_target = 20.0       # m, desired gap d_c
+    weights = [50.0, 400.0, 1.0]  # Q = diag(gap error [1/m^2], speed error [s^2/m^2],
+                                  # acceleration [s^4/m^2])
+    input_weight = 1.0      # r, weight of the acceleration command [s^4/m^2]
+    min_accel = -6.0        # m/s^2, lower bound of the MPC's acceleration command
+    max_accel = 3.0         # m/s^2, upper bound of the MPC's acceleration command
+    min_speed = 0.0         # m/s, lower bound of the predicted ego speed
+    max_speed = 32.0        # m/s, upper bound of the predicted ego speed (road limit)
+    solver = "daqp"         # QP solver: "daqp" (dual active set, default) or "osqp" (ADMM)
+    max_iter = 4000         # iteration limit per step (DAQP: working-set changes; OSQP: ADMM)
+    eps_abs = 1e-6          # OSQP absolute tolerance (DAQP solves exactly: not used)
+    eps_rel = 1e-6          # OSQP relative tolerance (not used by DAQP)
+    rho_interval = 25       # OSQP iterations between rho updates (fixed: deterministic)
+
+    [uncertainty]           # what the controller does not know exactly; all >= 0
+    latency = 0.1           # s, sample of the measurements -> actuator receives the request
+    gap_error = 0.5         # m, bound on |measured gap - true gap|
+    ego_speed_error = 0.2   # m/s, bound on |measured ego speed - true ego speed|
+    ego_accel_error = 0.5   # m/s^2, bound on |measured ego acceleration - true|
+    lead_speed_error = 0.5  # m/s, bound on |measured lead speed - true lead speed|
+    actuator_lag_min = 0.2  # s, range of the true actuator lag tau; vehicle.actuator_lag
+    actuator_lag_max = 0.5  # s  (the MPC's model value) must lie inside it
+
+:func:`validate` refuses a configuration that makes no sense (a zero or negative rate,
+non-increasing levels, NaN, a horizon below 1, an emergency braking rate above what
+the vehicle can brake, ...) with a :class:`ConfigError` that names the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+VMAX_MODELS = ("sampled", "ideal")
+READINGS = ("absolute", "closing", "relative")
+MPC_SOLVERS = ("daqp", "osqp")
+CONFIG_HELP = (
+    "TOML configuration (default: the built-in defaults, with the declared uncertainty;"
+    " examples/paper.toml is the paper's idealisation)"
+)
+"""The ``--config`` help of every command."""
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, malformed or inconsistent.
+
+    ``key`` is the dotted TOML key (for example ``"safe.levels"``).
+    """
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(f"{key}: {message}")
+        self.key = key
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The controlled vehicle (paper eq. 3)."""
+
+    actuator_lag: float = 0.3
+    """tau [s]: time constant of the actuator lag a' = (u - a) / tau."""
+    max_accel: float = 3.0
+    """[m/s^2]: largest acceleration the vehicle produces."""
+    max_brake: float = 12.0
+    """[m/s^2, positive]: largest deceleration the vehicle produces."""
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The control loop."""
+
+    period: float = 0.1
+    """Delta [s]: sampling period of every controller."""
+    tracking_gain: float = 2.0
+    """k [1/s]: gain of the speed-tracking law u = k (v_target - v - a tau) (see
+    :mod:`safeacc.core.tracking`)."""
+
+
+@dataclass(frozen=True)
+class SafeConfig:
+    """The Safe Controller (paper section 2.2)."""
+
+    levels: tuple[float, ...] = (0.0, 4.0, 8.0, 12.0, 16.0, 20.0, 24.0, 28.0, 32.0)
+    """[m/s]: the automaton's speed levels v_0 = 0 < v_1 < ... < v_n."""
+    nominal_accel: float = 3.0
+    """[m/s^2]: rate of the accelerating function A(v, v') in nominal conditions."""
+    nominal_brake: float = 3.0
+    """[m/s^2]: rate of the braking function B(v, v') in nominal conditions."""
+    emergency_brake: float = 12.0
+    """b [m/s^2]: braking rate assumed by v_max (out-of-nominal conditions)."""
+    vmax_model: str = "sampled"
+    """"sampled" (safe for the lagged, sampled plant) or "ideal" (sqrt(2 b d))."""
+    reading: str = "absolute"
+    """How Control(d, v_e - v_a) becomes a target speed: "absolute", "closing" or
+    "relative" (see :mod:`safeacc.core.safe_controller`)."""
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """The MPC Controller (paper section 2.1, eq. 6-9)."""
+
+    horizon: int = 10
+    """N [steps]: prediction horizon."""
+    gap_target: float = 20.0
+    """d_c [m]: desired gap."""
+    weights: tuple[float, float, float] = (50.0, 400.0, 1.0)
+    """Q = diag(q_d, q_v, q_a): weights of gap error [1/m^2], speed error [s^2/m^2] and
+    acceleration [s^4/m^2]."""
+    input_weight: float = 1.0
+    """r [s^4/m^2]: weight of the acceleration command."""
+    min_accel: float = -6.0
+    """[m/s^2]: lower bound of the acceleration command."""
+    max_accel: float = 3.0
+    """[m/s^2]: upper bound of the acceleration command."""
+    min_speed: float = 0.0
+    """[m/s]: lower bound of the predicted ego speed."""
+    max_speed: float = 32.0
+    """[m/s]: upper bound of the predicted ego speed."""
+    solver: str = "daqp"
+    """QP solver of the condensed program (safeacc.control.mpc): "daqp" (DAQP, a dual active-set
+    method, warm-started from the previous working set; the default: faster and as
+    reliable, README "Benchmarks") or "osqp" (OSQP, ADMM, with the fixed-rho retry; the
+    reference the tests compare DAQP to)."""
+    max_iter: int = 4000
+    """Iteration limit per step: DAQP's working-set changes, or OSQP's ADMM iterations."""
+    eps_abs: float = 1e-6
+    """OSQP absolute tolerance (DAQP runs on fixed settings, safeacc.control.qp_solvers)."""
+    eps_rel: float = 1e-6
+    """OSQP relative tolerance (not used by DAQP)."""
+    rho_interval: int = 25
+    """OSQP iterations between step-size updates; fixed so runs repeat exactly."""
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """What the controller does not know exactly: the bounds it declares and honours.
+
+    The paper's idealisation (``examples/paper.toml``) is every error and the latency 0
+    and the lag range the single point ``vehicle.actuator_lag``.  The defaults are a
+    realistic passenger car (README, "Declared uncertainty").
+    """
+
+    latency: float = 0.1
+    """[s]: largest delay from the instant the measurements are sampled to the instant
+    the actuator receives the request computed from them; until then the previous
+    request keeps acting.  May exceed the control period."""
+    gap_error: float = 0.5
+    """[m]: bound on |measured gap - true gap|."""
+    ego_speed_error: float = 0.2
+    """[m/s]: bound on |measured ego speed - true ego speed|."""
+    ego_accel_error: float = 0.5
+    """[m/s^2]: bound on |measured ego acceleration - true actuator acceleration|."""
+    lead_speed_error: float = 0.5
+    """[m/s]: bound on |measured lead speed - true lead speed|."""
+    actuator_lag_min: float = 0.2
+    """[s]: smallest possible true actuator lag tau."""
+    actuator_lag_max: float = 0.5
+    """[s]: largest possible true actuator lag tau."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration; every field has the paper's default."""
+
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    safe: SafeConfig = field(default_factory=SafeConfig)
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+
+    def replace(self, **sections: Mapping[str, Any]) -> Config:
+        """A copy with some keys changed, e.g. ``cfg.replace(safe={"vmax_model": "ideal"})``.
+
+        The copy is validated; use :func:`dataclasses.replace` to build an invalid
+        configuration on purpose (the proofs' negative controls do).
+        """
+        changed = {
+            name: dataclasses.replace(getattr(self, name), **dict(values))
+            for name, values in sections.items()
+        }
+        return validate(dataclasses.replace(self, **changed))
+
+
+_SECTIONS = {
+    "vehicle": VehicleConfig,
+    "control": ControlConfig,
+    "safe": SafeConfig,
+    "mpc": MPCConfig,
+    "uncertainty": UncertaintyConfig,
+}
+
+
+def _finite(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(key, f"must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(key, f"must be finite, got {value!r}")
+    return value
+
+
+def _positive(key: str, value: Any) -> float:
+    value = _finite(key, value)
+    if value <= 0.0:
+        raise ConfigError(key, f"must be positive, got {value!r}")
+    return value
+
+
+def _non_negative(key: str, value: Any) -> float:
+    value = _finite(key, value)
+    if value < 0.0:
+        raise ConfigError(key, f"must be >= 0, got {value!r}")
+    return value
+
+
+def _integer(key: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(key, f"must be an integer, got {value!r}")
+    if value < minimum:
+        raise ConfigError(key, f"must be at least {minimum}, got {value!r}")
+    return value
+
+
+def _choice(key: str, value: Any, allowed: tuple[str, ...]) -> str:
+    if value not in allowed:
+        raise ConfigError(key, f"must be one of {', '.join(allowed)}; got {value!r}")
+    return value
+
+
+def _numbers(key: str, value: Any) -> tuple[float, ...]:
+    if isinstance(value, str | bytes) or not hasattr(value, "__iter__"):
+        raise ConfigError(key, f"must be a list of numbers, got {value!r}")
+    return tuple(_finite(f"{key}[{i}]", x) for i, x in enumerate(value))
+
+
+def validate(config: Config) -> Config:
+    """Check every key of ``config``; return it, or raise :class:`ConfigError`."""
+    v, c, s, m = config.vehicle, config.control, config.safe, config.mpc
+    tau = _positive("vehicle.actuator_lag", v.actuator_lag)
+    veh_accel = _positive("vehicle.max_accel", v.max_accel)
+    veh_brake = _positive("vehicle.max_brake", v.max_brake)
+    _positive("control.period", c.period)
+    _positive("control.tracking_gain", c.tracking_gain)
+    del tau
+
+    levels = _numbers("safe.levels", s.levels)
+    if len(levels) < 2:
+        raise ConfigError("safe.levels", "needs at least two levels (0 and one more)")
+    if levels[0] != 0.0:
+        raise ConfigError("safe.levels", f"must start at 0 m/s, got {levels[0]!r}")
+    for i in range(1, len(levels)):
+        if levels[i] <= levels[i - 1]:
+            raise ConfigError(
+                "safe.levels",
+                f"must be strictly increasing; level {i} ({levels[i]}) <= "
+                f"level {i - 1} ({levels[i - 1]})",
+            )
+    nominal_accel = _positive("safe.nominal_accel", s.nominal_accel)
+    nominal_brake = _positive("safe.nominal_brake", s.nominal_brake)
+    emergency = _positive("safe.emergency_brake", s.emergency_brake)
+    if nominal_accel > veh_accel:
+        raise ConfigError(
+            "safe.nominal_accel",
+            f"{nominal_accel} m/s^2 is above vehicle.max_accel ({veh_accel} m/s^2)",
+        )
+    if emergency > veh_brake:
+        raise ConfigError(
+            "safe.emergency_brake",
+            f"{emergency} m/s^2 is above what the vehicle can brake "
+            f"(vehicle.max_brake = {veh_brake} m/s^2)",
+        )
+    if nominal_brake > emergency:
+        raise ConfigError(
+            "safe.nominal_brake",
+            f"{nominal_brake} m/s^2 is above safe.emergency_brake ({emergency} m/s^2)",
+        )
+    _choice("safe.vmax_model", s.vmax_model, VMAX_MODELS)
+    _choice("safe.reading", s.reading, READINGS)
+
+    _integer("mpc.horizon", m.horizon, 1)
+    _positive("mpc.gap_target", m.gap_target)
+    weights = _numbers("mpc.weights", m.weights)
+    if len(weights) != 3:
+        raise ConfigError("mpc.weights", f"needs 3 weights (gap, speed, accel), got {len(weights)}")
+    for i, w in enumerate(weights):
+        if w < 0.0:
+            raise ConfigError(f"mpc.weights[{i}]", f"must be non-negative, got {w!r}")
+    _positive("mpc.input_weight", m.input_weight)
+    lo = _finite("mpc.min_accel", m.min_accel)
+    hi = _finite("mpc.max_accel", m.max_accel)
+    if lo >= hi:
+        raise ConfigError("mpc.min_accel", f"must be below mpc.max_accel ({hi}), got {lo}")
+    if lo < -veh_brake:
+        raise ConfigError(
+            "mpc.min_accel", f"{lo} m/s^2 is beyond vehicle.max_brake ({veh_brake} m/s^2)"
+        )
+    if hi > veh_accel:
+        raise ConfigError(
+            "mpc.max_accel", f"{hi} m/s^2 is above vehicle.max_accel ({veh_accel} m/s^2)"
+        )
+    vlo = _finite("mpc.min_speed", m.min_speed)
+    vhi = _finite("mpc.max_speed", m.max_speed)
+    if vlo < 0.0:
+        raise ConfigError("mpc.min_speed", f"must be non-negative, got {vlo}")
+    if vlo >= vhi:
+        raise ConfigError("mpc.min_speed", f"must be below mpc.max_speed ({vhi}), got {vlo}")
+    _choice("mpc.solver", m.solver, MPC_SOLVERS)
+    _integer("mpc.max_iter", m.max_iter, 1)
+    _positive("mpc.eps_abs", m.eps_abs)
+    _positive("mpc.eps_rel", m.eps_rel)
+    _integer("mpc.rho_interval", m.rho_interval, 1)
+    _validate_uncertainty(config)
+    return config
+
+
+def _validate_uncertainty(config: Config) -> None:
+    u = config.uncertainty
+    for name in ("latency", "gap_error", "ego_speed_error", "ego_accel_error", "lead_speed_error"):
+        _non_negative(f"uncertainty.{name}", getattr(u, name))
+    lo = _positive("uncertainty.actuator_lag_min", u.actuator_lag_min)
+    hi = _positive("uncertainty.actuator_lag_max", u.actuator_lag_max)
+    tau = config.vehicle.actuator_lag
+    if lo > hi:
+        raise ConfigError(
+            "uncertainty.actuator_lag_min", f"{lo} s is above uncertainty.actuator_lag_max ({hi} s)"
+        )
+    if not lo <= tau <= hi:
+        raise ConfigError(
+            "uncertainty.actuator_lag_max" if tau > hi else "uncertainty.actuator_lag_min",
+            f"the range [{lo}, {hi}] s must contain vehicle.actuator_lag = {tau} s "
+            "(the MPC's model value)",
+        )
+    _check_room_to_move(config)
+
+
+START_GAP = 10.0
+"""[m]: the paper's initial gap (section 2.3), the reference for :func:`_check_room_to_move`."""
+
+
+def _check_room_to_move(config: Config) -> None:
+    """Refuse an uncertainty that leaves no admissible input but braking from the paper's
+    start (at rest, 10 m behind the lead): the car could never move off."""
+    from safeacc.core.hybrid import DecisionParams, state_bounds
+    from safeacc.core.uncertainty import Measured
+    from safeacc.core.vmax import admissible
+
+    p = DecisionParams.from_config(config)
+    bounds = state_bounds(p, Measured(START_GAP, 0.0, 0.0, 0.0))
+    if not admissible(bounds, config.vehicle.max_accel, p.initial_pending(), p.vmax):
+        raise ConfigError(
+            "uncertainty.latency",
+            f"with latency {config.uncertainty.latency} s (and the declared errors and lag) "
+            f"no request but braking is admissible at rest {START_GAP:g} m behind a car: "
+            "the car could never move off",
+        )
+
+
+def _like(default: Any, item: Any) -> Any:
+    """``item`` with TOML integers made floats where the default is a float (or floats)."""
+
+    def num(x: Any) -> Any:
+        return float(x) if isinstance(x, int) and not isinstance(x, bool) else x
+
+    if isinstance(item, list):
+        item = tuple(item)
+    if isinstance(default, float):
+        return num(item)
+    if isinstance(default, tuple) and isinstance(item, tuple):
+        return tuple(num(x) for x in item)
+    return item
+
+
+def config_from_dict(data: Mapping[str, Any]) -> Config:
+    """Build and validate a :class:`Config` from a TOML-shaped mapping.
+
+    Missing keys take their defaults; unknown sections or keys are refused, so a typo
+    never silently falls back to a default.
+    """
+    sections: dict[str, Any] = {}
+    for name, value in data.items():
+        if name not in _SECTIONS:
+            raise ConfigError(name, f"unknown section; expected one of {', '.join(_SECTIONS)}")
+        if not isinstance(value, Mapping):
+            raise ConfigError(name, "must be a table of keys")
+        cls = _SECTIONS[name]
+        defaults = cls()
+        known = {f.name for f in fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, item in value.items():
+            if key not in known:
+                raise ConfigError(
+                    f"{name}.{key}", f"unknown key; expected one of {', '.join(sorted(known))}"
+                )
+            kwargs[key] = _like(getattr(defaults, key), item)
+        sections[name] = cls(**kwargs)
+    return validate(Config(**sections))
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML file; :class:`ConfigError` naming the file if it is not TOML.
+
+    Raises :class:`FileNotFoundError` when ``path`` does not exist.
+    """
+    path = Path(path)
+    with path.open("rb") as fh:
+        try:
+            return tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(str(path), f"is not valid TOML: {exc}") from exc
+
+
+def load_config(path: str | Path) -> Config:
+    """Read a TOML file and return the validated :class:`Config`.
+
+    Raises :class:`ConfigError` for a malformed or inconsistent file (naming the key),
+    and :class:`FileNotFoundError` when ``path`` does not exist.
+    """
+    return config_from_dict(read_toml(path))

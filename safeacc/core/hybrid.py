@@ -1,0 +1,193 @@
+"""The Hybrid Controller's decision for one period, as one plain function of numbers.
+
+:func:`decide` composes the bounds from the measurements, the Safe Controller's
+automaton step, v_max, the Switch, the speed-tracking law and the emergency rule.  The
+Hybrid and Safe controllers and the runtime monitor call it with floats; the proofs call
+it with z3 terms (obligations 4e, 5c, 5d: the closed loop is safe for *any* v_mpc and
+MPC input, since safety must not depend on the MPC).
+
+Per period, from the measurements m (gap, ego speed and acceleration, lead speed) and
+the controller's memory (automaton level, its last ``pending_count`` requests):
+
+1. bounds on the true state for the declared uncertainty (:mod:`safeacc.core.uncertainty`):
+   the gap at least m.gap - gap_error, the speed and acceleration at most the measured
+   ones plus their errors, the lag at most actuator_lag_max; a measurement older than
+   the latency allows is first moved forward by ``age`` seconds;
+2. the automaton steps on the gap bound and gives v_safe (:mod:`safeacc.core.safe_controller`);
+3. v_max for the bounds (:mod:`safeacc.core.vmax`), a bound on the *measured* speed;
+4. the Switch picks the target speed from v_mpc, v_safe, v_max (:mod:`safeacc.core.switch`);
+   if the MPC failed (or missed its deadline), v_mpc is replaced by v_safe, so the
+   Switch picks the Safe Controller;
+5. the acceleration request realises the chosen policy: the MPC's own first input, or
+   the speed-tracking law towards v_safe at the nominal rates, or towards v_max at the
+   vehicle's full rates, capped so the braking-equivalent speed stays below W(d);
+6. emergency rule: the request is -b (b = safe.emergency_brake) whenever the chosen
+   request fails the admissibility test (:func:`safeacc.core.vmax.admissible`: safe until the
+   next request can act, with the pending requests still acting meanwhile).  By
+   obligation 6a every request is admissible while the measured speed is below v_max,
+   so the emergency rule fires only above v_max.
+
+Every request lies in [-b, a_m] (a_m = vehicle.max_accel): the assumption of the reach
+bound behind v_max.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from safeacc.core import safe_controller, switch, tracking, vmax
+from safeacc.core.config import Config
+from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
+from safeacc.core.uncertainty import Bounds, Measured, UncertaintyParams, bound, propagate
+
+
+@dataclass(frozen=True)
+class DecisionParams:
+    """The constants :func:`decide` depends on (from the configuration)."""
+
+    ladder: safe_controller.Ladder
+    vmax: vmax.VmaxParams
+    nominal: vmax.VmaxParams
+    """The reach test at the nominal rates (b = safe.nominal_brake, a_m =
+    safe.nominal_accel): SAFE mode's requests keep it, so the Safe Controller never needs
+    more than nominal braking (issue 9, item 6)."""
+    uncertainty: UncertaintyParams
+    gain: Num
+    """Speed-tracking gain [1/s]."""
+    nominal_accel: Num
+    """[m/s^2]."""
+    nominal_brake: Num
+    """[m/s^2]."""
+    lag: Num
+    """The actuator lag tau [s] of the vehicle model (vehicle.actuator_lag), for the
+    tracking law's lag compensation."""
+
+    @classmethod
+    def from_config(cls, config: Config) -> DecisionParams:
+        out_of_nominal = vmax.VmaxParams.from_config(config)
+        return cls(
+            ladder=safe_controller.Ladder.from_config(config),
+            vmax=out_of_nominal,
+            nominal=dataclasses.replace(
+                out_of_nominal,
+                brake=config.safe.nominal_brake,
+                max_accel=config.safe.nominal_accel,
+                model="sampled",
+            ),
+            uncertainty=UncertaintyParams.from_config(config),
+            gain=config.control.tracking_gain,
+            nominal_accel=config.safe.nominal_accel,
+            nominal_brake=config.safe.nominal_brake,
+            lag=config.vehicle.actuator_lag,
+        )
+
+    def initial_pending(self) -> tuple[float, ...]:
+        """The pending requests before the first decision: unknown, so the worst, a_m."""
+        return (self.vmax.max_accel,) * self.vmax.pending_count
+
+
+class Decision(NamedTuple):
+    """The outcome of one period (numbers, or z3 terms in the proofs)."""
+
+    level: Num
+    """New automaton level index."""
+    v_safe: Num
+    """[m/s], before the Switch caps it at v_max."""
+    v_max: Num
+    """[m/s], a bound on the measured speed."""
+    target: Num
+    """Target speed [m/s] chosen by the Switch."""
+    mode: Num
+    """Switch mode code (safeacc.core.switch.MPC / SAFE / VMAX)."""
+    emergency: Bool
+    """True when braking at the emergency rate (the chosen request was not admissible)."""
+    accel: Num
+    """Acceleration request [m/s^2]."""
+    bounds: Bounds
+    """The bounds on the true state the decision was taken on."""
+
+
+def measured_vmax(p: DecisionParams, gap: float, speed: float, accel: float) -> float:
+    """v_max [m/s] (a bound on the measured speed) for measured gap [m], speed [m/s] and
+    acceleration [m/s^2]: what ``decide`` computes in step 3, for reports and start states."""
+    bounds = state_bounds(p, Measured(gap, speed, accel, 0.0))
+    return float(vmax.v_max(bounds, speed, p.vmax))
+
+
+def state_bounds(p: DecisionParams, m: Measured, age: Num = 0.0, ops: Ops = FLOAT) -> Bounds:
+    """Step 1: bounds on the true state from ``m``, moved ``age`` seconds forward."""
+    v = p.vmax
+    return propagate(bound(m, p.uncertainty, v.brake, v.max_accel, ops), age, v.max_accel, ops)
+
+
+def safe_request(
+    p: DecisionParams,
+    bnd: Bounds,
+    pending: Sequence[Num],
+    target: Num,
+    ref: Num,
+    ff: Num,
+    ops: Ops = FLOAT,
+) -> Num:
+    """SAFE mode's acceleration request [m/s^2]: the tracking law towards ``target`` at the
+    nominal rates, or -b_n (nominal braking) as soon as that request would leave the
+    nominal reach bound (the paper's "it starts braking as soon as d(t) reaches the
+    minimal safe braking distance", section 2.2, with the lag, the latency and the
+    sampling accounted for) or the out-of-nominal one (near a stopped car at low speed
+    the stricter of the two): nominal braking first, the emergency rule only if even
+    that is not admissible.  Obligation 8a: the result is -b_n or nominally admissible."""
+    to_safe = tracking.track(target, ref, ff, p.gain, p.nominal_brake, p.nominal_accel, ops)
+    safe_ok = ops.and_(
+        vmax.admissible(bnd, to_safe, pending, p.nominal, ops),
+        vmax.admissible(bnd, to_safe, pending, p.vmax, ops),
+    )
+    return ops.ite(safe_ok, to_safe, -p.nominal_brake)
+
+
+def decide(
+    p: DecisionParams,
+    level: Num,
+    pending: Sequence[Num],
+    m: Measured,
+    v_mpc: Num,
+    u_mpc: Num,
+    mpc_ok: Bool,
+    ops: Ops = FLOAT,
+    age: Num = 0.0,
+) -> Decision:
+    """One period of the Hybrid Controller (see the module docstring).
+
+    ``m``: this period's measurements (:func:`safeacc.core.uncertainty.measured`); ``pending``:
+    the controller's last requests [m/s^2], the latest first (``p.vmax.pending_count`` of
+    them); ``v_mpc`` [m/s] and ``u_mpc`` [m/s^2] are the MPC's speed and first input, used
+    only when ``mpc_ok``; ``age`` [s] >= 0 how much older ``m`` is than the latency allows.
+    A non-finite input raises ``ValueError`` naming it (on floats).
+    """
+    for name, x in zip(Measured._fields, m, strict=True):
+        ops.finite(x, name)
+    v_mpc, u_mpc = ops.finite(v_mpc, "v_mpc"), ops.finite(u_mpc, "u_mpc")
+    for i, u in enumerate(pending):
+        ops.finite(u, f"pending[{i}]")
+    bnd = state_bounds(p, m, ops.finite(age, "age"), ops)
+    new_level, v_safe = safe_controller.safe_step(p.ladder, level, bnd.gap, bnd.lead_speed, ops)
+    v_limit = vmax.v_max(bnd, m.ego_speed, p.vmax, ops)
+    target, mode = switch.switch(ops.ite(mpc_ok, v_mpc, v_safe), v_safe, v_limit, ops)
+    brake, top = p.vmax.brake, p.vmax.max_accel
+    speed = m.ego_speed
+    # Feedforward from the MPC's plan when there is one (see safeacc.core.tracking).
+    ff = ops.ite(mpc_ok, u_mpc, 0.0)
+    ref = ops.ite(mpc_ok, v_mpc, speed + m.ego_accel * p.lag)
+    to_safe = safe_request(p, bnd, pending, target, ref, ff, ops)
+    # At v_max: track it, but keep the braking-equivalent speed bound w (w' = u exactly,
+    # see safeacc.core.vmax) below W(d) one period ahead, so the request stays admissible.
+    w = bnd.speed + (ops.max(bnd.accel, -brake) + brake) * p.vmax.tau
+    to_cap = (vmax.w_limit(bnd.gap, p.vmax, ops) - w) / p.vmax.period
+    to_vmax = ops.min(tracking.track(target, ref, ff, p.gain, brake, top, ops), to_cap)
+    policy = ops.ite(mode == switch.MPC, u_mpc, ops.ite(mode == switch.SAFE, to_safe, to_vmax))
+    chosen = clip(policy, -brake, top, ops)
+    emergency = ops.not_(vmax.admissible(bnd, chosen, pending, p.vmax, ops))
+    request = ops.ite(emergency, -brake, chosen)
+    return Decision(new_level, v_safe, v_limit, target, mode, emergency, request, bnd)

@@ -1,0 +1,673 @@
+"""The batched simulator: many scenarios advance together, one numpy array per quantity.
+
+:func:`simulate_batch` runs one controller ("mpc", "safe" or "hybrid") on a list of
+:class:`safeacc.sim.scenarios.Scenario` objects, each in its own :class:`safeacc.sim.world.World`,
+and gives per scenario what :func:`safeacc.simulate` followed by ``Trace.metrics()``
+gives (a :class:`BatchResult`; the whole per-period record with ``record=True``).  It
+runs the same loop as :mod:`safeacc.sim.simulation`, period by period, on every scenario at
+once:
+
+* the lead: each scenario's lead at the sample instants, :data:`LEAD_CHUNK` periods at a
+  time (:func:`safeacc.sim.batch.leads.lead_grid`: numpy for the library's scenario classes,
+  ``lead(t)`` calls for any other);
+* the sensors and the latency of :mod:`safeacc.sim.world` (:mod:`safeacc.sim.batch.world`: the
+  same draws from each World's seeds, so the same numbers);
+* the controller: the MPC's programs (:mod:`safeacc.sim.batch.mpc`, same P and A for every
+  scenario, solved by :mod:`safeacc.sim.batch.qp`), and the safety decision
+  :func:`safeacc.core.hybrid.decide` itself, the function the proofs verify, run on arrays
+  through :class:`safeacc.core.numpy_ops.NumpyOps`; every controller keeps its level, pending
+  requests, MPC warm start and fallback input per scenario, as in
+  :mod:`safeacc.control.controllers`;
+* the plant: :mod:`safeacc.sim.batch.plant`, the exact lag model with standstill;
+* collisions: a collision is any instant with gap <= 0.  Per period the bound gap(t) >=
+  lead(t_k) - ego(t_{k+1}) (both cars only move forward) clears almost every scenario
+  at once; the few it does not clear are replayed through the period one by one with
+  the one-by-one simulator's own check (``safeacc.sim.simulation._first_contact``: the bound
+  per piece, else 20 instants inside it), on :class:`safeacc.core.model.Plant`.
+
+A scenario leaves the batch when it collides or its duration is over, so a batch of
+unequal durations costs what its scenarios need.  With ``workers`` > 1 the scenarios are
+split into that many contiguous chunks, each simulated in its own process
+(:func:`simulate_batch` in a spawned worker, BLAS limited to one thread there).
+
+Agreement with the one-by-one simulator (:mod:`safeacc.sim.batch.compare`,
+``tests/sim/batch/test_batch.py``, docs/batch.md): on random scenarios and worlds the same
+collisions, min gaps within 1 cm and every acceleration request within 1e-3 m/s^2 (in
+fact to ~1e-11 m/s^2 where nothing amplifies it: the decision is the same IEEE
+arithmetic, the plant's stop instants and the MPC's optimum are exact to rounding),
+except in periods where the Switch's choice is decided by rounding (ties) and after the
+runs separate in loops that amplify any difference, where the one-by-one simulator does
+not reproduce itself either.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import multiprocessing
+import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from safeacc.core.config import Config, validate
+from safeacc.core.model import Plant
+from safeacc.core.uncertainty import Measured
+from safeacc.sim.batch import plant as batch_plant
+from safeacc.sim.batch.controllers import CONTROLLERS, BatchController
+from safeacc.sim.batch.leads import lead_grid
+from safeacc.sim.batch.qp import QPStats
+from safeacc.sim.batch.world import BatchActuation, BatchSensors
+from safeacc.sim.metrics import MODES
+from safeacc.sim.scenarios import Scenario
+from safeacc.sim.simulation import _first_contact
+from safeacc.sim.world import World
+
+LEAD_CHUNK = 64
+"""Periods of each scenario's lead sampled at a time (memory O(batch * LEAD_CHUNK))."""
+
+NO_MODE = -1
+PROBE_TOLERANCE = 1e-9
+"""[s]: a sample at ``probe_time - PROBE_TOLERANCE`` or later is the probed one."""
+"""Mode code of a record row without a command (the final row)."""
+
+RECORD_COLUMNS = (
+    "t", "gap", "ego_speed", "ego_accel", "lead_speed", "target_speed",
+    "accel_request", "v_max", "v_safe", "v_mpc", "mode", "emergency", "solver_ok",
+)  # fmt: skip
+"""The columns of ``BatchResult.record``: those of :class:`safeacc.sim.simulation.Trace`,
+with ``mode`` as a code (:data:`safeacc.core.switch.MODE_NAMES`, :data:`NO_MODE` for none)."""
+
+
+@dataclass
+class BatchResult:
+    """Per scenario (one element each, in the order of the scenarios), SI units.
+
+    The metrics are those of :func:`safeacc.sim.metrics.compute` on the one-by-one trace.
+    """
+
+    controller: str
+    collided: np.ndarray
+    """bool."""
+    collision_time: np.ndarray
+    """[s]; nan without a collision."""
+    min_gap: np.ndarray
+    """[m], over the samples (the contact instant included)."""
+    final_gap: np.ndarray
+    """[m]."""
+    final_ego_speed: np.ndarray
+    """[m/s] at the last sample (the contact instant after a collision)."""
+    final_lead_speed: np.ndarray
+    """[m/s] at the last sample."""
+    min_ttc: np.ndarray
+    """[s]: the smallest time-to-collision gap / (ego speed - lead speed) over the samples
+    where the ego closes in (inf if it never does)."""
+    mean_speed: np.ndarray
+    """[m/s], time mean of the ego speed."""
+    mean_gap: np.ndarray
+    """[m]."""
+    performance: np.ndarray
+    """M_p (nan when the lead does not move)."""
+    occupancy: np.ndarray
+    """M_o [1/m] (nan for a collision)."""
+    accel_variance: np.ndarray
+    """[m^2/s^4] (1 / comfort M_c)."""
+    max_speed_over_vmax: np.ndarray
+    """[m/s] (nan without a commanded period)."""
+    periods: np.ndarray
+    """Commanded control periods."""
+    emergency_periods: np.ndarray
+    """Periods braking at the emergency rate."""
+    emergency_share: np.ndarray
+    """Share of commanded periods with emergency braking while moving."""
+    mode_share: np.ndarray
+    """(scenarios x 3): time shares of the Switch's modes mpc, safe, vmax."""
+    solver_failures: np.ndarray
+    """MPC programs not solved (``ok`` False)."""
+    duration: np.ndarray
+    """[s] simulated (to the collision, if any)."""
+    probe_gap: np.ndarray
+    """[m]: the gap at the first sample at or after the scenario's ``probe_time`` (less
+    :data:`PROBE_TOLERANCE`); nan if the run ended before (or no probe was asked)."""
+    probe_ego_speed: np.ndarray
+    """[m/s] at that sample (nan as ``probe_gap``)."""
+    probe_ego_accel: np.ndarray
+    """[m/s^2] at that sample (nan as ``probe_gap``)."""
+    qp: QPStats = field(default_factory=QPStats)
+    """How the MPC's programs were solved, over the whole batch."""
+    record: dict[str, np.ndarray] | None = None
+    """With ``record=True``: each of :data:`RECORD_COLUMNS` as (scenarios x samples), rows
+    padded with nan (False, :data:`NO_MODE`) after their ``length`` samples."""
+    length: np.ndarray | None = None
+    """With ``record=True``: samples of each scenario's record."""
+
+    def __len__(self) -> int:
+        return int(self.collided.size)
+
+    def metrics(self, i: int) -> dict[str, Any]:
+        """Scenario ``i``'s metrics, with the keys and meaning of ``Trace.metrics()``."""
+        share = {m: float(self.mode_share[i, c]) for c, m in enumerate(MODES)}
+        var = float(self.accel_variance[i])
+        return {
+            "performance": float(self.performance[i]),
+            "occupancy": float(self.occupancy[i]),
+            "comfort": 1.0 / var if var > 0.0 else math.inf,
+            "accel_variance": var,
+            "mean_speed": float(self.mean_speed[i]),
+            "mean_gap": float(self.mean_gap[i]),
+            "final_gap": float(self.final_gap[i]),
+            "min_gap": float(self.min_gap[i]),
+            "min_ttc": float(self.min_ttc[i]),
+            "max_speed_over_vmax": float(self.max_speed_over_vmax[i]),
+            "collided": bool(self.collided[i]),
+            "collision_time": (float(self.collision_time[i]) if self.collided[i] else None),
+            "time_share": share,
+            "emergency_share": float(self.emergency_share[i]),
+            "emergency_periods": int(self.emergency_periods[i]),
+            "solver_failures": int(self.solver_failures[i]),
+            "duration": float(self.duration[i]),
+        }
+
+    @staticmethod
+    def concat(parts: Sequence[BatchResult]) -> BatchResult:
+        """The results of consecutive chunks of scenarios as one (same controller)."""
+        if not parts:
+            raise ValueError("no results to concatenate")
+        qp = QPStats()
+        for p in parts:
+            qp.add(p.qp)
+        values: dict[str, Any] = {"controller": parts[0].controller, "qp": qp}
+        for f in fields(BatchResult):
+            if f.name in ("controller", "qp", "record", "length"):
+                continue
+            values[f.name] = np.concatenate([getattr(p, f.name) for p in parts])
+        if all(p.record is not None for p in parts):
+            width = max(p.record["t"].shape[1] for p in parts)  # type: ignore[index]
+            values["record"] = {
+                c: np.concatenate([_pad(p.record[c], width) for p in parts])  # type: ignore[index]
+                for c in RECORD_COLUMNS
+            }
+            values["length"] = np.concatenate([p.length for p in parts])  # type: ignore[misc]
+        return BatchResult(**values)
+
+
+def _pad(a: np.ndarray, width: int) -> np.ndarray:
+    if a.shape[1] == width:
+        return a
+    fill = _FILL[a.dtype.kind]
+    out = np.full((a.shape[0], width), fill, dtype=a.dtype)
+    out[:, : a.shape[1]] = a
+    return out
+
+
+_FILL = {"f": math.nan, "b": False, "i": NO_MODE}
+PROBED = ("probe_gap", "probe_ego_speed", "probe_ego_accel")
+"""The outputs of a probe: gap [m], ego speed [m/s], ego acceleration [m/s^2]."""
+
+
+def seeded_worlds(world: World, seeds: Sequence[int]) -> list[World]:
+    """``world`` once per seed, its sensor and latency generators seeded from that seed
+    (two independent streams derived by :class:`numpy.random.SeedSequence`), so random
+    sensor errors and latencies differ between scenarios and depend only on the seed."""
+    out = []
+    for seed in seeds:
+        sensor_seed, latency_seed = np.random.SeedSequence(int(seed)).generate_state(2)
+        out.append(
+            replace(
+                world,
+                latency_seed=int(latency_seed),
+                sensor=replace(world.sensor, seed=int(sensor_seed)),
+            )
+        )
+    return out
+
+
+def simulate_batch(
+    controller: str,
+    scenarios: Sequence[Scenario],
+    config: Config | None = None,
+    world: World | Sequence[World] | None = None,
+    *,
+    record: bool = False,
+    workers: int = 1,
+    probe_time: Sequence[float] | None = None,
+) -> BatchResult:
+    """Simulate ``controller`` on every scenario; scenario i in ``world`` (one World for
+    all) or ``world[i]`` (one per scenario; :func:`seeded_worlds`), default the model.
+
+    Scenario i's result is what ``safeacc.simulate(controller, scenarios[i], config,
+    world_i)`` gives, whatever else is in the batch.  ``record``: keep every period's
+    state and command (``BatchResult.record``).  ``workers``: processes to split the
+    batch over.  ``probe_time`` [s] (one per scenario, inf for none): keep the state of
+    the first sample at or after it (``BatchResult.probe_*``), e.g. a cut-in instant.
+    A lead sample that is not finite raises ``ValueError`` naming the scenario; MPC
+    failures are counted (``solver_failures``), never raised.  The MPC's
+    programs are always solved by :mod:`safeacc.sim.batch.qp` (their optimum, exact to
+    rounding, with DAQP under ``mpc.max_iter`` as its fallback), whatever ``mpc.solver``
+    chooses for the one-by-one MPC.
+    """
+    if controller not in CONTROLLERS:
+        raise ValueError(
+            f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}"
+        )
+    config = validate(config or Config())
+    worlds = _worlds(world, len(scenarios))
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    probes = _probes(probe_time, len(scenarios))
+    if workers > 1 and len(scenarios) > 1:
+        return _parallel(controller, scenarios, config, worlds, record, workers, probes)
+    return _Run(controller, list(scenarios), config, worlds, record, probes).result()
+
+
+def _probes(probe_time: Sequence[float] | None, count: int) -> np.ndarray:
+    if probe_time is None:
+        return np.full(count, math.inf)
+    probes = np.array(probe_time, dtype=float)
+    if probes.shape != (count,) or np.isnan(probes).any():
+        raise ValueError(f"probe_time must be {count} times [s] (inf for none), got {probe_time!r}")
+    return probes
+
+
+def _worlds(world: World | Sequence[World] | None, count: int) -> list[World]:
+    if world is None:
+        return [World()] * count
+    if isinstance(world, World):
+        return [world] * count
+    worlds = list(world)
+    if len(worlds) != count:
+        raise ValueError(f"{len(worlds)} worlds for {count} scenarios: give one World or one each")
+    for i, w in enumerate(worlds):
+        if not isinstance(w, World):
+            raise ValueError(f"world[{i}] is not a safeacc.sim.world.World: {w!r}")
+    return worlds
+
+
+@contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """Environment for spawned workers: one BLAS / OpenMP thread each (the workers are
+    the parallelism; the products here are small)."""
+    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    saved = {n: os.environ.get(n) for n in names}
+    os.environ.update({n: "1" for n in names})
+    try:
+        yield
+    finally:
+        for n, v in saved.items():
+            if v is None:
+                os.environ.pop(n, None)
+            else:
+                os.environ[n] = v
+
+
+def _chunk_job(
+    args: tuple[str, list[Scenario], Config, list[World], bool, np.ndarray],
+) -> BatchResult:
+    controller, scenarios, config, worlds, record, probes = args
+    return simulate_batch(
+        controller, scenarios, config, worlds, record=record, probe_time=probes.tolist()
+    )
+
+
+def _parallel(
+    controller: str,
+    scenarios: Sequence[Scenario],
+    config: Config,
+    worlds: list[World],
+    record: bool,
+    workers: int,
+    probes: np.ndarray,
+) -> BatchResult:
+    bounds = np.linspace(0, len(scenarios), min(workers, len(scenarios)) + 1).round().astype(int)
+    jobs = [
+        (controller, list(scenarios[a:b]), config, worlds[a:b], record, probes[a:b])
+        for a, b in itertools.pairwise(bounds)
+    ]
+    context = multiprocessing.get_context("spawn")
+    with _one_blas_thread():
+        pool = context.Pool(len(jobs))  # spawns every worker now, with this environment
+    with pool:
+        parts = pool.map(_chunk_job, jobs, chunksize=1)
+    return BatchResult.concat(parts)
+
+
+class _Run:
+    """One batch in one process: the loop of :func:`safeacc.simulate` on arrays."""
+
+    def __init__(
+        self,
+        controller: str,
+        scenarios: list[Scenario],
+        config: Config,
+        worlds: list[World],
+        record: bool,
+        probes: np.ndarray,
+    ) -> None:
+        self.controller = controller
+        self.config = config
+        self.scenarios = scenarios
+        n = len(scenarios)
+        v = config.vehicle
+        self.dt = dt = config.control.period
+        self.steps = np.array([round(s.duration / dt) for s in scenarios], dtype=np.int64)
+        self.ctrl = BatchController(controller, config, n)
+        # Per live scenario (compacted as scenarios finish): index into the batch, state.
+        self.live = np.arange(n)
+        self.gap0 = np.array([s.initial_gap for s in scenarios], dtype=float)
+        self.tau = np.array([w.actuator_lag or v.actuator_lag for w in worlds], dtype=float)
+        self.position = np.zeros(n)
+        self.speed = np.array([s.initial_ego_speed for s in scenarios], dtype=float)
+        self.actuator = np.array([s.initial_ego_accel for s in scenarios], dtype=float)
+        self.sensors = BatchSensors([w.sensor for w in worlds], dt)
+        first = [
+            s.initial_ego_accel if w.initial_request is None else w.initial_request
+            for s, w in zip(scenarios, worlds, strict=True)
+        ]
+        self.actuation = BatchActuation(worlds, dt, np.array(first, dtype=float))
+        self._lead_chunk = np.zeros((n, 0, 3))
+        self._lead_start = 0
+        # Running metrics (trapezoidal integrals over the samples, as safeacc.sim.metrics).
+        self.acc = {
+            name: np.zeros(n)
+            for name in ("speed", "gap", "inv_gap", "lead", "accel", "accel2", "prev_t",
+                         "prev_gap", "prev_speed", "prev_accel", "prev_lead")
+        }  # fmt: skip
+        self.acc["min_gap"] = np.full(n, math.inf)
+        self.acc["min_ttc"] = np.full(n, math.inf)
+        self.acc["probe_at"] = probes - PROBE_TOLERANCE
+        self.acc["over"] = np.full(n, -math.inf)
+        self.counts = np.zeros((n, 6), dtype=np.int64)  # mpc, safe, vmax, emergency,
+        # emergency while moving, solver failures
+        self.samples = np.zeros(n, dtype=np.int64)
+        # Outputs, per batch index.
+        self.out_collided = np.zeros(n, dtype=bool)
+        self.out_time = np.full(n, math.nan)
+        self.out = {name: np.zeros(n) for name in ("min_gap", "final_gap", "mean_speed",
+                    "mean_gap", "performance", "occupancy", "accel_variance",
+                    "max_speed_over_vmax", "duration", "emergency_share", "final_ego_speed",
+                    "final_lead_speed", "min_ttc")}  # fmt: skip
+        self.out |= {name: np.full(n, math.nan) for name in PROBED}
+        self.out_counts = np.zeros((n, 6), dtype=np.int64)
+        self.out_length = np.zeros(n, dtype=np.int64)
+        self.rec: dict[str, np.ndarray] | None = None
+        if record:
+            width = int(self.steps.max(initial=0)) + 1  # samples k = 0..steps
+            self.rec = {}
+            for c in RECORD_COLUMNS:
+                if c == "mode":
+                    self.rec[c] = np.full((n, width), NO_MODE, dtype=np.int8)
+                elif c in ("emergency", "solver_ok"):
+                    self.rec[c] = np.zeros((n, width), dtype=bool)
+                else:
+                    self.rec[c] = np.full((n, width), math.nan)
+        self._run()
+
+    # ------------------------------------------------------------------ the loop
+
+    def _run(self) -> None:
+        dt = self.dt
+        k = 0
+        while self.live.size:
+            t = k * dt
+            lead = self._lead(k)
+            gap = self.gap0 + lead[:, 0] - self.position
+            self._sample(np.arange(self.live.size), t, gap, lead[:, 1])
+            done = (gap <= 0.0) | (k == self.steps[self.live])
+            if done.any():
+                rows = np.flatnonzero(done)
+                self._finish(rows, gap[rows] <= 0.0, t)
+                keep = ~done
+                lead, gap = lead[keep], gap[keep]
+                if not self.live.size:
+                    break
+            self._period(k, t, gap, lead)
+            k += 1
+
+    def _lead(self, k: int) -> np.ndarray:
+        """(live x 3): each live scenario's lead (position, speed, acceleration) at k dt,
+        sampled :data:`LEAD_CHUNK` periods at a time (:func:`safeacc.sim.batch.leads.lead_grid`)."""
+        if not self._lead_start <= k < self._lead_start + self._lead_chunk.shape[1]:
+            times = np.arange(k, k + LEAD_CHUNK) * self.dt  # the floats k * dt of simulate
+            chunk = np.empty((self.live.size, LEAD_CHUNK, 3))
+            for r, i in enumerate(self.live):
+                chunk[r] = lead_grid(self.scenarios[i], times)
+            bad = ~np.isfinite(chunk).all(axis=(1, 2))
+            if bad.any():
+                r = int(np.flatnonzero(bad)[0])
+                i = int(self.live[r])
+                j = int(np.flatnonzero(~np.isfinite(chunk[r]).all(axis=1))[0])
+                raise ValueError(
+                    f"scenario {i} ({self.scenarios[i].name}): lead({times[j]}) = "
+                    f"{tuple(chunk[r, j])} is not finite"
+                )
+            self._lead_chunk, self._lead_start = chunk, k
+        return self._lead_chunk[:, k - self._lead_start]
+
+    def _period(self, k: int, t: float, gap: np.ndarray, lead: np.ndarray) -> None:
+        true_accel = batch_plant.measured_accel(self.speed, self.actuator)
+        seen = self.sensors.measure(
+            k, {"gap": gap, "ego_speed": self.speed, "ego_accel": true_accel,
+                "lead_speed": lead[:, 1]},
+        )  # fmt: skip
+        m = Measured(seen["gap"], seen["ego_speed"], seen["ego_accel"], seen["lead_speed"])
+        cmd = self.ctrl.step(m, lead[:, 2])
+        self._commanded(k, cmd)
+        pieces = self.actuation.period_pieces(k, cmd["accel_request"])
+        start = (self.position.copy(), self.speed.copy(), self.actuator.copy())
+        v = self.config.vehicle
+        for u, length in pieces:
+            dp, self.speed, self.actuator = batch_plant.advance(
+                self.speed,
+                self.actuator,
+                batch_plant.limit(u, v.max_brake, v.max_accel),
+                length,
+                self.tau,
+            )
+            self.position = self.position + dp
+        # Both cars only move forward: gap(t) >= lead(t_k) - ego(t_{k+1}) within the period.
+        unclear = np.flatnonzero(self.gap0 + lead[:, 0] - self.position <= 0.0)
+        if unclear.size:
+            self._replay(unclear, t, pieces, start)
+
+    def _replay(
+        self,
+        rows: np.ndarray,
+        t: float,
+        pieces: list[tuple[np.ndarray, np.ndarray]],
+        start: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> None:
+        """The period again for ``rows``, one by one, with the one-by-one collision check."""
+        v = self.config.vehicle
+        hit, hit_time, hit_gap, hit_lead = [], [], [], []
+        for r in rows:
+            scenario = self.scenarios[self.live[r]]
+            plant = Plant(
+                tau=float(self.tau[r]),
+                max_accel=v.max_accel,
+                max_brake=v.max_brake,
+                position=float(start[0][r]),
+                speed=float(start[1][r]),
+                actuator=float(start[2][r]),
+            )
+            offset = 0.0
+            for u_all, length_all in pieces:
+                u, length = float(u_all[r]), float(length_all[r])
+                if length <= 0.0:
+                    continue
+                contact = _first_contact(plant, scenario, t + offset, u, length)
+                if contact is not None:
+                    s, gap_c, speed_c, act_c = contact
+                    plant.position = plant.preview(u, s)[0]
+                    plant.speed, plant.actuator = speed_c, act_c
+                    when = t + offset + s
+                    hit.append(r)
+                    hit_time.append(when)
+                    hit_gap.append(gap_c)
+                    hit_lead.append(scenario.lead(when)[1])
+                    break
+                plant.step(u, length)
+                offset += length
+            self.position[r], self.speed[r], self.actuator[r] = (
+                plant.position,
+                plant.speed,
+                plant.actuator,
+            )
+        if hit:
+            idx = np.asarray(hit, dtype=np.int64)
+            times = np.asarray(hit_time)
+            self._sample(idx, times, np.asarray(hit_gap), np.asarray(hit_lead))
+            self._finish(idx, np.ones(idx.size, dtype=bool), times)
+
+    # ------------------------------------------------------------------ bookkeeping
+
+    def _sample(
+        self, rows: np.ndarray, t: float | np.ndarray, gap: np.ndarray, lead_speed: np.ndarray
+    ) -> None:
+        """Record the state sample (time ``t``, true gap and lead speed) of ``rows``."""
+        acc = self.acc
+        speed = self.speed[rows]
+        accel = batch_plant.measured_accel(speed, self.actuator[rows])
+        t = np.broadcast_to(np.asarray(t, dtype=float), rows.shape)
+        inv = np.divide(1.0, gap, out=np.zeros_like(gap), where=gap > 0.0)
+        first = self.samples[rows] == 0
+        h = np.where(first, 0.0, t - acc["prev_t"][rows])
+        prev_inv = np.divide(
+            1.0, acc["prev_gap"][rows], out=np.zeros_like(gap), where=acc["prev_gap"][rows] > 0.0
+        )
+        for name, now, prev in (
+            ("speed", speed, acc["prev_speed"][rows]),
+            ("gap", gap, acc["prev_gap"][rows]),
+            ("inv_gap", inv, prev_inv),
+            ("lead", lead_speed, acc["prev_lead"][rows]),
+            ("accel", accel, acc["prev_accel"][rows]),
+            ("accel2", accel * accel, acc["prev_accel"][rows] ** 2),
+        ):
+            acc[name][rows] += 0.5 * h * (now + prev)
+        acc["prev_t"][rows] = t
+        acc["prev_gap"][rows] = gap
+        acc["prev_speed"][rows] = speed
+        acc["prev_accel"][rows] = accel
+        acc["prev_lead"][rows] = lead_speed
+        acc["min_gap"][rows] = np.minimum(acc["min_gap"][rows], gap)
+        closing = speed - lead_speed
+        ttc = np.divide(gap, closing, out=np.full_like(gap, math.inf), where=closing > 0.0)
+        acc["min_ttc"][rows] = np.minimum(acc["min_ttc"][rows], ttc)
+        probed = t >= acc["probe_at"][rows]
+        if probed.any():  # the first such sample: the probe is then cleared
+            at = self.live[rows[probed]]
+            for name, value in zip(PROBED, (gap, speed, accel), strict=True):
+                self.out[name][at] = value[probed]
+            acc["probe_at"][rows[probed]] = math.inf
+        if self.rec is not None:
+            at = (self.live[rows], self.samples[rows])
+            for name, value in (("t", t), ("gap", gap), ("ego_speed", speed),
+                                ("ego_accel", accel), ("lead_speed", lead_speed)):  # fmt: skip
+                self.rec[name][at] = value
+        self.samples[rows] += 1
+
+    def _commanded(self, k: int, cmd: dict[str, np.ndarray]) -> None:
+        mode = cmd["mode"]
+        counts = self.counts
+        for c in range(len(MODES)):
+            counts[:, c] += mode == c
+        counts[:, 3] += cmd["emergency"]
+        counts[:, 4] += cmd["emergency"] & (self.speed > 0.0)
+        counts[:, 5] += ~cmd["solver_ok"]
+        over = self.speed - cmd["v_max"]
+        finite = np.isfinite(cmd["v_max"])
+        self.acc["over"] = np.where(finite, np.maximum(self.acc["over"], over), self.acc["over"])
+        if self.rec is not None:
+            at = (self.live, np.full(self.live.size, k))
+            for name in RECORD_COLUMNS[5:]:
+                self.rec[name][at] = cmd[name]
+
+    def _finish(self, rows: np.ndarray, collided: np.ndarray, t: float | np.ndarray) -> None:
+        """Write the results of ``rows`` (live indices) and drop them from the batch."""
+        i = self.live[rows]
+        acc = self.acc
+        duration = acc["prev_t"][rows]  # the first sample is at t = 0
+        self.out_collided[i] = collided
+        self.out_time[i] = np.where(collided, np.broadcast_to(t, rows.shape), math.nan)
+        positive = duration > 0.0
+        safe_d = np.where(positive, duration, 1.0)
+        o = self.out
+        o["duration"][i] = duration
+        o["min_gap"][i] = acc["min_gap"][rows]
+        o["final_gap"][i] = acc["prev_gap"][rows]
+        o["final_ego_speed"][i] = acc["prev_speed"][rows]
+        o["final_lead_speed"][i] = acc["prev_lead"][rows]
+        o["min_ttc"][i] = acc["min_ttc"][rows]
+        o["mean_speed"][i] = np.where(
+            positive, acc["speed"][rows] / safe_d, acc["prev_speed"][rows]
+        )
+        o["mean_gap"][i] = np.where(positive, acc["gap"][rows] / safe_d, acc["prev_gap"][rows])
+        lead = acc["lead"][rows]
+        o["performance"][i] = np.where(
+            lead > 0.0, acc["speed"][rows] / np.where(lead > 0.0, lead, 1.0), math.nan
+        )
+        o["occupancy"][i] = np.where(
+            positive & ~collided & (acc["min_gap"][rows] > 0.0),
+            acc["inv_gap"][rows] / safe_d,
+            math.nan,
+        )
+        a1, a2 = acc["accel"][rows], acc["accel2"][rows]
+        o["accel_variance"][i] = np.where(
+            positive, np.maximum(a2 - a1 * a1 / safe_d, 0.0) / safe_d, 0.0
+        )
+        over = acc["over"][rows]
+        o["max_speed_over_vmax"][i] = np.where(np.isfinite(over), over, math.nan)
+        counts = self.counts[rows]
+        self.out_counts[i] = counts
+        periods = counts[:, :3].sum(axis=1)
+        o["emergency_share"][i] = np.where(periods > 0, counts[:, 4] / np.maximum(periods, 1), 0.0)
+        self.out_length[i] = self.samples[rows]
+        keep = np.ones(self.live.size, dtype=bool)
+        keep[rows] = False
+        self._keep(np.flatnonzero(keep))
+
+    def _keep(self, rows: np.ndarray) -> None:
+        self.live = self.live[rows]
+        for name in ("gap0", "tau", "position", "speed", "actuator", "counts", "samples"):
+            setattr(self, name, getattr(self, name)[rows])
+        self.ctrl.keep(rows)
+        self.acc = {name: a[rows] for name, a in self.acc.items()}
+        self._lead_chunk = self._lead_chunk[rows]
+        self.sensors.keep(rows)
+        self.actuation.keep(rows)
+
+    def result(self) -> BatchResult:
+        counts = self.out_counts
+        periods = counts[:, :3].sum(axis=1)
+        share = counts[:, :3] / np.maximum(periods, 1)[:, None]
+        o = self.out
+        return BatchResult(
+            controller=self.controller,
+            collided=self.out_collided,
+            collision_time=self.out_time,
+            min_gap=o["min_gap"],
+            final_gap=o["final_gap"],
+            final_ego_speed=o["final_ego_speed"],
+            final_lead_speed=o["final_lead_speed"],
+            min_ttc=o["min_ttc"],
+            mean_speed=o["mean_speed"],
+            mean_gap=o["mean_gap"],
+            performance=o["performance"],
+            occupancy=o["occupancy"],
+            accel_variance=o["accel_variance"],
+            max_speed_over_vmax=o["max_speed_over_vmax"],
+            periods=periods,
+            emergency_periods=counts[:, 3],
+            emergency_share=o["emergency_share"],
+            mode_share=share,
+            solver_failures=counts[:, 5],
+            duration=o["duration"],
+            probe_gap=o["probe_gap"],
+            probe_ego_speed=o["probe_ego_speed"],
+            probe_ego_accel=o["probe_ego_accel"],
+            qp=self.ctrl.qp,
+            record=self.rec,
+            length=self.out_length if self.rec is not None else None,
+        )

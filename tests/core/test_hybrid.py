@@ -1,0 +1,77 @@
+"""hybrid.decide: SAFE mode's request, the nominal invariant (the paper's theorem on the
+car's actual speed, issue 9 item 6) and the emergency rule in nominal conditions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from safeacc import Config, simulate
+from safeacc.core import hybrid, switch, vmax
+from safeacc.core.config import load_config
+from safeacc.core.uncertainty import Measured
+from safeacc.paper.evaluate import paper_grid
+from tests.conftest import REPO_ROOT
+
+CONFIGS = {"default": Config(), "paper": load_config(REPO_ROOT / "examples" / "paper.toml")}
+NOMINAL_RATE = 3.0
+"""[m/s^2]: safe.nominal_brake of both configurations."""
+
+
+def _within_nominal(sc) -> bool:
+    """The sinusoid's peak deceleration A 2 pi / T is at most the nominal rate."""
+    return sc.kind == "nominal" and sc.amplitude * 2 * math.pi / sc.period <= NOMINAL_RATE
+
+
+@given(
+    st.integers(0, 8), st.floats(0.0, 200.0), st.floats(0.0, 35.0), st.floats(-12.0, 3.0),
+    st.floats(0.0, 35.0), st.floats(-3.0, 3.0),
+)  # fmt: skip
+def test_decide_sends_safe_request_in_safe_mode(level, gap, speed, accel, lead, pend) -> None:
+    """8a proves safe_request nominally admissible; this checks decide sends exactly it."""
+    p = hybrid.DecisionParams.from_config(Config())
+    m = Measured(gap, speed, accel, lead)
+    d = hybrid.decide(p, level, [pend], m, 0.0, 0.0, False)
+    if int(d.mode) != switch.SAFE or d.emergency:
+        return
+    ref = speed + accel * p.lag
+    expect = hybrid.safe_request(p, d.bounds, [pend], d.target, ref, 0.0)
+    assert d.accel == expect
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_safe_controller_keeps_the_nominal_invariant_and_never_emergency_brakes(name) -> None:
+    """In every nominal scenario whose lead stays within the nominal rate, the Safe
+    Controller alone keeps U_n(v + (a + b_n) tau) < d (B(v) <= d on the car's actual
+    state, with the lag) at every sample, and the emergency rule never fires."""
+    config = CONFIGS[name]
+    p = hybrid.DecisionParams.from_config(config)
+    b_n, tau = config.safe.nominal_brake, config.uncertainty.actuator_lag_max
+    chosen = [sc for sc in paper_grid() if _within_nominal(sc)]
+    assert len(chosen) == 5
+    for sc in chosen:
+        tr = simulate("safe", sc, config)
+        assert not tr.collided
+        assert not np.any(tr.emergency), sc.name
+        w = tr.ego_speed + (np.maximum(tr.ego_accel, -b_n) + b_n) * tau
+        assert np.all(w * w / (2 * b_n) < tr.gap), sc.name
+        for i in range(0, tr.t.size - 1, 25):  # and the code's own nominal reach test
+            bnd = hybrid.state_bounds(
+                p, Measured(tr.gap[i], tr.ego_speed[i], tr.ego_accel[i], tr.lead_speed[i])
+            )
+            pending = [-b_n] * p.nominal.pending_count
+            r = vmax.reach(bnd.speed, bnd.accel, vmax.envelope(-b_n, pending, p.nominal), p.nominal)
+            assert r < bnd.gap, (sc.name, tr.t[i])
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_hybrid_never_emergency_brakes_in_nominal_conditions(name) -> None:
+    for sc in paper_grid():
+        if sc.kind != "nominal":
+            continue
+        tr = simulate("hybrid", sc, CONFIGS[name])
+        assert not tr.collided and not np.any(tr.emergency & (tr.ego_speed > 0)), sc.name

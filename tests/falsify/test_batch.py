@@ -1,0 +1,171 @@
+"""The batched backend of ``safeacc falsify``: agreement with the one-by-one backend,
+replayable worst cases, determinism, bad input, the families' numpy leads."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safeacc.cli.main import main
+from safeacc.core.config import Config
+from safeacc.falsify.batch import BATCHABLE, Records, run_random
+from safeacc.falsify.campaign import random_campaign
+from safeacc.falsify.families import (
+    FAMILIES,
+    PARAMETRIC,
+    Context,
+    PhasedSinusoid,
+    load_cycles,
+    sample,
+)
+from safeacc.falsify.report import read_scenario_file
+from safeacc.sim.batch.leads import lead_grid
+from safeacc.sim.executors import make_executor
+
+CTX = Context(Config())
+GAP_TOLERANCE = 0.01
+"""[m]: the batched simulator's min gaps agree with the one-by-one's within 1 cm."""
+
+
+@pytest.fixture(scope="module")
+def both() -> dict[str, object]:
+    """40 scenarios of every parametric family, mpc, safe and hybrid, on both backends."""
+    out = {}
+    with make_executor("local", workers=1) as ex:
+        for backend in ("batch", "single"):
+            out[backend] = random_campaign(
+                list(BATCHABLE), 40, 11, CTX, ex, PARAMETRIC, progress=False, backend=backend
+            )
+    return out
+
+
+def test_batch_and_single_backends_agree(both: dict) -> None:
+    batch, single = both["batch"], both["single"]
+    assert batch.backends == dict.fromkeys(BATCHABLE, "batch")
+    assert single.backends == dict.fromkeys(BATCHABLE, "single")
+    collisions = 0
+    for c in BATCHABLE:
+        assert isinstance(batch.records[c], Records) and len(batch.records[c]) == 40
+        for i, (b, s) in enumerate(zip(batch.records[c], single.records[c], strict=True)):
+            assert b.keys() == s.keys()
+            assert batch.specs[c][i] == single.specs[c][i]
+            for key in ("controller", "family", "seed", "index", "collided", "outside_invariant"):
+                assert b[key] == s[key], (c, i, key)
+            assert b["min_gap"] == pytest.approx(s["min_gap"], abs=GAP_TOLERANCE), (c, i)
+            assert b["duration"] == pytest.approx(s["duration"], abs=1e-9)
+            assert b["impact_speed"] == pytest.approx(s["impact_speed"], abs=0.01)
+            assert b["min_ttc"] == pytest.approx(s["min_ttc"], rel=1e-3)
+            collisions += b["collided"]
+    assert collisions > 0  # the campaign has collisions (the MPC's, the cut-ins') to compare
+    assert sum(r["outside_invariant"] for r in batch.records["hybrid"]) > 0
+
+
+def test_records_as_columns_are_the_records() -> None:
+    rows = [
+        {
+            "controller": "cth",
+            "family": fam,
+            "seed": 3,
+            "index": i,
+            "collided": i == 1,
+            "collision_time": 4.25 if i == 1 else None,
+            "impact_speed": 2.5 if i == 1 else 0.0,
+            "min_gap": -0.1 if i == 1 else 7.0 + i,
+            "min_ttc": float("inf") if i == 2 else 1.5,
+            "outside_invariant": i == 2,
+            "duration": 60.0,
+        }
+        for i, fam in enumerate(("cut_in", "sinusoid", "cut_in"))
+    ]
+    cols = Records.from_rows("cth", rows, PARAMETRIC)
+    assert list(cols) == rows and cols[1] == rows[1] and cols[-1] == rows[-1]
+    assert Records.concat([cols, cols])[3:] == rows
+    with pytest.raises(IndexError):
+        cols[3]
+
+
+def test_batch_worst_cases_replay_one_by_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "camp"
+    args = ["falsify", "--controller", "mpc", "--controller", "hybrid", "--n", "24",
+            "--seed", "4", "--out", str(out), "--workers", "1", "--quiet", "--worst", "2",
+            "--families", "cruise_brake,sinusoid,cut_in"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["campaign"]["backend"] == "batch"
+    for name in ("mpc", "hybrid"):
+        s = summary["controllers"][name]
+        assert s["backend"] == "batch" and s["scenarios"] == 24
+        assert s["worst_replay_collision_mismatches"] == 0
+        for rel, rep in zip(s["worst"], s["worst_replays"], strict=True):
+            assert rep["file"] == rel
+            assert rep["collided_batch"] == rep["collided_one_by_one"]
+            assert rep["min_gap_difference"] <= GAP_TOLERANCE
+            doc = read_scenario_file(out / rel)
+            assert doc.outcome["min_gap"] == rep["min_gap_one_by_one"]
+            capsys.readouterr()
+            sim = ["simulate", "--scenario-file", str(out / rel), "--controller", name,
+                   "--out", str(tmp_path / "replay")]  # fmt: skip
+            assert main(sim) == 0
+            assert ": reproduced" in capsys.readouterr().out
+
+
+def test_batched_records_do_not_depend_on_the_workers() -> None:
+    runs = []
+    for workers in (1, 2):
+        with make_executor("local", workers=workers) as ex:
+            runs.append(run_random(["hybrid", "mpc"], 30, 8, CTX, ex, PARAMETRIC, chunk=10))
+    assert runs[0] == runs[1]
+    assert runs[0]["hybrid"][29]["index"] == 29
+
+
+def test_bad_backend_and_batch_size_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["falsify", "--backend", "gpu", "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "argument --backend: invalid choice: 'gpu'" in capsys.readouterr().err
+    assert main(["falsify", "--batch-size", "0", "--n", "2", "--out", str(tmp_path)]) == 2
+    assert "batch size must be a positive integer" in capsys.readouterr().err
+    with make_executor("local", workers=1) as ex:
+        with pytest.raises(ValueError, match="unknown backend 'gpu'; expected one of batch"):
+            random_campaign(["hybrid"], 2, 0, CTX, ex, PARAMETRIC, progress=False, backend="gpu")
+        with pytest.raises(ValueError, match="runs mpc, safe, hybrid only, not cth"):
+            run_random(["hybrid", "cth"], 2, 0, CTX, ex, PARAMETRIC)
+
+
+def test_baselines_stay_one_by_one_under_the_batch_backend() -> None:
+    with make_executor("local", workers=1) as ex:
+        camp = random_campaign(["hybrid", "cth"], 3, 2, CTX, ex, PARAMETRIC, progress=False)
+    assert camp.backends == {"hybrid": "batch", "cth": "single"}
+    assert isinstance(camp.records["cth"], list) and len(camp.records["cth"]) == 3
+
+
+def test_family_leads_on_the_grid_equal_lead(drive_cycles: Path) -> None:
+    ctx = Context(Config(), load_cycles(drive_cycles))
+    t = np.arange(0, 1500) * 0.1
+    kinds = set()
+    for i in range(60):
+        scenario = sample(5, i, ctx, list(FAMILIES)).scenario()
+        kinds.add(type(scenario).__name__)
+        want = np.array([scenario.lead(float(x)) for x in t])
+        np.testing.assert_allclose(lead_grid(scenario, t), want, rtol=0.0, atol=1e-9)
+    assert kinds == {"PhasedSinusoid", "LeadProfile", "CutIn", "BrakeToStop", "InstantStop"}
+
+
+def test_a_subclass_overriding_lead_is_not_sampled_by_its_parents_formulas() -> None:
+    class Shifted(PhasedSinusoid):
+        def lead(self, t: float) -> tuple[float, float, float]:
+            pos, speed, accel = PhasedSinusoid.lead(self, t)
+            return pos + 1.0, speed, accel
+
+    s = Shifted(name="shifted", duration=10.0, amplitude=2.0, period=5.0, base_speed=10.0)
+    t = np.arange(0, 50) * 0.1
+    want = [s.lead(float(x))[0] for x in t]
+    np.testing.assert_array_equal(lead_grid(s, t)[:, 0], want)
+    assert not np.allclose(PhasedSinusoid.lead_grid(s, t)[:, 0], want)  # the parent's

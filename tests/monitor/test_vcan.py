@@ -1,0 +1,489 @@
+"""Real SocketCAN tests on ``vcan0``: the codec over the kernel, and monitor + bus-sim as
+two separate processes in real time (the deployment path).  No bus is mocked.
+
+Every test is marked ``vcan`` and skipped, with the reason, when no SocketCAN ``vcan0``
+can be opened (the usual case on these machines: the kernel has no CAN).  Run them with
+``make test-vcan``: it boots a QEMU guest with ``vcan0`` up (``tools/vcan-vm``) and runs
+``pytest -m vcan`` there.  On a Linux box with vcan::
+
+    sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0
+    .venv/bin/python -m pytest -m vcan
+
+The real-time tests play the whole sudden-brake scenario A = 12 m/s, T = 30 s,
+12 m/s^2 (67.5 s of simulated time, about 68 s of wall time, not shortened) against
+``safeacc monitor`` in another process, and record the bus with a third reader (this
+process) that decodes every SpeedCommand and MonitorStatus with its own Codec.
+
+Tolerances against ``safeacc simulate`` (the reference, computed in this process after
+the real-time run so that it does not disturb it): in real time the monitor runs on its
+own wall clock and bus-sim locks onto it, so a late frame, a period the monitor skips or
+an MPC solve over its budget changes a few decisions, and the trajectories drift apart.
+Measured in the software-emulated QEMU guest of ``make test-vcan`` (TCG; MPC solves of
+20-70 ms instead of about 0.2 ms natively) against the reference mean speed 7.980,
+mean gap 25.29, min_gap 2.657:
+
+* host lightly loaded: 7.984 / 29.03 / 2.341, 27 of 675 bus-sim periods without a command;
+* host overloaded by other jobs (guest given about half a core): 7.994 / 35.69 / 1.694,
+  209 of 675 periods without a command, 125 monitor periods skipped.
+
+The mean speed is insensitive to the pacing and is always checked (+-2 %).  The mean gap
+(+-35 %) and min_gap (+-1.0 m) depend on how many periods kept the 10 Hz pace, that is on
+the speed of the machine, which a test must not assert on: they are checked only when at
+least 95 % of bus-sim's periods got their command in time (else a warning gives the figures).
+Always checked, whatever the pacing: no collision (min_gap > 0), every frame of the monitor
+passes a third party's E2E checks, no SpeedCommand above v_max, exit status 0 on SIGTERM
+and a last SpeedCommand EMERGENCY.  On a native machine the run is expected close to the
+lock-step virtual-bus figures (7.980 / 25.309 / 2.667).  The scenario is not shortened.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from safeacc.can_bridge import Codec, FrameError, Reason, database
+from tests.conftest import REPO_ROOT
+
+CHANNEL = "vcan0"
+SCENARIO = ["--scenario", "sudden-brake", "--amplitude", "12", "--period", "30",
+            "--brake-rate", "12"]  # fmt: skip
+PERIOD = 0.1
+VMAX_STEP = 0.1
+"""MonitorStatus.VMax resolution: VMax is v_max rounded down to it (safeacc.monitor.outputs)."""
+TOLERANCE = {"mean_speed": ("rel", 0.02), "mean_gap": ("rel", 0.35), "min_gap": ("abs", 1.0)}
+PACING_SENSITIVE = ("mean_gap", "min_gap")
+MIN_ON_TIME = 0.95
+"""Share of bus-sim periods answered in time needed to check :data:`PACING_SENSITIVE`."""
+GUEST_CONFIG = """\
+# A slow platform (the software-emulated guest: vcan frames take 5-50 ms, the MPC 3-10 ms)
+# declares a longer latency and a vehicle that tolerates more jitter of the commands.
+[uncertainty]
+latency = 0.3
+
+[monitor]
+send_budget = 0.06
+mpc_budget = 0.045
+command_timeout = 0.25
+"""
+"""The configuration both processes of the real-time tests use (and the reference)."""
+STARTUP_TIMEOUT = 300.0
+"""[s] the monitor may take to send its first frame (imports under emulation are slow);
+a timeout only, never asserted as a duration."""
+RUN_TIMEOUT = 900.0
+
+
+def _vcan_unavailable() -> str | None:
+    """Why no SocketCAN vcan0 can be used here, or None when it can."""
+    if not sys.platform.startswith("linux"):
+        return "SocketCAN needs Linux"
+    if not Path(f"/sys/class/net/{CHANNEL}").exists():
+        return (
+            f"no {CHANNEL} network interface (kernel without CAN?): run `make test-vcan`, "
+            "which boots a QEMU guest with vcan0 (tools/vcan-vm)"
+        )
+    import can
+
+    try:
+        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+    except (OSError, can.CanError) as exc:
+        return f"cannot open socketcan {CHANNEL}: {exc}"
+    bus.shutdown()
+    return None
+
+
+_REASON = _vcan_unavailable()
+pytestmark = [pytest.mark.vcan, pytest.mark.skipif(_REASON is not None, reason=str(_REASON))]
+
+
+@pytest.fixture
+def bus_pair():
+    """Two independent socketcan sockets on vcan0 (a sender and a receiver)."""
+    import can
+
+    tx = can.Bus(interface="socketcan", channel=CHANNEL)
+    rx = can.Bus(interface="socketcan", channel=CHANNEL)
+    try:
+        yield tx, rx
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+# ---------------------------------------------------------------------- (a) the codec
+
+
+SAMPLES = {
+    "LeadObject": {"Valid": 1, "Distance": 123.45, "RelativeSpeed": -12.34, "SampleTime": 4321},
+    "EgoState": {"Speed": 27.78, "Accel": -3.21, "SampleTime": 65535},
+    "AdvancedCommand": {"TargetSpeed": 60.0},
+    "SpeedCommand": {"Mode": "SAFE", "TargetSpeed": 19.99, "AccelRequest": -12.0},
+    "MonitorStatus": {
+        "FaultLeadStale": 1, "FaultEgoStale": 0, "FaultAdvancedStale": 1, "FaultMpc": 0,
+        "VMax": 31.4, "VSafe": 20.1, "VAdvanced": 102.3, "FaultModel": 1,
+        "FaultRejected": 0, "FaultLead": 1, "FaultLatency": 0, "FaultLag": 1, "FaultBrake": 0,
+        "RejectedFrames": 4095,
+    },
+}  # fmt: skip
+
+
+def test_codec_frames_round_trip_over_vcan0(bus_pair) -> None:
+    """Codec.encode -> send on vcan0 -> receive on another socket -> Codec.decode gives the
+    same values, every message of the DBC, 20 frames each (the alive counter wraps)."""
+    tx, rx = bus_pair
+    assert set(SAMPLES) == {m.name for m in database().messages}
+    enc, dec = Codec(), Codec()
+    for name, values in SAMPLES.items():
+        for i in range(20):
+            frame = enc.encode(name, values)
+            tx.send(frame)
+            got = rx.recv(timeout=10.0)
+            assert got is not None, f"{name} #{i}: nothing received on {CHANNEL}"
+            assert got.channel == CHANNEL
+            assert (got.arbitration_id, got.is_extended_id, got.dlc) == (
+                frame.arbitration_id, False, 8,
+            )  # fmt: skip
+            assert bytes(got.data) == bytes(frame.data)
+            decoded = dec.decode(got)
+            assert decoded.pop("Counter") == i % 16
+            assert decoded == values, name
+
+
+def test_damaged_frames_refused_after_vcan0(bus_pair) -> None:
+    """A frame with a flipped payload bit, and a replayed frame, travel over vcan0 and are
+    refused by the receiving Codec for the right reason."""
+    import can
+
+    tx, rx = bus_pair
+    enc, dec = Codec(), Codec()
+    good = enc.encode("EgoState", SAMPLES["EgoState"])
+    data = bytearray(good.data)
+    data[3] ^= 0x01
+    bad = can.Message(arbitration_id=good.arbitration_id, is_extended_id=False, data=data)
+    for frame in (good, good, bad):
+        tx.send(frame)
+    received = [rx.recv(timeout=10.0) for _ in range(3)]
+    assert all(m is not None for m in received)
+    dec.decode(received[0])
+    with pytest.raises(FrameError) as repeated:
+        dec.decode(received[1])
+    assert repeated.value.reason is Reason.COUNTER_REPEATED
+    with pytest.raises(FrameError) as crc:
+        dec.decode(received[2])
+    assert crc.value.reason is Reason.CRC_MISMATCH
+
+
+# ---------------------------------------------------------------------- (b) real time
+
+
+@dataclass
+class Recording:
+    """Every frame seen on vcan0 by a third reader: (monotonic arrival, frame)."""
+
+    frames: list = field(default_factory=list)
+    stop: threading.Event = field(default_factory=threading.Event)
+    first_command: threading.Event = field(default_factory=threading.Event)
+    error: BaseException | None = None
+
+
+def _record(rec: Recording) -> None:
+    import can
+
+    command_id = database().get_message_by_name("SpeedCommand").frame_id
+    try:
+        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+        try:
+            while True:
+                msg = bus.recv(timeout=0.2)
+                if msg is not None:
+                    rec.frames.append(msg)
+                    if msg.arbitration_id == command_id:
+                        rec.first_command.set()
+                elif rec.stop.is_set():  # drained: nothing left in the socket
+                    return
+        finally:
+            bus.shutdown()
+    except BaseException as exc:  # reported by the test
+        rec.error = exc
+
+
+@dataclass
+class Decoded:
+    """The monitor's output on the recording, and what it says about the pacing."""
+
+    commands: list  # (SpeedCommand signals, the MonitorStatus signals after it or None)
+    rejected: dict
+    lead_frames: int
+    periods_without_command: int
+    """bus-sim periods (LeadObject to the next LeadObject) with no SpeedCommand in them."""
+    command_gaps: int
+    """Monitor periods skipped (a SpeedCommand more than 1.5 periods after the last)."""
+    fault_mpc: int
+    command_times: list
+    """[s] the receive timestamp of each SpeedCommand (the kernel's)."""
+
+    def pacing(self) -> str:
+        return (
+            f"{len(self.commands)} SpeedCommands, {self.lead_frames} LeadObjects, "
+            f"{self.periods_without_command} bus-sim periods without a command, "
+            f"{self.command_gaps} monitor periods skipped, {self.fault_mpc} FaultMpc, "
+            f"rejected {self.rejected}"
+        )
+
+
+def _decode(frames: list) -> Decoded:
+    db = database()
+    names = {m.frame_id: m.name for m in db.messages}
+    codec = Codec()
+    commands: list = []
+    command_times: list = []
+    rejected: dict[str, int] = {}
+    lead_frames = without = gaps = fault_mpc = 0
+    command_in_period = True
+    last_command_ts = None
+    for msg in frames:
+        name = names.get(msg.arbitration_id)
+        if name == "LeadObject":
+            lead_frames += 1
+            without += not command_in_period
+            command_in_period = False
+        if name not in ("SpeedCommand", "MonitorStatus"):
+            continue
+        try:
+            signals = codec.decode(msg)
+        except FrameError as exc:
+            rejected[exc.reason.value] = rejected.get(exc.reason.value, 0) + 1
+            continue
+        if name == "SpeedCommand":
+            commands.append([signals, None])
+            command_times.append(msg.timestamp)
+            command_in_period = True
+            if last_command_ts is not None and msg.timestamp - last_command_ts > 1.5 * PERIOD:
+                gaps += 1
+            last_command_ts = msg.timestamp
+        elif commands and commands[-1][1] is None:
+            commands[-1][1] = signals
+            fault_mpc += int(signals["FaultMpc"])
+    return Decoded(commands, rejected, lead_frames, without, gaps, fault_mpc, command_times)
+
+
+def _cli(*args: str) -> list[str]:
+    """``python -m safeacc ...`` with this interpreter (the venv's)."""
+    return [sys.executable, "-m", "safeacc", *args]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH")]))
+    return env
+
+
+@dataclass
+class RealTimeRun:
+    metrics: dict
+    monitor_rc: int
+    monitor_log: str
+    decoded: Decoded
+    stop_seconds: float
+    """[s] from SIGTERM to the monitor's exit (wall clock; reported, compared only with
+    an 8 s hang)."""
+
+
+def _real_time_run(
+    tmp_path: Path, *bus_sim_args: str, monitor_args: tuple[str, ...] = (),
+    scenario: tuple[str, ...] = tuple(SCENARIO),
+) -> RealTimeRun:
+    """Monitor and bus-sim as two processes on vcan0, recorded; the monitor is stopped with
+    SIGTERM after bus-sim has finished (the time to its exit is ``stop_seconds``)."""
+    config = tmp_path / "guest.toml"
+    config.write_text(GUEST_CONFIG)
+    rec = Recording()
+    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
+    recorder.start()
+    log_path = tmp_path / "monitor.log"
+    with log_path.open("w") as log:
+        monitor = subprocess.Popen(
+            _cli("monitor", "--interface", "socketcan", "--channel", CHANNEL,
+                 "--log-level", "WARNING", "--config", str(config), *monitor_args),
+            cwd=REPO_ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=log,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + STARTUP_TIMEOUT
+            while not rec.first_command.wait(0.5):
+                assert monitor.poll() is None, f"monitor exited: {log_path.read_text()}"
+                assert time.monotonic() < deadline, "monitor sent no SpeedCommand"
+            sim = subprocess.run(
+                _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
+                     "--start-timeout", "120", "--log-level", "WARNING", "--json",
+                     "--config", str(config), *scenario, *bus_sim_args),
+                cwd=REPO_ROOT, env=_env(), capture_output=True, text=True,
+                timeout=RUN_TIMEOUT,
+            )  # fmt: skip
+        finally:
+            signalled = time.monotonic()
+            if monitor.poll() is None:
+                monitor.send_signal(signal.SIGTERM)
+            try:
+                monitor_rc = monitor.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                monitor.kill()
+                monitor_rc = monitor.wait()
+            stop_seconds = time.monotonic() - signalled
+            rec.stop.set()
+            recorder.join(timeout=30)
+    assert rec.error is None, f"recorder failed: {rec.error!r}"
+    assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {sim.stderr}"
+    metrics = json.loads(sim.stdout.strip().splitlines()[-1])
+    decoded = _decode(rec.frames)
+    return RealTimeRun(metrics, monitor_rc, log_path.read_text(), decoded, stop_seconds)
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict:
+    """``safeacc simulate --controller hybrid`` metrics of the scenario (in-process)."""
+    from safeacc import simulate
+    from safeacc.core.config import config_from_dict
+    from safeacc.sim import scenarios
+
+    data = read_toml_text(GUEST_CONFIG)
+    data.pop("monitor")
+    config = config_from_dict(data)
+    return simulate("hybrid", scenarios.sudden_brake(12.0, 30.0, 12.0), config).metrics()
+
+
+def read_toml_text(text: str) -> dict:
+    """The tables of a TOML text."""
+    import tomllib
+
+    return tomllib.loads(text)
+
+
+def _check_commands_capped(decoded: Decoded) -> None:
+    """No SpeedCommand above its period's v_max.  MonitorStatus.VMax is v_max rounded
+    down to 0.1 and TargetSpeed is at most v_max rounded down to 0.01, so TargetSpeed <=
+    VMax + 0.09 whenever TargetSpeed <= v_max."""
+    over = [
+        (cmd["TargetSpeed"], status["VMax"])
+        for cmd, status in decoded.commands
+        if status is not None and cmd["TargetSpeed"] > status["VMax"] + VMAX_STEP - 0.005
+    ]
+    assert not over, f"SpeedCommand above v_max (TargetSpeed, VMax): {over[:10]}"
+
+
+def _check_stop(run: RealTimeRun) -> None:
+    assert run.monitor_rc == 0, f"monitor exit status {run.monitor_rc}: {run.monitor_log}"
+    assert "Traceback" not in run.monitor_log, run.monitor_log
+    last, status = run.decoded.commands[-1]
+    assert status is None  # the final command comes alone, after the loop has stopped
+    assert last["Mode"] == "EMERGENCY", last
+    assert last["TargetSpeed"] == 0.0
+    assert last["AccelRequest"] == -12.0  # -safe.emergency_brake of the default config
+
+
+def test_monitor_and_bus_sim_as_two_processes_sudden_brake(tmp_path, reference) -> None:
+    """The issue's end-to-end case: monitor and bus-sim in two processes on vcan0, sudden
+    brake A=12 T=30 r=12 in real time: no collision, metrics as ``simulate`` within the
+    module's tolerances, no SpeedCommand above v_max, and on SIGTERM exit status 0 with a
+    last SpeedCommand EMERGENCY."""
+    run = _real_time_run(tmp_path)
+    m, d = run.metrics, run.decoded
+    info = f"metrics {m}; reference {reference}; pacing: {d.pacing()}"
+    assert m["collided"] is False, info
+    assert m["min_gap"] > 0.0, info
+    assert m["duration"] == pytest.approx(reference["duration"]), info
+    on_time = 1.0 - d.periods_without_command / max(d.lead_frames, 1)
+    for key, (kind, tol) in TOLERANCE.items():
+        ref = reference[key]
+        bound = tol * abs(ref) if kind == "rel" else tol
+        message = f"{key}: {m[key]} vs {ref} +- {bound}; {info}"
+        if key in PACING_SENSITIVE and on_time < MIN_ON_TIME:
+            if abs(m[key] - ref) > bound:
+                warnings.warn(
+                    f"not checked, only {on_time:.0%} of periods on time: {message}",
+                    stacklevel=1,
+                )
+            continue
+        assert abs(m[key] - ref) <= bound, message
+    assert not d.rejected, info  # every monitor frame passes a third party's E2E checks
+    _check_commands_capped(d)
+    _check_stop(run)
+    print(f"measured: {info}")
+
+
+def test_lead_dropout_over_vcan0(tmp_path) -> None:
+    """Fault injection over the kernel bus: no LeadObject in periods 300..330 (30-33 s,
+    the lead still cruising).  The monitor raises FaultLeadStale after stale_periods,
+    keeps the car safe on its gap bound (no collision, commands capped), clears the bit
+    when the frames come back, and stops with EMERGENCY on SIGTERM."""
+    run = _real_time_run(tmp_path, "--fault", "drop-lead:300:330")
+    m, d = run.metrics, run.decoded
+    info = f"metrics {m}; pacing: {d.pacing()}"
+    assert m["collided"] is False, info
+    assert m["min_gap"] > 0.0, info
+    stale = [int(s["FaultLeadStale"]) for _, s in d.commands if s is not None]
+    # one run of stale periods of about the drop's length, and clear at the end
+    # (transient stale bits from late frames under emulation are shorter than 20)
+    runs, current = [], 0
+    for bit in stale:
+        current = current + 1 if bit else 0
+        if current == 1:
+            runs.append(0)
+        if bit:
+            runs[-1] += 1
+    assert any(20 <= n <= 40 for n in runs), f"FaultLeadStale runs {runs}; {info}"
+    assert math.isfinite(m["performance"]), info
+    _check_commands_capped(d)
+    _check_stop(run)
+
+
+def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
+    """Issue 8, rows 10-11, in real time over the kernel bus: the monitor's MPC hangs 8 s
+    at its 30th call, and again for 30 s at its 110th, which outlasts the drive.
+    SpeedCommands keep coming through the hang (old: 6 s of silence); the hung worker is
+    restarted after advanced_restart; on SIGTERM during the second hang the monitor exits
+    long before the hang would end (old: stop() took 5 s and the loop still sent SAFE after
+    the final EMERGENCY), with the final EMERGENCY the last frame on the bus."""
+    run = _real_time_run(
+        tmp_path,
+        monitor_args=("--mpc-fault", "mpc-hang=8:30:30", "--mpc-fault", "mpc-hang=30:110:110"),
+        scenario=("--scenario", "sinusoid", "--amplitude", "6", "--period", "20",
+                  "--duration", "25"),
+    )  # fmt: skip
+    m, d = run.metrics, run.decoded
+    bits = Counter(b for _, s in d.commands if s is not None for b in s if
+                   b.startswith("Fault") and s[b])  # fmt: skip
+    log_tail = "\n".join(run.monitor_log.splitlines()[-40:])
+    info = (f"metrics {m}; pacing: {d.pacing()}; stop {run.stop_seconds:.2f} s; "
+            f"bits {dict(bits)}; monitor log:\n{log_tail}")  # fmt: skip
+    assert m["collided"] is False, info
+    gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
+    assert max(gaps) < 1.0, f"{max(gaps):.2f} s without a SpeedCommand; {info}"
+    # the periods with inputs (not FAULT), as runs of FaultMpc = 1 / 0: the first hang,
+    # the MPC back after the restart, the second hang (to the end)
+    driven = [int(s["FaultMpc"]) for cmd, s in d.commands if s is not None and
+              cmd["Mode"] != "FAULT"]  # fmt: skip
+    # A run of fewer than 10 periods is a late answer of the emulated guest's slow worker
+    # (seen at start-up: one period), not a hang.
+    runs = [(bit, len(list(group))) for bit, group in itertools.groupby(driven)]
+    hangs = [i for i, (bit, n) in enumerate(runs) if bit and n >= 10]
+    assert len(hangs) >= 2, f"FaultMpc runs {runs}; {info}"
+    between = max((n for bit, n in runs[hangs[0] + 1 :] if not bit), default=0)
+    assert between >= 10, f"the MPC did not come back: runs {runs}; {info}"
+    assert "advanced_restart" in run.monitor_log, run.monitor_log
+    assert run.stop_seconds < 8.0, info  # not waiting for the 30 s hang
+    _check_commands_capped(d)
+    _check_stop(run)
+    print(f"measured: longest silence {max(gaps):.3f} s, stop {run.stop_seconds:.2f} s, "
+          f"FaultMpc runs {runs}, {info}")  # fmt: skip
