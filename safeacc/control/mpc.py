@@ -20,25 +20,34 @@ ahead does not stop within the horizon, q and the speed bounds are affine in
 (``mpc.solver``: DAQP by default, or OSQP; :mod:`safeacc.control.qp_solvers`) is set up once;
 each step only q, l and u are updated in place, and it warm-starts from the previous
 step.
+
+``mpc.solver = "compiled"``: the fill and a warm-started active-set solve in one
+numba-compiled call (:mod:`safeacc.control.compiled_qp`), with DAQP on the same buffers
+for the steps whose working set it does not certify (KKT); where numba is not
+installed, DAQP alone.  ``MPC.solver_name`` says which one runs.  Its answers equal
+DAQP's up to rounding (about 1e-12 m/s^2; tests/control/test_compiled_qp.py), not bit for
+bit, so the paper's evaluation stays on DAQP (its metrics are compared byte for byte).
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy import sparse
 
-from safeacc.control.qp_solvers import DAQPSolver, OSQPSolver, QPSolver
+from safeacc.control.qp_solvers import DAQPSolver, OSQPSolver, QPSolver, full_hessian
 from safeacc.core.config import Config
 from safeacc.core.model import discretise
 
 
-@dataclass(frozen=True)
-class MPCResult:
-    """The outcome of one MPC step."""
+class MPCResult(NamedTuple):
+    """The outcome of one MPC step (a named tuple: built every step, it is 3x cheaper to
+    make than a frozen dataclass)."""
 
     ok: bool
     """True when the solver solved the program."""
@@ -55,6 +64,10 @@ class MPCResult:
     """The solver's own solve time [s] (both OSQP solvers' when the retry ran)."""
     retried: bool = False
     """True when OSQP's fixed-rho retry solver ran in this step (never with DAQP)."""
+
+
+COMPILED_STATUS = "solved"
+"""Status of a step the compiled solver certified (DAQP's own text for a solved step)."""
 
 
 @dataclass(frozen=True)
@@ -146,7 +159,13 @@ class MPC:
         self._u = np.concatenate([np.full(n, self.u_max), np.zeros(n)])
         self._l_speed, self._u_speed = self._l[n:], self._u[n:]
         self.solver: QPSolver
-        if m.solver == "daqp":
+        self._work: np.ndarray | None = None
+        self.solver_name = m.solver
+        """The solver that runs: ``mpc.solver``, or "daqp" when "compiled" is asked for
+        and numba is not installed (then with the reason in brackets)."""
+        if m.solver == "compiled":
+            self._compiled_setup()
+        if m.solver in ("daqp", "compiled"):
             self.solver = DAQPSolver(self._P, self._q, self._A, self._l, self._u, m)
         else:
             q0, l0, u0 = self._q.copy(), self._l.copy(), self._u.copy()
@@ -156,6 +175,29 @@ class MPC:
             self.solver = OSQPSolver(
                 self._P, q0, self._A, l0, u0, (queue.q, queue.lower, queue.upper), m
             )
+
+    def _compiled_setup(self) -> None:
+        """Move the program's buffers into the compiled solver's workspace (DAQP, the
+        fallback, is set up on the same buffers), or note that numba is missing."""
+        try:
+            from safeacc.control import compiled_qp
+        except ImportError as exc:  # numba is an optional extra ("fast")
+            self.solver_name = f"daqp (compiled unavailable: {exc})"
+            return
+        ws = compiled_qp.Workspace(
+            np.stack(self._k), self._times, self._reach_hi, self._reach_lo,
+            full_hessian(self._P), self._A.toarray(), self._l, self._u,
+        )  # fmt: skip
+        n = self.horizon
+        self._work = ws.work
+        self._affine = ws.views["affine"]
+        self._q = self._affine[:n]
+        self._v_min_free, self._v_max_free = self._affine[n : 2 * n], self._affine[2 * n :]
+        self._l, self._u = ws.views["lower"], ws.views["upper"]
+        self._l_speed, self._u_speed = self._l[n:], self._u[n:]
+        self._sides = ws.views["sides"]
+        self._step = compiled_qp.step
+        self._solve_filled = compiled_qp.solve_filled
 
     def lead_prediction(
         self, gap: float, lead_speed: float, lead_accel: float
@@ -218,11 +260,34 @@ class MPC:
         # The sum is finite exactly when every term is (short of overflow at 1e308).
         if not math.isfinite(gap + speed + accel + lead_speed + lead_accel):
             return MPCResult(False, math.nan, math.nan, "non-finite observation", 0, 0.0)
+        a_v, a_a, b_v = self._v1
+        if self._work is not None:  # the compiled solver
+            t0 = time.perf_counter()
+            if lead_speed >= 0.0:
+                rounds, u0 = self._step(self._work, gap, speed, accel, lead_speed, lead_accel)
+            else:  # lead_prediction's clipping: the numpy fill, then the compiled solve
+                self._fill(gap, speed, accel, lead_speed, lead_accel)
+                rounds, u0 = self._solve_filled(self._work)
+            if rounds > 0:
+                return MPCResult(
+                    True, a_v * speed + a_a * accel + b_v * u0, u0, COMPILED_STATUS, rounds,
+                    time.perf_counter() - t0,
+                )  # fmt: skip
+            # Not certified: DAQP on the same buffers; its multipliers' signs give the
+            # working set of the next step.
+            ok, u0, status, iterations, solve_time, retried = self.solver.solve(
+                self._q, self._l, self._u, speed <= 0.0
+            )
+            assert isinstance(self.solver, DAQPSolver)
+            self._sides[:] = np.sign(self.solver.multipliers) if ok else 0.0
+            return MPCResult(
+                ok, a_v * speed + a_a * accel + b_v * u0, u0, status, iterations,
+                solve_time, retried,
+            )  # fmt: skip
         self._fill(gap, speed, accel, lead_speed, lead_accel)
         ok, u0, status, iterations, solve_time, retried = self.solver.solve(
             self._q, self._l, self._u, speed <= 0.0
         )
-        a_v, a_a, b_v = self._v1
         return MPCResult(
             ok, a_v * speed + a_a * accel + b_v * u0, u0, status, iterations, solve_time, retried
         )

@@ -121,6 +121,8 @@ class DAQPSolver:
             raise ValueError(f"DAQP set-up failed: {DAQP_STATUS.get(flag, f'exit flag {flag}')}")
         # P is positive definite (r > 0): no proximal regularisation.  No time limit.
         self.model.settings = {"iter_limit": config.max_iter, "eps_prox": 0.0, "time_limit": 0.0}
+        self.multipliers = np.zeros(2 * n)
+        """The last solve's multipliers (+ at an upper bound, - at a lower, 0 inactive)."""
 
     def solve(
         self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, at_rest: bool
@@ -133,6 +135,7 @@ class DAQPSolver:
             status = f"update refused: {DAQP_STATUS.get(flag, f'exit flag {flag}')}"
             return QPOutcome(False, math.nan, status, 0, 0.0, False)
         x, _fval, flag, info = model.solve()
+        self.multipliers = info["lam"]
         u0 = float(x[0])
         ok = flag == DAQP_OPTIMAL and math.isfinite(u0)
         status = DAQP_STATUS.get(flag, f"exit flag {flag}")

@@ -62,7 +62,7 @@ from typing import Any
 
 VMAX_MODELS = ("sampled", "ideal")
 READINGS = ("absolute", "closing", "relative")
-MPC_SOLVERS = ("daqp", "osqp")
+MPC_SOLVERS = ("daqp", "osqp", "compiled")
 CONFIG_HELP = (
     "TOML configuration (default: the built-in defaults, with the declared uncertainty;"
     " examples/paper.toml is the paper's idealisation)"
@@ -147,8 +147,10 @@ class MPCConfig:
     solver: str = "daqp"
     """QP solver of the condensed program (safeacc.control.mpc): "daqp" (DAQP, a dual active-set
     method, warm-started from the previous working set; the default: faster and as
-    reliable, README "Benchmarks") or "osqp" (OSQP, ADMM, with the fixed-rho retry; the
-    reference the tests compare DAQP to)."""
+    reliable, README "Benchmarks"), "osqp" (OSQP, ADMM, with the fixed-rho retry; the
+    reference the tests compare DAQP to) or "compiled" (a numba-compiled warm-started
+    active set with DAQP as fallback, equal to DAQP up to rounding; DAQP alone where numba
+    is missing; safeacc.control.compiled_qp)."""
     max_iter: int = 4000
     """Iteration limit per step: DAQP's working-set changes, or OSQP's ADMM iterations."""
     eps_abs: float = 1e-6

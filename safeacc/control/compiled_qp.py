@@ -1,0 +1,340 @@
+"""The compiled MPC step (``mpc.solver = "compiled"``): numba kernels for the condensed QP.
+
+One call of :func:`step` fills the step's program (q and the speed bounds, exactly the
+affine map of :meth:`safeacc.control.mpc.MPC._fill`, paper eq. 7-9) and solves it by a
+warm-started primal active-set iteration on the working set of the previous step:
+
+1. the working set W of the previous step (each constraint inactive, or active at its
+   lower or its upper side) gives the equality-constrained program
+   min 1/2 U'PU + q'U s.t. C_W U = b_W, solved in range-space form (Nocedal and Wright,
+   "Numerical Optimization", eq. 16.16): with U_free = -P^-1 q and H = C P^-1 C' (both
+   maps constant, computed once), the multipliers solve H_WW lambda = C_W U_free - b_W
+   (a Cholesky factorisation of H_WW, k x k for k active constraints) and
+   U = U_free - (P^-1 C')_W lambda;
+2. the candidate is *certified* when it satisfies the KKT conditions: every inactive
+   constraint within its bounds (to :data:`PRIMAL_TOL`), every multiplier of the right
+   sign (to :data:`DUAL_TOL`, lambda >= 0 at an upper side, <= 0 at a lower side).  P is
+   positive definite (r > 0 in eq. 7), so the optimum is unique and a certified
+   candidate is it, up to rounding, whichever working set produced it;
+3. if not, a primal-dual active-set update (Hintermüller, Ito, Kunisch, SIAM J. Optim.
+   2002: drop every active constraint with a multiplier of the wrong sign, add every
+   violated inactive one) and back to 1, at most :data:`UPDATE_ROUNDS` times.  That
+   update can cycle or reach a dependent working set (a pivot of the factorisation below
+   :data:`SINGULAR`), so it is bounded; the step then reports failure and the caller
+   solves the program with DAQP (:class:`safeacc.control.qp_solvers.DAQPSolver`, the
+   reference), whose multipliers give the working set of the next step.
+
+The same method as the batched solver (:mod:`safeacc.sim.batch.qp`), one program at a
+time.  A closed loop changes its optimal working set seldom, so step 1 certifies most
+programs at once.  Why compiled code rather than numpy: the program is 10 x 10; numpy's
+per-call overhead (about 1 us per operation) is what a step cost, not arithmetic.  The
+constant maps are stored transposed so that every product is a sequence of axpy loops
+over contiguous memory (vectorised by LLVM, no reassociation: the results do not depend
+on the vector width), and everything lives in one float64 array, the workspace: each
+array argument of a call from Python costs about 0.1 us.
+
+Numba is imported only with this module, which only ``MPC`` with ``mpc.solver =
+"compiled"`` imports, and the kernels are compiled on their first call and cached on
+disk (``cache=True``), so neither ``safeacc``'s start nor the other solvers pay for it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import float64, int64, njit, types
+
+PRIMAL_TOL = 1e-9
+"""Largest accepted violation of a bound by a certified solution (units of the row)."""
+DUAL_TOL = 1e-8
+"""Largest accepted multiplier of the wrong sign in a certified solution."""
+UPDATE_ROUNDS = 8
+"""Primal-dual active-set updates tried before the step goes to DAQP."""
+SINGULAR = 1e-10
+"""A Cholesky pivot below this times the largest diagonal entry of H_WW: dependent set."""
+THETA = 7
+"""Length of theta = [v, a, gap, v_lead, a_lead, 1, travel] (``MPC._k``'s columns)."""
+
+WORKSPACE_BLOCKS = (
+    "kt", "times", "reach_hi", "reach_lo", "ct", "p_inv", "gt", "h",
+    "affine", "lower", "upper", "sides", "x", "scratch",
+)  # fmt: skip
+"""The workspace's blocks in order: the constant maps, then the step's buffers.  ``kt``
+(N+1 x 7 x 3N): ``MPC._k`` transposed; ``ct`` (N x 2N): C'; ``p_inv``: P^-1; ``gt``
+(2N x N): C P^-1; ``h`` (2N x 2N): C P^-1 C'; ``affine`` (3N): q, then the unrelaxed
+speed bounds; ``sides`` (2N): the working set (+1 upper, -1 lower, 0 inactive);
+``x`` (N): the solution; ``scratch``: the solver's work arrays."""
+
+_SIGNATURE = types.Tuple((int64, float64))(
+    float64[::1], float64, float64, float64, float64, float64
+)
+_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@njit(types.UniTuple(int64, 15)(int64), **_OPTIONS)
+def offsets(n: int) -> tuple[int, ...]:
+    """Start of each block of the workspace (``WORKSPACE_BLOCKS``) and its end (work[0]
+    holds N).  Spelled out: a list here would cost a step more than its arithmetic."""
+    m = 2 * n
+    o0 = 1
+    o1 = o0 + (n + 1) * THETA * 3 * n  # kt
+    o2 = o1 + n  # times
+    o3 = o2 + n  # reach_hi
+    o4 = o3 + n  # reach_lo
+    o5 = o4 + n * m  # ct
+    o6 = o5 + n * n  # p_inv
+    o7 = o6 + m * n  # gt
+    o8 = o7 + m * m  # h
+    o9 = o8 + 3 * n  # affine
+    o10 = o9 + m  # lower
+    o11 = o10 + m  # upper
+    o12 = o11 + m  # sides
+    o13 = o12 + n  # x
+    o14 = o13 + 2 * n + 4 * m + n * n  # scratch
+    return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14)
+
+
+@njit(**_OPTIONS)
+def _views(work: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The blocks of ``work`` (``WORKSPACE_BLOCKS``), shaped."""
+    n = int(work[0])
+    m = 2 * n
+    o = offsets(n)
+    return (
+        work[o[0] : o[1]].reshape((n + 1, THETA, 3 * n)),
+        work[o[1] : o[2]],
+        work[o[2] : o[3]],
+        work[o[3] : o[4]],
+        work[o[4] : o[5]].reshape((n, m)),
+        work[o[5] : o[6]].reshape((n, n)),
+        work[o[6] : o[7]].reshape((m, n)),
+        work[o[7] : o[8]].reshape((m, m)),
+        work[o[8] : o[9]],
+        work[o[9] : o[10]],
+        work[o[10] : o[11]],
+        work[o[11] : o[12]],
+        work[o[12] : o[13]],
+        work[o[13] : o[14]],
+    )
+
+
+@njit(**_OPTIONS)
+def fill(
+    kt: np.ndarray,
+    times: np.ndarray,
+    reach_hi: np.ndarray,
+    reach_lo: np.ndarray,
+    gap: float,
+    speed: float,
+    accel: float,
+    lead_speed: float,
+    lead_accel: float,
+    affine: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> None:
+    """Write q (affine[:N]) and the speed bounds (lower[N:], upper[N:]) of the observation
+    (SI units, lead_speed >= 0): ``MPC._k[stop]`` times theta = [v, a, gap, v_lead, a_lead,
+    1, travel], each speed bound relaxed to what the inputs can reach, as ``MPC._fill``."""
+    n = times.size
+    stop = n
+    stop_travel = 0.0
+    if lead_accel < 0.0:
+        t_stop = lead_speed / -lead_accel
+        stop = 0  # steps t_k <= t_stop (bisect_right)
+        while stop < n and times[stop] <= t_stop:
+            stop += 1
+        if stop < n:  # (t_stop may be inf for a tiny deceleration)
+            stop_travel = lead_speed * t_stop
+    k = kt[stop]
+    theta = (speed, accel, gap, lead_speed, lead_accel, 1.0, stop_travel)
+    for i in range(3 * n):
+        affine[i] = k[0, i] * theta[0]
+    for col in range(1, THETA):
+        value = theta[col]
+        for i in range(3 * n):
+            affine[i] += k[col, i] * value
+    for i in range(n):
+        lower[n + i] = min(affine[n + i], reach_hi[i])
+        upper[n + i] = max(affine[2 * n + i], reach_lo[i])
+
+
+@njit(**_OPTIONS)
+def solve(
+    ct: np.ndarray,
+    p_inv: np.ndarray,
+    gt: np.ndarray,
+    h: np.ndarray,
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    sides: np.ndarray,
+    x: np.ndarray,
+    scratch: np.ndarray,
+) -> int:
+    """Solve min 1/2 x'Px + q'x s.t. lower <= C x <= upper from the working set ``sides``
+    (+1 upper, -1 lower, 0 inactive per constraint; updated in place), with ``ct`` = C',
+    ``p_inv`` = P^-1 (symmetric), ``gt`` = C P^-1 and ``h`` = C P^-1 C'; the first n rows
+    of C are the identity (the input bounds), used as such.  Returns the number of rounds
+    (>= 1) when certified (the solution in ``x``), or -1.  ``scratch``: the work arrays,
+    2n + 4m + n^2 floats (an allocation would cost as much as the arithmetic)."""
+    n, m = ct.shape
+    x_free = scratch[:n]
+    s_free = scratch[n : n + m]
+    s = scratch[n + m : n + 2 * m]
+    idx = scratch[n + 2 * m : n + 3 * m]  # the active constraints, as floats
+    rhs = scratch[n + 3 * m : 2 * n + 3 * m]
+    chol = scratch[2 * n + 3 * m : 2 * n + 3 * m + n * n].reshape((n, n))
+    # x_free = -P^-1 q (column j of P^-1 is its row j), s_free = C x_free.
+    for i in range(n):
+        x_free[i] = 0.0
+    for j in range(n):
+        qj = q[j]
+        for i in range(n):
+            x_free[i] -= p_inv[j, i] * qj
+    for r in range(m):
+        s_free[r] = 0.0
+    for j in range(n):
+        xj = x_free[j]
+        for r in range(m):
+            s_free[r] += ct[j, r] * xj
+    for rounds in range(1, UPDATE_ROUNDS + 2):
+        k = 0
+        for r in range(m):
+            if sides[r] != 0.0:
+                if k == n:
+                    return -1  # more active constraints than unknowns: dependent
+                idx[k] = r
+                k += 1
+        # Cholesky of H_WW, then H_WW lambda_W = C_W x_free - b_W (lambda_W in rhs).
+        scale = 0.0
+        for a in range(k):
+            ra = int(idx[a])
+            scale = max(scale, h[ra, ra])
+        for a in range(k):
+            ra = int(idx[a])
+            for b in range(a + 1):
+                acc = h[ra, int(idx[b])]
+                for e in range(b):
+                    acc -= chol[a, e] * chol[b, e]
+                if a == b:
+                    if acc <= SINGULAR * scale:
+                        return -1
+                    chol[a, a] = np.sqrt(acc)
+                else:
+                    chol[a, b] = acc / chol[b, b]
+        for a in range(k):
+            r = int(idx[a])
+            acc = s_free[r] - (upper[r] if sides[r] > 0.0 else lower[r])
+            for e in range(a):
+                acc -= chol[a, e] * rhs[e]
+            rhs[a] = acc / chol[a, a]
+        for a in range(k - 1, -1, -1):
+            acc = rhs[a]
+            for e in range(a + 1, k):
+                acc -= chol[e, a] * rhs[e]
+            rhs[a] = acc / chol[a, a]
+        # x = x_free - (P^-1 C')_W lambda_W and s = C x = s_free - H_W lambda_W.
+        for i in range(n):
+            x[i] = x_free[i]
+        for r in range(m):
+            s[r] = s_free[r]
+        for a in range(k):
+            ra = int(idx[a])
+            row = gt[ra]
+            col = h[ra]  # H is symmetric: its row is its column
+            la = rhs[a]
+            for i in range(n):
+                x[i] -= row[i] * la
+            for r in range(m):
+                s[r] -= col[r] * la
+        # KKT check, and the update of the working set with it: every violated inactive
+        # constraint added, every multiplier of the wrong sign dropped.
+        certified = True
+        for r in range(m):
+            if sides[r] == 0.0:
+                if s[r] > upper[r] + PRIMAL_TOL:
+                    sides[r] = 1.0
+                    certified = False
+                elif s[r] < lower[r] - PRIMAL_TOL:
+                    sides[r] = -1.0
+                    certified = False
+                elif not np.isfinite(s[r]):
+                    return -1
+        for a in range(k):
+            r = int(idx[a])
+            if (sides[r] > 0.0 and rhs[a] < -DUAL_TOL) or (sides[r] < 0.0 and rhs[a] > DUAL_TOL):
+                sides[r] = 0.0
+                certified = False
+        if certified:
+            for i in range(n):
+                if not np.isfinite(x[i]):
+                    return -1
+            return rounds
+    return -1
+
+
+@njit(_SIGNATURE, **_OPTIONS)
+def step(
+    work: np.ndarray, gap: float, speed: float, accel: float, lead_speed: float, lead_accel: float
+) -> tuple[int, float]:
+    """Fill the observation's program into ``work`` and solve it (lead_speed >= 0):
+    (rounds, u0) when certified, (-1, nan) when the caller must use DAQP."""
+    kt, times, reach_hi, reach_lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = (
+        _views(work)
+    )
+    fill(kt, times, reach_hi, reach_lo, gap, speed, accel, lead_speed, lead_accel,
+         affine, lower, upper)  # fmt: skip
+    rounds = solve(ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
+    return rounds, x[0] if rounds > 0 else np.nan
+
+
+@njit(types.Tuple((int64, float64))(float64[::1]), **_OPTIONS)
+def solve_filled(work: np.ndarray) -> tuple[int, float]:
+    """:func:`step` for a program already in ``work`` (``MPC._fill``'s rare branch)."""
+    _kt, _t, _hi, _lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = _views(work)
+    rounds = solve(ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
+    return rounds, x[0] if rounds > 0 else np.nan
+
+
+class Workspace:
+    """The float64 array the kernels work on, and numpy views of its blocks by name.
+
+    ``views["affine"]`` takes the place of ``MPC._affine`` (q is its first N entries),
+    ``lower`` and ``upper`` of the program's bounds, so ``MPC.build`` and DAQP, the
+    fallback, see the program the kernel filled.
+    """
+
+    def __init__(
+        self,
+        k_stack: np.ndarray,
+        times: np.ndarray,
+        reach_hi: np.ndarray,
+        reach_lo: np.ndarray,
+        p: np.ndarray,
+        c: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+    ) -> None:
+        """``k_stack``: ``MPC._k`` stacked (N+1 x 3N x 7); ``p``: the full Hessian; ``c``:
+        A = [I; Gamma_v]; ``lower``, ``upper``: initial bounds (the input bounds kept)."""
+        n = times.size
+        if p.shape != (n, n) or c.shape != (2 * n, n) or k_stack.shape != (n + 1, 3 * n, THETA):
+            raise ValueError(
+                f"Workspace: shapes of P {p.shape}, C {c.shape}, K {k_stack.shape} "
+                f"do not fit N = {n}"
+            )
+        if not np.array_equal(c[:n], np.eye(n)):
+            raise ValueError("Workspace: the first N rows of C must be the identity")
+        ends = offsets(n)
+        self.work = np.zeros(ends[-1])
+        self.work[0] = n
+        self.views = dict(zip(WORKSPACE_BLOCKS, _views(self.work), strict=True))
+        p_inv = np.linalg.inv(p)
+        p_inv = 0.5 * (p_inv + p_inv.T)
+        h = c @ p_inv @ c.T
+        for name, value in (
+            ("kt", k_stack.transpose(0, 2, 1)), ("times", times), ("reach_hi", reach_hi),
+            ("reach_lo", reach_lo), ("ct", c.T), ("p_inv", p_inv), ("gt", c @ p_inv),
+            ("h", 0.5 * (h + h.T)), ("lower", lower), ("upper", upper),
+        ):  # fmt: skip
+            self.views[name][...] = value
