@@ -196,6 +196,8 @@ class MPC:
         self._l, self._u = ws.views["lower"], ws.views["upper"]
         self._l_speed, self._u_speed = self._l[n:], self._u[n:]
         self._sides = ws.views["sides"]
+        self.fallbacks = 0
+        """Steps the compiled solver did not certify, solved by DAQP."""
         self._step = compiled_qp.step
         self._solve_filled = compiled_qp.solve_filled
 
@@ -275,6 +277,7 @@ class MPC:
                 )  # fmt: skip
             # Not certified: DAQP on the same buffers; its multipliers' signs give the
             # working set of the next step.
+            self.fallbacks += 1
             ok, u0, status, iterations, solve_time, retried = self.solver.solve(
                 self._q, self._l, self._u, speed <= 0.0
             )
