@@ -21,6 +21,10 @@ collector paused inside timed loops.
        full from its upper triangle, l <= A U <= u as G U <= h with G = [A; -A],
        h = [u; -l]), cold-started, ``show_progress`` off.  P and G are converted to cvxopt
        matrices once; each step pays for ``build``, the q and h conversion and the solve;
+   (e) ``MPC.solve`` with ``mpc.solver = "compiled"`` (the numba kernel: fill and a
+       warm-started active set, DAQP as fallback; DAQP alone where numba is missing, the
+       row says which ran): its fallbacks, its largest |u0| difference to DAQP (which must
+       stay within ``COMPILED_EQUAL_TOL``), cvxopt / compiled and DAQP / compiled;
    (d) OSQP's Python wrapper (``OSQP.update(q=, l=, u=)`` + ``OSQP.solve()``) against the
        direct call into OSQP's extension object that the OSQP path uses
        (:func:`safeacc.control.qp_solvers.run_osqp`), both on a first-solver-only instance (no
@@ -107,8 +111,10 @@ REFERENCE_MAX_ITER = 100_000
 """OSQP's iteration limit for the reference."""
 AGREEMENT_TOL = 1e-4
 """|u0 difference| [m/s^2] above which a step counts as a disagreement in the report."""
-SOLVER_PATHS = ("daqp", "osqp")
+SOLVER_PATHS = ("daqp", "osqp", "compiled")
 """The ``mpc.solver`` values timed through ``MPC.solve``."""
+COMPILED_EQUAL_TOL = 1e-9
+"""|u0 compiled - u0 DAQP| [m/s^2] the compiled solver must stay within (issue 17)."""
 
 
 def mpc_scenarios(quick: bool = False) -> list[Scenario]:
@@ -254,18 +260,25 @@ def _wrapper_step(mpc: MPC, obs: ObsTuple) -> tuple[float, int, int]:
     return t1 - t0, int(res.info.status_val), int(res.info.iter)
 
 
+CPU_S: dict[str, float] = {}
+"""CPU time [s] of the last timed pass of each path (``_pass``'s ``name``)."""
+
+
 def _pass(
     drives: Sequence[Drive],
     make: Callable[[], Callable[[ObsTuple, Observation], Any]],
+    name: str = "",
 ) -> tuple[np.ndarray, list[Any]]:
     """One replay of every drive through one path: (time per step [s], its outputs).
 
     ``make`` is called at the start of each drive and returns the per-step function
-    (fresh solver and controller state, as ``simulate`` resets them).
+    (fresh solver and controller state, as ``simulate`` resets them).  The pass's CPU time
+    (set-up included) goes to ``CPU_S[name]``.
     """
     clock = time.perf_counter
     times: list[float] = []
     outputs: list[Any] = []
+    cpu0 = time.process_time()
     for drive in drives:
         step = make()
         observations = [Observation(*o) for o in drive.observations]
@@ -276,6 +289,8 @@ def _pass(
                 t1 = clock()
                 times.append(t1 - t0)
                 outputs.append(out)
+    if name:
+        CPU_S[name] = time.process_time() - cpu0
     return np.asarray(times), outputs
 
 
@@ -308,7 +323,10 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
     """
     n = sum(len(d.observations) for d in drives)
     configs = {name: config.replace(mpc={"solver": name}) for name in SOLVER_PATHS}
-    names = (*SOLVER_PATHS, "cvxopt", "direct", "wrapper", "hybrid_step", "safe_step")
+    names = (
+        *SOLVER_PATHS, "cvxopt", "direct", "wrapper", "hybrid_step", "hybrid_step_compiled",
+        "safe_step",
+    )  # fmt: skip
     times = {k: np.full((repeats, n), np.inf) for k in names}
     u0_drive = np.concatenate([np.asarray(d.u0, dtype=float) for d in drives])
 
@@ -333,6 +351,11 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
         ctrl.reset()
         return lambda _o, obs: ctrl.step(obs)
 
+    def hybrid_compiled_path() -> Callable[[ObsTuple, Observation], object]:
+        ctrl = HybridController(configs["compiled"])
+        ctrl.reset()
+        return lambda _o, obs: ctrl.step(obs)
+
     def safe_path() -> Callable[[ObsTuple, Observation], object]:
         ctrl = SafeController(config)
         ctrl.reset()
@@ -343,15 +366,37 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
         return lambda o, _obs: (_direct_step(direct, o), _wrapper_step(wrapped, o))
 
     results: dict[str, list[MPCResult]] = {}
+    compiled_name = MPC(configs["compiled"]).solver_name  # compiles (or loads) the kernel
+    fallbacks = 0
+
+    def compiled_path() -> Callable[[ObsTuple, Observation], MPCResult]:
+        nonlocal fallbacks
+        mpc = MPC(configs["compiled"])
+        solve = mpc.solve
+
+        def step(o: ObsTuple, _obs: Observation) -> MPCResult:
+            nonlocal fallbacks
+            before = getattr(mpc, "fallbacks", 0)
+            res = solve(*o)
+            fallbacks += getattr(mpc, "fallbacks", 0) - before
+            return res
+
+        return step if compiled_name == "compiled" else (lambda o, _obs: solve(*o))
+
     u0_cvx = np.full(n, math.nan)
     pairs: list[tuple[Any, ...]] = []
     for r in range(repeats):  # the solvers are deterministic: every repeat is the same
         for name in SOLVER_PATHS:
-            times[name][r], results[name] = _pass(drives, mpc_path(name))
-        times["cvxopt"][r], out = _pass(drives, cvxopt_path)
+            make = compiled_path if name == "compiled" else mpc_path(name)
+            fallbacks = 0
+            times[name][r], results[name] = _pass(drives, make, name)
+        times["cvxopt"][r], out = _pass(drives, cvxopt_path, "cvxopt")
         u0_cvx = np.asarray(out, dtype=float)
-        times["hybrid_step"][r], _ = _pass(drives, hybrid_path)
-        times["safe_step"][r], _ = _pass(drives, safe_path)
+        times["hybrid_step"][r], _ = _pass(drives, hybrid_path, "hybrid_step")
+        times["hybrid_step_compiled"][r], _ = _pass(
+            drives, hybrid_compiled_path, "hybrid_step_compiled"
+        )
+        times["safe_step"][r], _ = _pass(drives, safe_path, "safe_step")
         _, pairs = _pass(drives, wrapper_path)
         times["direct"][r] = [d[0] for d, _w in pairs]
         times["wrapper"][r] = [w[0] for _d, w in pairs]
@@ -396,7 +441,18 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
                 "retried_steps": split(retried),
             },
             "cvxopt": {**st["cvxopt"], "failures": int((~np.isfinite(u0_cvx)).sum())},
+            "compiled": {
+                **st["compiled"],
+                "solver_name": compiled_name,
+                "failures": failures("compiled"),
+                "fallbacks": fallbacks,
+                "vs_daqp": _max_diff(u0["compiled"], u0["daqp"]),
+                "equal_tol": COMPILED_EQUAL_TOL,
+            },
+            "cpu_s": {k: CPU_S[k] for k in (*SOLVER_PATHS, "cvxopt")},
             "ratios": {
+                "cvxopt_over_compiled": _ratios(st["cvxopt"], st["compiled"]),
+                "daqp_over_compiled": _ratios(st["daqp"], st["compiled"]),
                 "cvxopt_over_daqp": _ratios(st["cvxopt"], st["daqp"]),
                 "cvxopt_over_osqp": _ratios(st["cvxopt"], st["osqp"]),
                 "osqp_over_daqp": _ratios(st["osqp"], st["daqp"]),
@@ -435,7 +491,10 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
         "controllers": {
             "mpc_solve": st[default],
             "hybrid_step": st["hybrid_step"],
+            "hybrid_step_compiled": st["hybrid_step_compiled"],
+            "mpc_solve_compiled": st["compiled"],
             "safe_step": st["safe_step"],
+            "cpu_s": {k: CPU_S[k] for k in ("hybrid_step", "hybrid_step_compiled", "safe_step")},
             "hybrid_ratio_median": _ratio(st["hybrid_step"]["median_us"], st[default]["median_us"]),
             "hybrid_ratio_p99": _ratio(st["hybrid_step"]["p99_us"], st[default]["p99_us"]),
             "safe_ratio_median": _ratio(st["safe_step"]["median_us"], st[default]["median_us"]),
@@ -608,6 +667,7 @@ def _meta(quick: bool, repeats: int) -> dict[str, Any]:
         "osqp": str(getattr(osqp, "__version__", "?")),
         "daqp": _version("daqp"),
         "cvxopt": cvx_version,
+        "numba": _version("numba"),
         "numpy": np.__version__,
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
@@ -666,7 +726,28 @@ def rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
     ratios = m["ratios"]
     ref_tol = f"{ag['reference_tol']:g}"
     steps = f"{m['steps']} steps of {len(m['scenarios'])} drives, min of {m['repeats']}"
+    cp, cpu = m["compiled"], m["cpu_s"]
+    cp_agree = cp["vs_daqp"]["max"]
     out = [
+        (
+            "MPC step, compiled, median / p99 [µs]",
+            f"{_us(cp['median_us'])} / {_us(cp['p99_us'])} ({cp['solver_name']}, "
+            f"CPU {cpu['compiled']:.2f} s)",
+            f"{_us(cv['median_us'])} / {_us(cv['p99_us'])} (cvxopt `qp`, cold, "
+            f"CPU {cpu['cvxopt']:.2f} s)",
+            f"{_x(ratios['cvxopt_over_compiled']['median'])} / "
+            f"{_x(ratios['cvxopt_over_compiled']['p99'])} (cvxopt / compiled)",
+            f"targets: <= 2.5 µs median, <= 10 µs p99, >= 150× cvxopt; {cp['fallbacks']} DAQP "
+            f"fallbacks; max abs(u0 - u0 DAQP) {cp_agree:.1e} m/s² (<= {cp['equal_tol']:g})",
+        ),
+        (
+            "MPC step, compiled vs DAQP, median / p99 [µs]",
+            f"{_us(cp['median_us'])} / {_us(cp['p99_us'])} (compiled)",
+            f"{_us(d['median_us'])} / {_us(d['p99_us'])} (DAQP, CPU {cpu['daqp']:.2f} s)",
+            f"{_x(ratios['daqp_over_compiled']['median'])} / "
+            f"{_x(ratios['daqp_over_compiled']['p99'])} (DAQP / compiled)",
+            steps,
+        ),
         (
             "MPC step, median [µs]",
             f"{_us(d['median_us'])} (DAQP, `MPC.solve`)",
@@ -788,6 +869,18 @@ def rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
             "on the Hybrid's observations",
         ),
         (
+            "Hybrid step, compiled MPC, median / p99 [µs]",
+            f"{_us(c['hybrid_step_compiled']['median_us'])} / "
+            f"{_us(c['hybrid_step_compiled']['p99_us'])} "
+            f"(CPU {c['cpu_s']['hybrid_step_compiled']:.2f} s)",
+            f"{_us(c['hybrid_step']['median_us'])} / {_us(c['hybrid_step']['p99_us'])} "
+            f"(Hybrid on DAQP, CPU {c['cpu_s']['hybrid_step']:.2f} s)",
+            f"{_x(_ratio(c['hybrid_step']['median_us'], c['hybrid_step_compiled']['median_us']))}"
+            " (DAQP / compiled)",
+            f"target <= 8 µs median; `MPC.solve` compiled alone "
+            f"{_us(c['mpc_solve_compiled']['median_us'])} µs",
+        ),
+        (
             "Evaluation wall time [s]",
             f"{e['wall_parallel_s']:.2f} ({e['workers']} workers)",
             f"{e['wall_1_s']:.2f} (1 worker)",
@@ -844,6 +937,9 @@ def format_table(result: dict[str, Any]) -> str:
     )
     lines = [
         head,
+        "",
+        f"Load average at the end {', '.join(f'{x:.2f}' for x in meta.get('loadavg_end', []))}"
+        "; CPU times are of one replay pass of every drive (set-up included).",
         "",
         "| Measure | Ours | Baseline | Ratio | Detail |",
         "|---|---|---|---|---|",
