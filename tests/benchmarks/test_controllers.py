@@ -117,9 +117,12 @@ def test_ratios_and_times_positive_finite(quick: tuple[dict[str, Any], str]) -> 
         ev["speedup"],
         mem["rss_ratio"],
     ]
-    assert len(ratios) == 14
+    assert len(ratios) == 18
     assert all(_positive_finite(r) for r in ratios), ratios
-    for s in (mpc["daqp"], mpc["osqp"], mpc["cvxopt"], ctl["hybrid_step"], ctl["safe_step"]):
+    for s in (
+        mpc["daqp"], mpc["osqp"], mpc["cvxopt"], mpc["compiled"], ctl["hybrid_step"],
+        ctl["hybrid_step_compiled"], ctl["safe_step"],
+    ):  # fmt: skip
         assert _positive_finite(s["median_us"])
         assert s["median_us"] <= s["p99_us"] <= s["max_us"]
     assert _positive_finite(ev["wall_1_s"]) and _positive_finite(ev["wall_parallel_s"])
@@ -165,3 +168,20 @@ def test_table_with_tracemalloc(quick: tuple[dict[str, Any], str]) -> None:
             "Python allocations only; simulate adds 2.00 MiB to the 29.0 MiB the import keeps",
         )
     ]
+
+
+def test_compiled_path_equals_daqp_and_reports_itself(
+    quick: tuple[dict[str, Any], str],
+) -> None:
+    """The compiled row: which solver ran, its fallbacks, its distance to DAQP, CPU times."""
+    result, stdout = quick
+    compiled = result["mpc"]["compiled"]
+    assert compiled["n"] == result["mpc"]["steps"]
+    assert compiled["failures"] == 0
+    assert 0 <= compiled["fallbacks"] < compiled["n"]
+    assert compiled["vs_daqp"]["steps"] == compiled["n"]
+    assert compiled["vs_daqp"]["max"] <= compiled["equal_tol"] == bench.COMPILED_EQUAL_TOL
+    assert compiled["solver_name"] == "compiled" or compiled["solver_name"].startswith("daqp")
+    assert all(_positive_finite(v) for v in result["mpc"]["cpu_s"].values())
+    assert f"({compiled['solver_name']}, CPU" in stdout
+    assert "Load average at the end" in stdout
