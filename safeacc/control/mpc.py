@@ -35,14 +35,17 @@ import bisect
 import math
 import time
 from dataclasses import dataclass
-from typing import NamedTuple
+from functools import cached_property
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-from scipy import sparse
 
 from safeacc.control.qp_solvers import DAQPSolver, OSQPSolver, QPSolver, full_hessian
 from safeacc.core.config import Config
 from safeacc.core.model import discretise
+
+if TYPE_CHECKING:
+    from scipy import sparse
 
 
 class MPCResult(NamedTuple):
@@ -153,8 +156,10 @@ class MPC:
         self._reach_hi = gamma_v_sum * self.u_max
         self._reach_lo = gamma_v_sum * self.u_min
 
-        self._P = sparse.csc_matrix(2.0 * np.triu(hess))
-        self._A = sparse.csc_matrix(np.vstack([np.eye(n), gamma_v]))
+        # P (upper triangle) and A dense; as scipy sparse matrices (``_P``, ``_A``) only
+        # for OSQP and ``build``: DAQP and the compiled solver need no scipy.
+        self._p_upper = 2.0 * np.triu(hess)
+        self._a = np.vstack([np.eye(n), gamma_v])
         self._l = np.concatenate([np.full(n, self.u_min), np.zeros(n)])
         self._u = np.concatenate([np.full(n, self.u_max), np.zeros(n)])
         self._l_speed, self._u_speed = self._l[n:], self._u[n:]
@@ -166,7 +171,7 @@ class MPC:
         if m.solver == "compiled":
             self._compiled_setup()
         if m.solver in ("daqp", "compiled"):
-            self.solver = DAQPSolver(self._P, self._q, self._A, self._l, self._u, m)
+            self.solver = DAQPSolver(self._p_upper, self._q, self._a, self._l, self._u, m)
         else:
             q0, l0, u0 = self._q.copy(), self._l.copy(), self._u.copy()
             # The retry is set up with the program it exists for (standstill, 1 m
@@ -175,6 +180,20 @@ class MPC:
             self.solver = OSQPSolver(
                 self._P, q0, self._A, l0, u0, (queue.q, queue.lower, queue.upper), m
             )
+
+    @cached_property
+    def _P(self) -> sparse.csc_matrix:
+        """P's upper triangle as a scipy sparse matrix (OSQP's form)."""
+        from scipy import sparse
+
+        return sparse.csc_matrix(self._p_upper)
+
+    @cached_property
+    def _A(self) -> sparse.csc_matrix:
+        """A = [I; Gamma_v] as a scipy sparse matrix."""
+        from scipy import sparse
+
+        return sparse.csc_matrix(self._a)
 
     def _compiled_setup(self) -> None:
         """Move the program's buffers into the compiled solver's workspace (DAQP, the
@@ -186,7 +205,7 @@ class MPC:
             return
         ws = compiled_qp.Workspace(
             np.stack(self._k), self._times, self._reach_hi, self._reach_lo,
-            full_hessian(self._P), self._A.toarray(), self._l, self._u,
+            full_hessian(self._p_upper), self._a, self._l, self._u,
         )  # fmt: skip
         n = self.horizon
         self._work = ws.work

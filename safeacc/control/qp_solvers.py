@@ -35,18 +35,21 @@ the first solver.  DAQP needs no such retry: it solves these programs like any o
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import daqp
 import numpy as np
-import osqp
-from scipy import sparse
 
 from safeacc.core.config import MPCConfig
 
+if TYPE_CHECKING:
+    from scipy import sparse
+
+# osqp (and with it scipy) is imported by the OSQP solver only: DAQP, the default, and
+# the compiled solver need neither, and ``safeacc prove`` imports this module (0.4 s).
+
 RETRY_RHO = 0.1
 """Fixed ADMM step size of OSQP's retry solver (see the module docstring)."""
-_OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 
 DAQP_OPTIMAL = 1
 """DAQP's exit flag of a solved program (the others are failures, ``DAQP_STATUS``)."""
@@ -91,9 +94,14 @@ class QPSolver(Protocol):
         ...
 
 
-def full_hessian(p_upper: sparse.csc_matrix) -> np.ndarray:
+def dense(matrix: sparse.csc_matrix | np.ndarray) -> np.ndarray:
+    """A scipy sparse matrix or a numpy array as a dense array."""
+    return matrix.toarray() if hasattr(matrix, "toarray") else np.asarray(matrix)
+
+
+def full_hessian(p_upper: sparse.csc_matrix | np.ndarray) -> np.ndarray:
     """The symmetric dense P from its upper triangle (OSQP's form)."""
-    upper = p_upper.toarray()
+    upper = dense(p_upper)
     return upper + upper.T - np.diag(np.diag(upper))
 
 
@@ -102,15 +110,15 @@ class DAQPSolver:
 
     def __init__(
         self,
-        p_upper: sparse.csc_matrix,
+        p_upper: sparse.csc_matrix | np.ndarray,
         q: np.ndarray,
-        a: sparse.csc_matrix,
+        a: sparse.csc_matrix | np.ndarray,
         lower: np.ndarray,
         upper: np.ndarray,
         config: MPCConfig,
     ) -> None:
         n = p_upper.shape[0]
-        a_dense = a.toarray()
+        a_dense = dense(a)
         if a_dense.shape != (2 * n, n) or not np.array_equal(a_dense[:n], np.eye(n)):
             raise ValueError("DAQPSolver expects A = [I; G]: N input bounds, then N rows")
         self.model = daqp.Model()
@@ -166,6 +174,9 @@ class OSQPSolver:
     ) -> None:
         """``queue``: (q, lower, upper) of the program the retry exists for (standstill,
         close behind a stopped car): OSQP derives its cost scaling from q at set-up."""
+        import osqp
+
+        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         settings = dict(
             verbose=False,
             polishing=False,
@@ -214,7 +225,7 @@ class OSQPSolver:
         iterations, solve_time = 0, 0.0
         for solver in order:
             info, x = run_osqp(solver, q, lower, upper)
-            ok = bool(info.status_val == _OSQP_SOLVED and math.isfinite(x[0]))
+            ok = bool(info.status_val == self._solved and math.isfinite(x[0]))
             iterations += int(info.iter)
             solve_time += float(info.solve_time)
             statuses.append(f"{info.status}{' (fixed-rho retry)' if solver is retry else ''}")

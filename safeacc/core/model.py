@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 STANDSTILL = 1e-12
 """[m/s]: speeds at or below this after a step are standstill (rounding residue)."""
@@ -115,6 +114,8 @@ def advance(v0: float, a0: float, u: float, t: float, tau: float) -> tuple[float
     if falling is not None:
         t_lo, t_hi = falling
         if lag_motion(v0, a0, u, t_hi, tau)[1] < 0.0:
+            from scipy.optimize import brentq  # here: scipy costs ``safeacc prove`` 0.8 s
+
             t_stop = brentq(
                 lambda s: lag_motion(v0, a0, u, s, tau)[1], t_lo, t_hi, xtol=1e-12, rtol=1e-12
             )
