@@ -13,12 +13,18 @@ reference) and the items picklable.
   instance is started with ``workers`` CPUs (default: every core) and no dashboard,
   and stopped afterwards; with ``address`` (``"auto"``, ``"ray://host:10001"``, ...)
   the driver joins that cluster, which decides the parallelism, and leaves it running.
-  Every node needs safeacc installed (``pip install 'safeacc[ray]'``).
+  Every node needs safeacc installed (``pip install 'safeacc[ray]'``).  A large value
+  that every item holds (a campaign's context with its drive cycles, in every chunk) is
+  put in the object store once per ``map`` and sent to the tasks as a reference, not
+  pickled into each task (:func:`shared_values`); each worker process unpickles it once.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import io
 import os
+import pickle
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from types import TracebackType
@@ -100,9 +106,61 @@ class LocalExecutor:
         return self._pool.map(fn, items, chunksize=size)
 
 
-def _apply_chunk(fn: Callable[[Any], Any], chunk: Sequence[Any]) -> list[Any]:
-    """What one Ray task runs: ``fn`` over a chunk of items."""
-    return [fn(item) for item in chunk]
+SHARED_BYTES = 64 * 1024
+"""A value every item holds that pickles to at least this many bytes is put once."""
+_SHARED_CACHE: dict[str, Any] = {}
+"""In a Ray worker: the shared values of the current ``map``, by object id."""
+
+
+def _fields(item: object) -> list[Any]:
+    """An item's direct parts: a dataclass's fields or a tuple's elements (else none)."""
+    if dataclasses.is_dataclass(item) and not isinstance(item, type):
+        return [getattr(item, f.name) for f in dataclasses.fields(item)]
+    return list(item) if isinstance(item, tuple) else []
+
+
+def shared_values(items: Sequence[Any]) -> list[Any]:
+    """The values that every item holds as a direct part (the very same object) and that
+    pickle to at least :data:`SHARED_BYTES`: a campaign's context in each of its chunks."""
+    if not items:
+        return []
+    common = {id(v): v for v in _fields(items[0])}
+    for item in items[1:]:
+        held = {id(v) for v in _fields(item)}
+        common = {k: v for k, v in common.items() if k in held}
+        if not common:
+            return []
+    return [v for v in common.values() if len(pickle.dumps(v, protocol=5)) >= SHARED_BYTES]
+
+
+def dumps_without(obj: object, shared: Sequence[Any]) -> bytes:
+    """``obj`` pickled with every object of ``shared`` left out, as its index in it
+    (pickle's persistent ids: :func:`loads_with` puts them back)."""
+    index = {id(v): i for i, v in enumerate(shared)}
+    buf = io.BytesIO()
+    pickler = pickle.Pickler(buf, protocol=5)
+    pickler.persistent_id = lambda o: index.get(id(o))  # type: ignore[method-assign]
+    pickler.dump(obj)
+    return buf.getvalue()
+
+
+def loads_with(data: bytes, shared: Sequence[Any]) -> Any:
+    """The inverse of :func:`dumps_without`."""
+    unpickler = pickle.Unpickler(io.BytesIO(data))
+    unpickler.persistent_load = lambda i: shared[i]  # type: ignore[method-assign]
+    return unpickler.load()
+
+
+def _apply_chunk(fn: Callable[[Any], Any], chunk: bytes, shared_refs: list[Any]) -> list[Any]:
+    """What one Ray task runs: ``fn`` over a chunk of items (pickled by
+    :func:`dumps_without`), the shared values fetched once per worker process."""
+    import ray
+
+    keys = [ref.hex() for ref in shared_refs]
+    if any(k not in _SHARED_CACHE for k in keys):
+        _SHARED_CACHE.clear()  # a new map: the previous one's values are not needed
+        _SHARED_CACHE.update(zip(keys, ray.get(shared_refs), strict=True))
+    return [fn(item) for item in loads_with(chunk, [_SHARED_CACHE[k] for k in keys])]
 
 
 class RayExecutor:
@@ -152,8 +210,13 @@ class RayExecutor:
             raise RuntimeError("RayExecutor.map outside its with-block")
         size = chunk or chunk_size(len(items), self.workers)
         fn_ref = self._ray.put(fn)
+        shared = shared_values(items)
+        # The references inside a list: Ray passes them as they are (a top-level one it
+        # would resolve, and unpickle, for every task).
+        refs = [self._ray.put(v) for v in shared]
         futures = [
-            self._task.remote(fn_ref, list(items[i : i + size])) for i in range(0, len(items), size)
+            self._task.remote(fn_ref, dumps_without(list(items[i : i + size]), shared), refs)
+            for i in range(0, len(items), size)
         ]
         return self._ordered(futures)
 

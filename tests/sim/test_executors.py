@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import dataclasses
+import pickle
 import time
 
+import numpy as np
 import pytest
 
 from safeacc.core.config import Config
 from safeacc.falsify.campaign import random_campaign
 from safeacc.falsify.families import PARAMETRIC, Context
-from safeacc.sim.executors import LocalExecutor, RayExecutor, chunk_size, make_executor
+from safeacc.sim.executors import (
+    LocalExecutor,
+    RayExecutor,
+    chunk_size,
+    dumps_without,
+    loads_with,
+    make_executor,
+    shared_values,
+)
 
 
 def slow_square(i: int) -> int:
@@ -79,3 +90,25 @@ def test_evaluate_gives_the_same_records_on_ray_and_local_processes() -> None:
         remote = [r.record() for r in evaluate.run_all(jobs, progress=False, mapper=ex.map)]
     assert len(local) == len(jobs) >= 10
     assert jsonout.dumps(remote) == jsonout.dumps(local)  # NaN != NaN: compare the JSON
+
+
+@dataclasses.dataclass(frozen=True)
+class _Item:
+    context: object
+    index: int
+
+
+def test_a_large_value_every_item_holds_is_sent_once() -> None:
+    """Ray's map puts the shared context once: each chunk's payload leaves it out (by
+    reference) and gets the very same object back."""
+    big = {"cycles": np.arange(100_000, dtype=float)}  # 800 kB pickled
+    small = (1.0, 2.0)
+    items = [_Item(big, i) for i in range(50)]
+    assert shared_values(items) == [big]
+    assert shared_values([_Item(small, i) for i in range(3)]) == []  # too small to bother
+    assert shared_values([*items, _Item({"cycles": big["cycles"].copy()}, 50)]) == []
+    assert shared_values([]) == []
+    payload = dumps_without(items[:8], [big])
+    assert len(payload) < 2_000 < len(pickle.dumps(items[:8]))
+    back = loads_with(payload, [big])
+    assert back == items[:8] and all(item.context is big for item in back)
