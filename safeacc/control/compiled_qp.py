@@ -89,7 +89,7 @@ def offsets(n: int) -> tuple[int, ...]:
     o11 = o10 + m  # upper
     o12 = o11 + m  # sides
     o13 = o12 + n  # x
-    o14 = o13 + 2 * n + 4 * m + n * n  # scratch
+    o14 = o13 + 2 * n + 4 * m + n * n  # scratch (scratch_size)
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14)
 
 
@@ -253,17 +253,17 @@ def solve(
         for r in range(m):
             if sides[r] == 0.0:
                 if s[r] > upper[r] + PRIMAL_TOL:
-                    sides[r] = 1.0
+                    sides[r] = 1
                     certified = False
                 elif s[r] < lower[r] - PRIMAL_TOL:
-                    sides[r] = -1.0
+                    sides[r] = -1
                     certified = False
                 elif not np.isfinite(s[r]):
                     return -1
         for a in range(k):
             r = int(idx[a])
             if (sides[r] > 0.0 and rhs[a] < -DUAL_TOL) or (sides[r] < 0.0 and rhs[a] > DUAL_TOL):
-                sides[r] = 0.0
+                sides[r] = 0
                 certified = False
         if certified:
             for i in range(n):
@@ -294,6 +294,44 @@ def solve_filled(work: np.ndarray) -> tuple[int, float]:
     _kt, _t, _hi, _lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = _views(work)
     rounds = solve(ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
     return rounds, x[0] if rounds > 0 else np.nan
+
+
+@njit(**_OPTIONS)
+def solve_rows(
+    ct: np.ndarray,
+    p_inv: np.ndarray,
+    gt: np.ndarray,
+    h: np.ndarray,
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    sides: np.ndarray,
+    x: np.ndarray,
+    rounds: np.ndarray,
+    scratch: np.ndarray,
+) -> None:
+    """:func:`solve` for every row of a batch (q: B x n, lower, upper, sides: B x m,
+    x: B x n; the rounds, or -1, into ``rounds``), the batched simulator's programs."""
+    for b in range(q.shape[0]):
+        rounds[b] = solve(ct, p_inv, gt, h, q[b], lower[b], upper[b], sides[b], x[b], scratch)
+
+
+def maps(p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(C', P^-1, C P^-1, C P^-1 C') for :func:`solve`, contiguous; P^-1 and H symmetrised."""
+    p_inv = np.linalg.inv(p)
+    p_inv = 0.5 * (p_inv + p_inv.T)
+    h = c @ p_inv @ c.T
+    return (
+        np.ascontiguousarray(c.T),
+        p_inv,
+        np.ascontiguousarray(c @ p_inv),
+        np.ascontiguousarray(0.5 * (h + h.T)),
+    )
+
+
+def scratch_size(n: int, m: int) -> int:
+    """Floats :func:`solve` needs in ``scratch`` for n unknowns and m constraints."""
+    return 2 * n + 4 * m + n * n
 
 
 class Workspace:
@@ -329,12 +367,10 @@ class Workspace:
         self.work = np.zeros(ends[-1])
         self.work[0] = n
         self.views = dict(zip(WORKSPACE_BLOCKS, _views(self.work), strict=True))
-        p_inv = np.linalg.inv(p)
-        p_inv = 0.5 * (p_inv + p_inv.T)
-        h = c @ p_inv @ c.T
+        ct, p_inv, gt, h = maps(p, c)
         for name, value in (
             ("kt", k_stack.transpose(0, 2, 1)), ("times", times), ("reach_hi", reach_hi),
-            ("reach_lo", reach_lo), ("ct", c.T), ("p_inv", p_inv), ("gt", c @ p_inv),
-            ("h", 0.5 * (h + h.T)), ("lower", lower), ("upper", upper),
+            ("reach_lo", reach_lo), ("ct", ct), ("p_inv", p_inv), ("gt", gt), ("h", h),
+            ("lower", lower), ("upper", upper),
         ):  # fmt: skip
             self.views[name][...] = value

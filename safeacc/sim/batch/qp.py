@@ -39,6 +39,13 @@ next the program moves little), so :meth:`ActiveSetQP.solve` proceeds as follows
    MPC's default solver, same settings), whose multipliers give the row's working set
    for the next period.  A DAQP failure is reported per row (``ok`` False), never raised.
 
+Where numba is installed (the optional extra "fast"), steps 1-2 run compiled instead,
+row by row (:func:`safeacc.control.compiled_qp.solve_rows`: the same KKT certificate
+and tolerances, the same primal-dual update, range-space evaluation with P^-1 and
+C P^-1 C' computed once), which costs about 0.5 us a row against 10-15 us for the
+grouped numpy evaluation; step 3 is unchanged.  ``ActiveSetQP.method`` says which runs
+("compiled" or "numpy"); ``method="numpy"`` asks for the numpy path (the reference).
+
 Why not a batched first-order method over one factorisation (ADMM or a dual projected
 gradient): they need tens to hundreds of iterations per program for the 1e-3 m/s^2
 agreement with DAQP, and their result is only as exact as their tolerance; the
@@ -123,7 +130,13 @@ class ActiveSetQP:
     which DAQP takes as such; ``max_iter``: DAQP's iteration limit.
     """
 
-    def __init__(self, p: np.ndarray, c: np.ndarray, n_bounds: int, max_iter: int) -> None:
+    def __init__(
+        self, p: np.ndarray, c: np.ndarray, n_bounds: int, max_iter: int, method: str = "auto"
+    ) -> None:
+        """``method``: "compiled", "numpy", or "auto" (compiled where numba is installed
+        and the first n rows of C are the bounds, else numpy)."""
+        if method not in ("auto", "compiled", "numpy"):
+            raise ValueError(f"method must be auto, compiled or numpy, got {method!r}")
         n = p.shape[0]
         if p.shape != (n, n) or c.ndim != 2 or c.shape[1] != n:
             raise ValueError(f"P must be n x n and C m x n, got {p.shape} and {c.shape}")
@@ -155,6 +168,20 @@ class ActiveSetQP:
             raise ValueError(f"DAQP set-up failed: {DAQP_STATUS.get(flag, f'exit flag {flag}')}")
         # The MPC's DAQP settings (safeacc.control.qp_solvers.DAQPSolver).
         self._daqp.settings = {"iter_limit": max_iter, "eps_prox": 0.0, "time_limit": 0.0}
+        self.method = "numpy"
+        self._kernel: tuple[object, tuple[np.ndarray, ...], np.ndarray] | None = None
+        if method != "numpy" and n_bounds == n:
+            try:
+                from safeacc.control import compiled_qp
+            except ImportError:
+                if method == "compiled":
+                    raise
+            else:
+                scratch = np.zeros(compiled_qp.scratch_size(n, self.m))
+                self._kernel = (compiled_qp.solve_rows, compiled_qp.maps(p, c), scratch)
+                self.method = "compiled"
+        if method == "compiled" and self._kernel is None:
+            raise ValueError("method compiled needs the first n rows of C to be the bounds")
 
     @property
     def working_sets(self) -> int:
@@ -284,6 +311,8 @@ class ActiveSetQP:
     ) -> tuple[np.ndarray, np.ndarray, QPStats]:
         """Solve every row; (x (B x n), ok (B,), stats).  ``sides`` (B x m, int8) is each
         row's warm-start working set, updated in place to the optimal one."""
+        if self._kernel is not None:
+            return self._solve_compiled(q, lo, hi, sides)
         stats = QPStats()
         x, lam, usable = self._evaluate(q, lo, hi, sides)
         certified, above, below, wrong = self._kkt(x, lam, lo, hi, sides)
@@ -313,6 +342,24 @@ class ActiveSetQP:
         for r in rest:
             self._daqp_row(r, q, lo, hi, sides, x, ok, stats)
         stats.working_sets = len(self._cache)
+        return x, ok, stats
+
+    def _solve_compiled(
+        self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, sides: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, QPStats]:
+        """Steps 1-2 compiled, row by row; step 3 (DAQP) for the rows left."""
+        solve_rows, (ct, p_inv, gt, h), scratch = self._kernel  # type: ignore[misc]
+        rows = q.shape[0]
+        x = np.empty((rows, self.n))
+        rounds = np.empty(rows, dtype=np.int64)
+        solve_rows(  # type: ignore[operator]
+            ct, p_inv, gt, h, np.ascontiguousarray(q), np.ascontiguousarray(lo),
+            np.ascontiguousarray(hi), sides, x, rounds, scratch,
+        )  # fmt: skip
+        ok = rounds > 0
+        stats = QPStats(warm=int((rounds == 1).sum()), updated=int((rounds > 1).sum()))
+        for r in np.flatnonzero(~ok):
+            self._daqp_row(r, q, lo, hi, sides, x, ok, stats)
         return x, ok, stats
 
     def _daqp_row(

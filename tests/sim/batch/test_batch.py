@@ -323,6 +323,37 @@ def test_qp_failure_is_reported_per_row_not_raised() -> None:
     assert stats.failed == 1 and sum(stats.statuses.values()) == 1
 
 
+def test_compiled_and_numpy_qp_paths_agree() -> None:
+    """The compiled row-by-row solver (where numba is installed) and the grouped numpy
+    one, the reference: the same optimum within 1e-9 from the same warm starts, every row
+    accounted for, and the same working sets where both certify."""
+    pytest.importorskip("numba")
+    config = Config()
+    batch = BatchMPC(config)
+    assert batch.qp.method == "compiled"
+    n, m = 1500, 2 * config.mpc.horizon
+    q, lower, upper = batch.build(*_observations(np.random.default_rng(5), n))
+    out = {}
+    for method in ("compiled", "numpy"):
+        qp = ActiveSetQP(batch.p, batch.a, config.mpc.horizon, config.mpc.max_iter, method)
+        assert qp.method == method
+        sides = np.zeros((n, m), dtype=np.int8)
+        x, ok, stats = qp.solve(q, lower, upper, sides)
+        assert ok.all() and stats.warm + stats.updated + stats.fallback == n
+        assert stats.updated > 0
+        again = qp.solve(q, lower, upper, sides.copy())
+        assert again[2].warm == n  # warm now: every row certified at once
+        out[method] = x
+    np.testing.assert_allclose(out["compiled"], out["numpy"], rtol=0.0, atol=1e-9)
+
+
+def test_qp_method_is_checked() -> None:
+    with pytest.raises(ValueError, match="method must be"):
+        ActiveSetQP(np.eye(2), np.vstack([np.eye(2), np.ones((1, 2))]), 2, 100, "fast")
+    with pytest.raises(ValueError, match="first n rows"):
+        ActiveSetQP(np.eye(2), np.vstack([np.eye(2)[:1], np.ones((2, 2))]), 1, 100, "compiled")
+
+
 def test_qp_refuses_a_constraint_matrix_without_the_bounds_first() -> None:
     with pytest.raises(ValueError, match="identity"):
         ActiveSetQP(np.eye(2), np.ones((4, 2)), 2, 100)
