@@ -269,7 +269,8 @@ def run_random(
     chunk: int = BATCH_CHUNK,
     bar: tqdm | None = None,
 ) -> dict[str, Records]:
-    """Scenarios 0..n-1 of ``seed`` for every (batchable) controller, ``chunk`` at a time."""
+    """Scenarios 0..n-1 of ``seed`` for every (batchable) controller, ``chunk`` at a time
+    (at most n / workers, so that no worker idles)."""
     bad = [c for c in controllers if c not in BATCHABLE]
     if bad:
         raise ValueError(
@@ -277,6 +278,9 @@ def run_random(
         )
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise ValueError(f"the batch size must be a positive integer, got {chunk!r}")
+    # Never more than a worker's share of the campaign in one batch, so that every
+    # worker has a batch at any campaign size (records do not depend on the batching).
+    chunk = min(chunk, max(1, -(-n // executor.workers)))
     items = [
         Chunk(tuple(controllers), ctx, seed, tuple(families), a, min(a + chunk, n))
         for a in range(0, n, chunk)

@@ -3,6 +3,7 @@ replayable worst cases, determinism, bad input, the families' numpy leads."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from safeacc.falsify.families import (
 )
 from safeacc.falsify.report import read_scenario_file
 from safeacc.sim.batch.leads import lead_grid
-from safeacc.sim.executors import make_executor
+from safeacc.sim.executors import LocalExecutor, make_executor
 
 CTX = Context(Config())
 GAP_TOLERANCE = 0.01
@@ -169,3 +170,29 @@ def test_a_subclass_overriding_lead_is_not_sampled_by_its_parents_formulas() -> 
     want = [s.lead(float(x))[0] for x in t]
     np.testing.assert_array_equal(lead_grid(s, t)[:, 0], want)
     assert not np.allclose(PhasedSinusoid.lead_grid(s, t)[:, 0], want)  # the parent's
+
+
+def test_the_default_batch_size_gives_every_worker_a_batch() -> None:
+    """A campaign smaller than workers x BATCH_CHUNK is split so that no worker idles,
+    and its records are those of one batch."""
+
+    class Counting(LocalExecutor):
+        def map(self, fn, items, chunk=None):  # type: ignore[no-untyped-def]
+            self.items = len(items)
+            return super().map(fn, items, chunk)
+
+    with Counting(workers=2) as ex:
+        split = run_random(["hybrid"], 30, 8, CTX, ex, PARAMETRIC)["hybrid"]
+        assert ex.items == 2
+    with make_executor("local", workers=1) as ex:
+        whole = run_random(["hybrid"], 30, 8, CTX, ex, PARAMETRIC)["hybrid"]
+    # Equal to rounding (which rows share a batch changes the last bits, on the numpy QP
+    # path as on the compiled one: measured 2.3e-13 m at most), the outcomes exactly.
+    for f in dataclasses.fields(Records):
+        a, b = getattr(split, f.name), getattr(whole, f.name)
+        if isinstance(a, np.ndarray) and a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9, err_msg=f.name)
+        elif isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=f.name)
+        else:
+            assert a == b, f.name
