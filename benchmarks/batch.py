@@ -240,6 +240,7 @@ def bench_target(
             "fallback_share": qp.fallback / max(programs, 1),
             "failed": qp.failed,
             "working_sets": qp.working_sets,
+            "method": qp.method,
         },
     }
 
@@ -431,6 +432,16 @@ def bench_solvers(chosen: list[Scenario], config: Config, osqp_rows: int) -> dic
         exact.append(x[:, 0].copy())
         counts += (stats.warm, stats.updated, stats.fallback, stats.failed)
     batched = time.perf_counter() - start
+    # (a') the numpy working-set path (the reference and the fallback without numba).
+    qp_numpy = ActiveSetQP(mpc.p, mpc.a, n, config.mpc.max_iter, method="numpy")
+    sides = np.zeros((rows, 2 * n), dtype=np.int8)
+    numpy_u0 = []
+    start = time.perf_counter()
+    for q, lower, upper in programs:
+        numpy_u0.append(qp_numpy.solve(q, lower, upper, sides)[0][:, 0].copy())
+    numpy_seconds = time.perf_counter() - start
+    numpy_diff = max(float(np.nanmax(np.abs(a - b))) for a, b in zip(numpy_u0, exact, strict=True))
+    del numpy_u0
     # (b) DAQP row by row, warm from the previous row (one model, as the fallback).
     model = daqp.Model()
     q0, l0, u0 = programs[0]
@@ -478,7 +489,14 @@ def bench_solvers(chosen: list[Scenario], config: Config, osqp_rows: int) -> dic
             "updated_share": counts[1] / total,
             "fallback_share": counts[2] / total,
             "failures": int(counts[3]),
+            "method": qp.method,
         },
+        "numpy_active_set": {
+            "seconds": numpy_seconds,
+            "per_program_us": 1e6 * numpy_seconds / total,
+            "max_u0_diff_to_active_set": numpy_diff,
+        },
+        "numpy_over_active_set": _ratio(numpy_seconds, batched),
         "daqp_rows": {
             "seconds": rowwise,
             "per_program_us": 1e6 * rowwise / total,
@@ -580,7 +598,7 @@ def format_report(r: dict[str, Any]) -> str:
         f"workers used {t['cpu_seconds']:.1f} CPU-s in {t['seconds']:.1f} s",
         f"MPC programs: {t['qp']['warm_share']:.1%} certified on the previous working set, "
         f"{t['qp']['updated_share']:.1%} after updates, {t['qp']['fallback_share']:.1%} by DAQP; "
-        f"{t['qp']['working_sets']} working sets cached",
+        f"{t['qp']['working_sets']} working sets cached; QP method {t['qp']['method']}",
         "",
         "batch size (1 process) | scenarios/min | per CPU-min | RSS before | peak RSS | "
         "traced peak [MiB]",
@@ -614,8 +632,13 @@ def format_report(r: dict[str, Any]) -> str:
         "",
         f"MPC solvers on {s['programs']:,} programs ({s['rows']} scenarios x {s['periods']} "
         "periods):",
-        f"  working-set batch: {s['active_set']['per_program_us']:.2f} us per program "
+        f"  working-set batch ({s['active_set']['method']}): "
+        f"{s['active_set']['per_program_us']:.2f} us per program "
         f"({s['active_set']['fallback_share']:.1%} to DAQP)",
+        f"  working-set batch (numpy, the reference): "
+        f"{s['numpy_active_set']['per_program_us']:.2f} us per program "
+        f"({s['numpy_over_active_set']:.1f}x; max |u0 diff| "
+        f"{s['numpy_active_set']['max_u0_diff_to_active_set']:.1e})",
         f"  DAQP row by row:   {s['daqp_rows']['per_program_us']:.2f} us per program "
         f"({s['daqp_over_active_set']:.1f}x; max |u0 diff| "
         f"{s['daqp_rows']['max_u0_diff_to_active_set']:.1e}, where DAQP's solution violates a "

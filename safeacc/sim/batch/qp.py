@@ -112,6 +112,9 @@ class QPStats:
     """Distinct working sets cached so far."""
     statuses: dict[str, int] = field(default_factory=dict)
     """DAQP statuses of the failed programs, counted."""
+    method: str = ""
+    """``ActiveSetQP.method`` of the solver ("compiled" or "numpy"; no cache when compiled,
+    so ``working_sets`` is 0 then)."""
 
     def add(self, other: QPStats) -> None:
         self.warm += other.warm
@@ -119,6 +122,7 @@ class QPStats:
         self.fallback += other.fallback
         self.failed += other.failed
         self.working_sets = max(self.working_sets, other.working_sets)
+        self.method = self.method or other.method
         for k, v in other.statuses.items():
             self.statuses[k] = self.statuses.get(k, 0) + v
 
@@ -313,7 +317,7 @@ class ActiveSetQP:
         row's warm-start working set, updated in place to the optimal one."""
         if self._kernel is not None:
             return self._solve_compiled(q, lo, hi, sides)
-        stats = QPStats()
+        stats = QPStats(method=self.method)
         x, lam, usable = self._evaluate(q, lo, hi, sides)
         certified, above, below, wrong = self._kkt(x, lam, lo, hi, sides)
         certified &= usable
@@ -357,7 +361,9 @@ class ActiveSetQP:
             np.ascontiguousarray(hi), sides, x, rounds, scratch,
         )  # fmt: skip
         ok = rounds > 0
-        stats = QPStats(warm=int((rounds == 1).sum()), updated=int((rounds > 1).sum()))
+        stats = QPStats(
+            warm=int((rounds == 1).sum()), updated=int((rounds > 1).sum()), method=self.method
+        )
         for r in np.flatnonzero(~ok):
             self._daqp_row(r, q, lo, hi, sides, x, ok, stats)
         return x, ok, stats
