@@ -52,9 +52,12 @@ ci: test test-slow test-vcan mutants
 ## cores for the default million; `make bench CAMPAIGN_N=20000` for a quick one).
 CAMPAIGN_N ?= 1000000
 bench: $(STAMP)
-	$(BIN)/python -m benchmarks.controllers
+	mkdir -p results/bench
+	$(BIN)/python -m benchmarks.controllers --json results/bench/controllers.json
 	$(BIN)/python -m benchmarks.monitor_latency
-	$(BIN)/python -m benchmarks.batch
+	$(BIN)/python -m benchmarks.batch --json results/bench/batch.json
+	$(BIN)/python -m benchmarks.start --json results/bench/start.json
+	$(BIN)/python -m benchmarks.readme --dir results/bench
 	$(BIN)/python -m benchmarks.robustness
 	$(BIN)/python -m benchmarks.campaign --n $(CAMPAIGN_N)
 
