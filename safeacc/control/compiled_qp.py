@@ -95,26 +95,15 @@ def offsets(n: int) -> tuple[int, ...]:
 
 @njit(**_OPTIONS)
 def _views(work: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The blocks of ``work`` (``WORKSPACE_BLOCKS``), shaped."""
-    n = int(work[0])
-    m = 2 * n
-    o = offsets(n)
+    """The blocks of ``work`` (``WORKSPACE_BLOCKS``), flat (the matrices row-major:
+    indexing them by hand costs less than a reshape, 0.2 us a step for the five)."""
+    o = offsets(int(work[0]))
     return (
-        work[o[0] : o[1]].reshape((n + 1, THETA, 3 * n)),
-        work[o[1] : o[2]],
-        work[o[2] : o[3]],
-        work[o[3] : o[4]],
-        work[o[4] : o[5]].reshape((n, m)),
-        work[o[5] : o[6]].reshape((n, n)),
-        work[o[6] : o[7]].reshape((m, n)),
-        work[o[7] : o[8]].reshape((m, m)),
-        work[o[8] : o[9]],
-        work[o[9] : o[10]],
-        work[o[10] : o[11]],
-        work[o[11] : o[12]],
-        work[o[12] : o[13]],
-        work[o[13] : o[14]],
-    )
+        work[o[0] : o[1]], work[o[1] : o[2]], work[o[2] : o[3]], work[o[3] : o[4]],
+        work[o[4] : o[5]], work[o[5] : o[6]], work[o[6] : o[7]], work[o[7] : o[8]],
+        work[o[8] : o[9]], work[o[9] : o[10]], work[o[10] : o[11]], work[o[11] : o[12]],
+        work[o[12] : o[13]], work[o[13] : o[14]],
+    )  # fmt: skip
 
 
 @njit(**_OPTIONS)
@@ -145,14 +134,16 @@ def fill(
             stop += 1
         if stop < n:  # (t_stop may be inf for a tiny deceleration)
             stop_travel = lead_speed * t_stop
-    k = kt[stop]
+    rows = 3 * n
+    k = stop * THETA * rows  # kt[stop] (THETA x 3N, row-major)
     theta = (speed, accel, gap, lead_speed, lead_accel, 1.0, stop_travel)
-    for i in range(3 * n):
-        affine[i] = k[0, i] * theta[0]
+    for i in range(rows):
+        affine[i] = kt[k + i] * theta[0]
     for col in range(1, THETA):
         value = theta[col]
-        for i in range(3 * n):
-            affine[i] += k[col, i] * value
+        base = k + col * rows
+        for i in range(rows):
+            affine[i] += kt[base + i] * value
     for i in range(n):
         lower[n + i] = min(affine[n + i], reach_hi[i])
         upper[n + i] = max(affine[2 * n + i], reach_lo[i])
@@ -160,6 +151,8 @@ def fill(
 
 @njit(**_OPTIONS)
 def solve(
+    n: int,
+    m: int,
     ct: np.ndarray,
     p_inv: np.ndarray,
     gt: np.ndarray,
@@ -173,30 +166,30 @@ def solve(
 ) -> int:
     """Solve min 1/2 x'Px + q'x s.t. lower <= C x <= upper from the working set ``sides``
     (+1 upper, -1 lower, 0 inactive per constraint; updated in place), with ``ct`` = C',
-    ``p_inv`` = P^-1 (symmetric), ``gt`` = C P^-1 and ``h`` = C P^-1 C'; the first n rows
-    of C are the identity (the input bounds), used as such.  Returns the number of rounds
-    (>= 1) when certified (the solution in ``x``), or -1.  ``scratch``: the work arrays,
-    2n + 4m + n^2 floats (an allocation would cost as much as the arithmetic)."""
-    n, m = ct.shape
+    ``p_inv`` = P^-1 (symmetric), ``gt`` = C P^-1 and ``h`` = C P^-1 C', each flat,
+    row-major; n unknowns, m constraints, the first n rows of C the identity (the input
+    bounds), used as such.  Returns the number of rounds (>= 1) when certified (the
+    solution in ``x``), or -1.  ``scratch``: the work arrays, 2n + 4m + n^2 floats (an
+    allocation would cost as much as the arithmetic)."""
     x_free = scratch[:n]
     s_free = scratch[n : n + m]
     s = scratch[n + m : n + 2 * m]
     idx = scratch[n + 2 * m : n + 3 * m]  # the active constraints, as floats
     rhs = scratch[n + 3 * m : 2 * n + 3 * m]
-    chol = scratch[2 * n + 3 * m : 2 * n + 3 * m + n * n].reshape((n, n))
+    chol = scratch[2 * n + 3 * m : 2 * n + 3 * m + n * n]  # lower triangle, row-major
     # x_free = -P^-1 q (column j of P^-1 is its row j), s_free = C x_free.
     for i in range(n):
         x_free[i] = 0.0
     for j in range(n):
         qj = q[j]
         for i in range(n):
-            x_free[i] -= p_inv[j, i] * qj
+            x_free[i] -= p_inv[j * n + i] * qj
     for r in range(m):
         s_free[r] = 0.0
     for j in range(n):
         xj = x_free[j]
         for r in range(m):
-            s_free[r] += ct[j, r] * xj
+            s_free[r] += ct[j * m + r] * xj
     for rounds in range(1, UPDATE_ROUNDS + 2):
         k = 0
         for r in range(m):
@@ -209,30 +202,30 @@ def solve(
         scale = 0.0
         for a in range(k):
             ra = int(idx[a])
-            scale = max(scale, h[ra, ra])
+            scale = max(scale, h[ra * m + ra])
         for a in range(k):
             ra = int(idx[a])
             for b in range(a + 1):
-                acc = h[ra, int(idx[b])]
+                acc = h[ra * m + int(idx[b])]
                 for e in range(b):
-                    acc -= chol[a, e] * chol[b, e]
+                    acc -= chol[a * n + e] * chol[b * n + e]
                 if a == b:
                     if acc <= SINGULAR * scale:
                         return -1
-                    chol[a, a] = np.sqrt(acc)
+                    chol[a * n + a] = np.sqrt(acc)
                 else:
-                    chol[a, b] = acc / chol[b, b]
+                    chol[a * n + b] = acc / chol[b * n + b]
         for a in range(k):
             r = int(idx[a])
             acc = s_free[r] - (upper[r] if sides[r] > 0.0 else lower[r])
             for e in range(a):
-                acc -= chol[a, e] * rhs[e]
-            rhs[a] = acc / chol[a, a]
+                acc -= chol[a * n + e] * rhs[e]
+            rhs[a] = acc / chol[a * n + a]
         for a in range(k - 1, -1, -1):
             acc = rhs[a]
             for e in range(a + 1, k):
-                acc -= chol[e, a] * rhs[e]
-            rhs[a] = acc / chol[a, a]
+                acc -= chol[e * n + a] * rhs[e]
+            rhs[a] = acc / chol[a * n + a]
         # x = x_free - (P^-1 C')_W lambda_W and s = C x = s_free - H_W lambda_W.
         for i in range(n):
             x[i] = x_free[i]
@@ -240,13 +233,13 @@ def solve(
             s[r] = s_free[r]
         for a in range(k):
             ra = int(idx[a])
-            row = gt[ra]
-            col = h[ra]  # H is symmetric: its row is its column
+            row = ra * n  # gt[ra]
+            col = ra * m  # h[ra]: H is symmetric, its row is its column
             la = rhs[a]
             for i in range(n):
-                x[i] -= row[i] * la
+                x[i] -= gt[row + i] * la
             for r in range(m):
-                s[r] -= col[r] * la
+                s[r] -= h[col + r] * la
         # KKT check, and the update of the working set with it: every violated inactive
         # constraint added, every multiplier of the wrong sign dropped.
         certified = True
@@ -284,7 +277,8 @@ def step(
     )
     fill(kt, times, reach_hi, reach_lo, gap, speed, accel, lead_speed, lead_accel,
          affine, lower, upper)  # fmt: skip
-    rounds = solve(ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
+    n = times.size
+    rounds = solve(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
     return rounds, x[0] if rounds > 0 else np.nan
 
 
@@ -292,7 +286,8 @@ def step(
 def solve_filled(work: np.ndarray) -> tuple[int, float]:
     """:func:`step` for a program already in ``work`` (``MPC._fill``'s rare branch)."""
     _kt, _t, _hi, _lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = _views(work)
-    rounds = solve(ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
+    n = x.size
+    rounds = solve(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
     return rounds, x[0] if rounds > 0 else np.nan
 
 
@@ -311,22 +306,20 @@ def solve_rows(
     scratch: np.ndarray,
 ) -> None:
     """:func:`solve` for every row of a batch (q: B x n, lower, upper, sides: B x m,
-    x: B x n; the rounds, or -1, into ``rounds``), the batched simulator's programs."""
+    x: B x n; the rounds, or -1, into ``rounds``), the batched simulator's programs; the
+    maps as :func:`maps` gives them."""
+    n, m = q.shape[1], lower.shape[1]
     for b in range(q.shape[0]):
-        rounds[b] = solve(ct, p_inv, gt, h, q[b], lower[b], upper[b], sides[b], x[b], scratch)
+        rounds[b] = solve(n, m, ct, p_inv, gt, h, q[b], lower[b], upper[b], sides[b], x[b], scratch)
 
 
-def maps(p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(C', P^-1, C P^-1, C P^-1 C') for :func:`solve`, contiguous; P^-1 and H symmetrised."""
+def maps(p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(C', P^-1, C P^-1, C P^-1 C') for :func:`solve`, each flat, row-major; P^-1 and H
+    symmetrised."""
     p_inv = np.linalg.inv(p)
     p_inv = 0.5 * (p_inv + p_inv.T)
     h = c @ p_inv @ c.T
-    return (
-        np.ascontiguousarray(c.T),
-        p_inv,
-        np.ascontiguousarray(c @ p_inv),
-        np.ascontiguousarray(0.5 * (h + h.T)),
-    )
+    return tuple(np.ascontiguousarray(a).ravel() for a in (c.T, p_inv, c @ p_inv, 0.5 * (h + h.T)))
 
 
 def scratch_size(n: int, m: int) -> int:
@@ -373,4 +366,4 @@ class Workspace:
             ("reach_lo", reach_lo), ("ct", ct), ("p_inv", p_inv), ("gt", gt), ("h", h),
             ("lower", lower), ("upper", upper),
         ):  # fmt: skip
-            self.views[name][...] = value
+            self.views[name][...] = np.ascontiguousarray(value).ravel()
