@@ -30,7 +30,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     max_accel = 3.0         # m/s^2, upper bound of the MPC's acceleration command
     min_speed = 0.0         # m/s, lower bound of the predicted ego speed
     max_speed = 32.0        # m/s, upper bound of the predicted ego speed (road limit)
-    solver = "daqp"         # QP solver: "daqp" (dual active set, default) or "osqp" (ADMM)
+    solver = "daqp"         # QP solver: "daqp" (dual active set, default), "osqp" (ADMM)
+                            # or "compiled" (numba active set, DAQP fallback)
     max_iter = 4000         # iteration limit per step (DAQP: working-set changes; OSQP: ADMM)
     eps_abs = 1e-6          # OSQP absolute tolerance (DAQP solves exactly: not used)
     eps_rel = 1e-6          # OSQP relative tolerance (not used by DAQP)
