@@ -48,7 +48,9 @@ PRIMAL_TOL = 1e-9
 DUAL_TOL = 1e-8
 """Largest accepted multiplier of the wrong sign in a certified solution."""
 UPDATE_ROUNDS = 8
-"""Primal-dual active-set updates tried before the step goes to DAQP."""
+"""Primal-dual active-set updates of a try (:func:`solve_warm` makes three)."""
+SINGLE_ROUNDS = 40
+"""Rounds of the last try, one constraint changed a round."""
 SINGULAR = 1e-10
 """A Cholesky pivot below this times the largest diagonal entry of H_WW: dependent set."""
 THETA = 7
@@ -163,20 +165,27 @@ def solve(
     sides: np.ndarray,
     x: np.ndarray,
     scratch: np.ndarray,
+    single: bool = False,
+    max_rounds: int = UPDATE_ROUNDS + 1,
 ) -> int:
     """Solve min 1/2 x'Px + q'x s.t. lower <= C x <= upper from the working set ``sides``
     (+1 upper, -1 lower, 0 inactive per constraint; updated in place), with ``ct`` = C',
     ``p_inv`` = P^-1 (symmetric), ``gt`` = C P^-1 and ``h`` = C P^-1 C', each flat,
     row-major; n unknowns, m constraints, the first n rows of C the identity (the input
     bounds), used as such.  Returns the number of rounds (>= 1) when certified (the
-    solution in ``x``), or -1.  ``scratch``: the work arrays, 2n + 4m + n^2 floats (an
-    allocation would cost as much as the arithmetic)."""
+    solution in ``x``), or -1, after ``max_rounds`` evaluations.  ``single``: change one
+    constraint a round (the most violated one added, else the multiplier furthest on the
+    wrong side dropped) instead of all.  ``scratch``: the work arrays, 2n + 3m + n^2
+    floats (an allocation would cost as much as the arithmetic)."""
     x_free = scratch[:n]
     s_free = scratch[n : n + m]
     s = scratch[n + m : n + 2 * m]
     idx = scratch[n + 2 * m : n + 3 * m]  # the active constraints, as floats
     rhs = scratch[n + 3 * m : 2 * n + 3 * m]
     chol = scratch[2 * n + 3 * m : 2 * n + 3 * m + n * n]  # lower triangle, row-major
+    for r in range(m):
+        if not lower[r] <= upper[r]:
+            return -1  # crossed (or nan) bounds: DAQP tells infeasible from the rest
     # x_free = -P^-1 q (column j of P^-1 is its row j), s_free = C x_free.
     for i in range(n):
         x_free[i] = 0.0
@@ -190,7 +199,7 @@ def solve(
         xj = x_free[j]
         for r in range(m):
             s_free[r] += ct[j * m + r] * xj
-    for rounds in range(1, UPDATE_ROUNDS + 2):
+    for rounds in range(1, max_rounds + 1):
         k = 0
         for r in range(m):
             if sides[r] != 0.0:
@@ -241,29 +250,85 @@ def solve(
             for r in range(m):
                 s[r] -= h[col + r] * la
         # KKT check, and the update of the working set with it: every violated inactive
-        # constraint added, every multiplier of the wrong sign dropped.
+        # constraint added, every multiplier of the wrong sign dropped (``single``: the
+        # worst violation only, a primal one first).
         certified = True
+        worst, worst_row, worst_side = 0.0, -1, 0
         for r in range(m):
             if sides[r] == 0.0:
-                if s[r] > upper[r] + PRIMAL_TOL:
-                    sides[r] = 1
-                    certified = False
-                elif s[r] < lower[r] - PRIMAL_TOL:
-                    sides[r] = -1
-                    certified = False
-                elif not np.isfinite(s[r]):
+                if not np.isfinite(s[r]):
                     return -1
+                side, excess = 0, 0.0
+                if s[r] > upper[r] + PRIMAL_TOL:
+                    side, excess = 1, s[r] - upper[r]
+                elif s[r] < lower[r] - PRIMAL_TOL:
+                    side, excess = -1, lower[r] - s[r]
+                if side != 0:
+                    certified = False
+                    if not single:
+                        sides[r] = side
+                    elif excess > worst:
+                        worst, worst_row, worst_side = excess, r, side
+        if single and worst_row >= 0:
+            sides[worst_row] = worst_side
+            continue
         for a in range(k):
             r = int(idx[a])
-            if (sides[r] > 0.0 and rhs[a] < -DUAL_TOL) or (sides[r] < 0.0 and rhs[a] > DUAL_TOL):
-                sides[r] = 0
+            wrong = -rhs[a] if sides[r] > 0.0 else rhs[a]
+            if wrong > DUAL_TOL:
                 certified = False
+                if not single:
+                    sides[r] = 0
+                elif wrong > worst:
+                    worst, worst_row = wrong, r
+        if single and worst_row >= 0:
+            sides[worst_row] = 0
+            continue
         if certified:
             for i in range(n):
                 if not np.isfinite(x[i]):
                     return -1
             return rounds
     return -1
+
+
+@njit(**_OPTIONS)
+def solve_warm(
+    n: int,
+    m: int,
+    ct: np.ndarray,
+    p_inv: np.ndarray,
+    gt: np.ndarray,
+    h: np.ndarray,
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    sides: np.ndarray,
+    x: np.ndarray,
+    scratch: np.ndarray,
+) -> int:
+    """:func:`solve` from ``sides``; if that fails, from ``sides`` shifted one step
+    along the horizon (the previous period's plan moves one step forward: each block of n
+    constraints, the input bounds and the speed bounds, takes constraint i + 1's side for
+    i, its last kept; not when m is not a multiple of n); if that fails too, from
+    ``sides`` again, one change a round.  Rounds of every try are counted; ``scratch``
+    needs m more floats than :func:`solve`'s."""
+    saved = scratch[scratch.size - m :]
+    for r in range(m):
+        saved[r] = sides[r]
+    rounds = solve(n, m, ct, p_inv, gt, h, q, lower, upper, sides, x, scratch)
+    if rounds > 0 or m % n != 0:
+        return rounds
+    for block in range(0, m, n):
+        for i in range(n):
+            sides[block + i] = saved[block + min(i + 1, n - 1)]
+    again = solve(n, m, ct, p_inv, gt, h, q, lower, upper, sides, x, scratch)
+    if again > 0:
+        return again + UPDATE_ROUNDS + 1
+    for r in range(m):
+        sides[r] = saved[r]
+    again = solve(n, m, ct, p_inv, gt, h, q, lower, upper, sides, x, scratch, True, SINGLE_ROUNDS)
+    return again + 2 * (UPDATE_ROUNDS + 1) if again > 0 else -1
 
 
 @njit(_SIGNATURE, **_OPTIONS)
@@ -278,7 +343,7 @@ def step(
     fill(kt, times, reach_hi, reach_lo, gap, speed, accel, lead_speed, lead_accel,
          affine, lower, upper)  # fmt: skip
     n = times.size
-    rounds = solve(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
+    rounds = solve_warm(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
     return rounds, x[0] if rounds > 0 else np.nan
 
 
@@ -287,7 +352,7 @@ def solve_filled(work: np.ndarray) -> tuple[int, float]:
     """:func:`step` for a program already in ``work`` (``MPC._fill``'s rare branch)."""
     _kt, _t, _hi, _lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = _views(work)
     n = x.size
-    rounds = solve(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
+    rounds = solve_warm(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
     return rounds, x[0] if rounds > 0 else np.nan
 
 
@@ -310,7 +375,9 @@ def solve_rows(
     maps as :func:`maps` gives them."""
     n, m = q.shape[1], lower.shape[1]
     for b in range(q.shape[0]):
-        rounds[b] = solve(n, m, ct, p_inv, gt, h, q[b], lower[b], upper[b], sides[b], x[b], scratch)
+        rounds[b] = solve_warm(
+            n, m, ct, p_inv, gt, h, q[b], lower[b], upper[b], sides[b], x[b], scratch
+        )
 
 
 def maps(p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -323,7 +390,7 @@ def maps(p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def scratch_size(n: int, m: int) -> int:
-    """Floats :func:`solve` needs in ``scratch`` for n unknowns and m constraints."""
+    """Floats :func:`solve_warm` needs in ``scratch`` for n unknowns and m constraints."""
     return 2 * n + 4 * m + n * n
 
 
