@@ -60,6 +60,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             writer.writerows(rows)
     plot_trace(trace, out / "trace.png")
     print(f"{trace.controller} on {trace.scenario.name}:")
+    if args.controller in ("mpc", "hybrid"):
+        from safeacc.control.mpc import solver_name
+
+        print(f"MPC solver: {solver_name(config)}")
     print(format_metrics(trace.metrics()))
     print(f"wrote {out / ('trace.' + args.format)} and {out / 'trace.png'}")
     if recorded is not None and recorded.get("controller") == args.controller:

@@ -88,6 +88,16 @@ class QPData:
     upper: np.ndarray
 
 
+def solver_name(config: Config) -> str:
+    """The solver an ``MPC`` of ``config`` runs (``MPC.solver_name``), without building
+    one: ``mpc.solver``, or DAQP when "compiled" is asked for and numba is missing."""
+    import importlib.util
+
+    if config.mpc.solver == "compiled" and importlib.util.find_spec("numba") is None:
+        return "daqp (compiled unavailable: No module named 'numba')"
+    return config.mpc.solver
+
+
 class MPC:
     """The condensed QP of eq. 7-9 for one configuration, on the solver ``mpc.solver``."""
 

@@ -7,15 +7,18 @@ plus a queue behind a stopped car and programs whose warm start is wrong or depe
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import safeacc.control
 from safeacc import Config, HybridController, Observation, simulate
-from safeacc.control.mpc import MPC, MPCResult
+from safeacc.cli.main import main
+from safeacc.control.mpc import MPC, MPCResult, solver_name
 from safeacc.sim.scenarios import sinusoid, sudden_brake
 
 pytest.importorskip("numba")
@@ -145,3 +148,16 @@ def test_without_numba_the_compiled_choice_runs_daqp(monkeypatch: pytest.MonkeyP
     obs = (12.0, 15.0, -1.0, 10.0, -4.0)
     a, b = mpc.solve(*obs), MPC(CONFIG).solve(*obs)
     assert (a.u0, a.iterations) == (b.u0, b.iterations)  # the same DAQP, bit for bit
+
+
+def test_solver_name_is_reported_without_building_an_mpc(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert solver_name(COMPILED) == MPC(COMPILED).solver_name == "compiled"
+    assert solver_name(CONFIG) == "daqp"
+    args = ["simulate", "--scenario", "sudden-brake", "--duration", "3", "--out", str(tmp_path)]
+    assert main(args) == 0
+    assert "MPC solver: daqp\n" in capsys.readouterr().out
+    monkeypatch.setitem(sys.modules, "numba", None)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
+    assert solver_name(COMPILED).startswith("daqp (compiled unavailable")
