@@ -380,6 +380,33 @@ def solve_rows(
         )
 
 
+@njit(**_OPTIONS)
+def fill_rows(
+    kt: np.ndarray,
+    times: np.ndarray,
+    reach_hi: np.ndarray,
+    reach_lo: np.ndarray,
+    gap: np.ndarray,
+    speed: np.ndarray,
+    accel: np.ndarray,
+    lead_speed: np.ndarray,
+    lead_accel: np.ndarray,
+    affine: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> None:
+    """:func:`fill` for every row of a batch (the observations: arrays of B; ``affine``
+    B x 3N, ``lower`` and ``upper`` B x 2N, their input-bound halves left as they are)."""
+    for b in range(gap.size):
+        fill(kt, times, reach_hi, reach_lo, gap[b], speed[b], accel[b], lead_speed[b],
+             lead_accel[b], affine[b], lower[b], upper[b])  # fmt: skip
+
+
+def flat_k(k_stack: np.ndarray) -> np.ndarray:
+    """``MPC._k`` stacked (N+1 x 3N x 7) as :func:`fill` reads it: transposed, flat."""
+    return np.ascontiguousarray(k_stack.transpose(0, 2, 1)).ravel()
+
+
 def maps(p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
     """(C', P^-1, C P^-1, C P^-1 C') for :func:`solve`, each flat, row-major; P^-1 and H
     symmetrised."""
@@ -429,7 +456,7 @@ class Workspace:
         self.views = dict(zip(WORKSPACE_BLOCKS, _views(self.work), strict=True))
         ct, p_inv, gt, h = maps(p, c)
         for name, value in (
-            ("kt", k_stack.transpose(0, 2, 1)), ("times", times), ("reach_hi", reach_hi),
+            ("kt", flat_k(k_stack)), ("times", times), ("reach_hi", reach_hi),
             ("reach_lo", reach_lo), ("ct", ct), ("p_inv", p_inv), ("gt", gt), ("h", h),
             ("lower", lower), ("upper", upper),
         ):  # fmt: skip

@@ -5,7 +5,8 @@ only q and the bounds differ, and they are affine in the observation (for each s
 which the car ahead is predicted to stop).  :class:`BatchMPC` takes those constant maps
 from a :class:`safeacc.control.mpc.MPC` of the configuration, so it builds exactly the program
 ``MPC.build`` builds (tested element by element), and solves all rows with
-:class:`safeacc.sim.batch.qp.ActiveSetQP`.
+:class:`safeacc.sim.batch.qp.ActiveSetQP`.  With its compiled method, the programs are
+filled by the compiled kernel too (:func:`safeacc.control.compiled_qp.fill_rows`).
 """
 
 from __future__ import annotations
@@ -38,9 +39,16 @@ class BatchMPC:
         self._reach_hi, self._reach_lo = mpc._reach_hi, mpc._reach_lo
         self._v1 = mpc._v1
         self._u_min, self._u_max = mpc.u_min, mpc.u_max
-        self.p = full_hessian(mpc._P)
-        self.a = mpc._A.toarray()
+        self.p = full_hessian(mpc._p_upper)
+        self.a = mpc._a
         self.qp = ActiveSetQP(self.p, self.a, n, config.mpc.max_iter)
+        # With the compiled QP, the compiled fill too (``build``): one call for the batch.
+        self._fill_rows = None
+        if self.qp.method == "compiled":
+            from safeacc.control import compiled_qp
+
+            self._fill_rows = compiled_qp.fill_rows
+            self._kt = compiled_qp.flat_k(k)
 
     def build(
         self,
@@ -56,6 +64,17 @@ class BatchMPC:
         if np.any(lead_speed < 0.0):
             raise ValueError("BatchMPC.build: a measured lead speed is negative")
         n = self.horizon
+        if self._fill_rows is not None:
+            rows = gap.size
+            affine = np.empty((rows, 3 * n))
+            lower = np.empty((rows, 2 * n))
+            upper = np.empty((rows, 2 * n))
+            lower[:, :n], upper[:, :n] = self._u_min, self._u_max
+            observed = (gap, speed, accel, lead_speed, lead_accel)
+            obs = (np.ascontiguousarray(x, dtype=float) for x in observed)
+            self._fill_rows(self._kt, self._times, self._reach_hi, self._reach_lo, *obs,
+                            affine, lower, upper)  # fmt: skip
+            return np.ascontiguousarray(affine[:, :n]), lower, upper
         braking = lead_accel < 0.0
         t_stop = np.full(gap.shape, np.inf)
         np.divide(lead_speed, -lead_accel, out=t_stop, where=braking)
