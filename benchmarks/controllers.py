@@ -261,7 +261,8 @@ def _wrapper_step(mpc: MPC, obs: ObsTuple) -> tuple[float, int, int]:
 
 
 CPU_S: dict[str, float] = {}
-"""CPU time [s] of the last timed pass of each path (``_pass``'s ``name``)."""
+"""CPU time [s] of the step loops of the last timed pass of each path (``_pass``'s
+``name``)."""
 
 
 def _pass(
@@ -272,25 +273,27 @@ def _pass(
     """One replay of every drive through one path: (time per step [s], its outputs).
 
     ``make`` is called at the start of each drive and returns the per-step function
-    (fresh solver and controller state, as ``simulate`` resets them).  The pass's CPU time
-    (set-up included) goes to ``CPU_S[name]``.
+    (fresh solver and controller state, as ``simulate`` resets them).  The CPU time of the
+    pass's step loops (no set-up, the clock reads included) goes to ``CPU_S[name]``.
     """
     clock = time.perf_counter
     times: list[float] = []
     outputs: list[Any] = []
-    cpu0 = time.process_time()
+    cpu = 0.0
     for drive in drives:
         step = make()
         observations = [Observation(*o) for o in drive.observations]
         with _gc_paused():
+            cpu0 = time.process_time()
             for obs_t, obs in zip(drive.observations, observations, strict=True):
                 t0 = clock()
                 out = step(obs_t, obs)
                 t1 = clock()
                 times.append(t1 - t0)
                 outputs.append(out)
+            cpu += time.process_time() - cpu0
     if name:
-        CPU_S[name] = time.process_time() - cpu0
+        CPU_S[name] = cpu
     return np.asarray(times), outputs
 
 
@@ -939,7 +942,7 @@ def format_table(result: dict[str, Any]) -> str:
         head,
         "",
         f"Load average at the end {', '.join(f'{x:.2f}' for x in meta.get('loadavg_end', []))}"
-        "; CPU times are of one replay pass of every drive (set-up included).",
+        "; CPU times are of the step loops of one replay pass of every drive (no set-up).",
         "",
         "| Measure | Ours | Baseline | Ratio | Detail |",
         "|---|---|---|---|---|",
