@@ -95,8 +95,15 @@ def table(c: dict[str, Any], b: dict[str, Any], s: dict[str, Any]) -> str:
             "load avg start -> end", "CPU time"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(row) + " |" for row in rows(c, b, s)]
-    lines += ["", "Wall times on a shared 2-core machine: read them with the load and the CPU "
-              "time; ratios are within one run."]  # fmt: skip
+    quick = any(d["meta"].get("quick") for d in (c, b))
+    lines += [
+        "",
+        f"Sizes of this run: {c['mpc']['steps']} MPC steps, fastest of {c['mpc']['repeats']}; "
+        f"{b['target']['scenarios']:,} batched scenarios against {b['baseline']['scenarios']} "
+        f"one by one; `safeacc prove` fastest of {s['meta']['repeats']}"
+        f"{' (--quick: figures not meaningful)' if quick else ''}. Wall times on a shared "
+        "2-core machine: read them with the load and the CPU time; ratios are within one run.",
+    ]
     return "\n".join(lines)
 
 
