@@ -379,9 +379,9 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
 
         def step(o: ObsTuple, _obs: Observation) -> MPCResult:
             nonlocal fallbacks
-            before = getattr(mpc, "fallbacks", 0)
+            before = mpc.fallbacks
             res = solve(*o)
-            fallbacks += getattr(mpc, "fallbacks", 0) - before
+            fallbacks += mpc.fallbacks - before
             return res
 
         return step if compiled_name == "compiled" else (lambda o, _obs: solve(*o))

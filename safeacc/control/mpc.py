@@ -178,6 +178,8 @@ class MPC:
         self.solver_name = m.solver
         """The solver that runs: ``mpc.solver``, or "daqp" when "compiled" is asked for
         and numba is not installed (then with the reason in brackets)."""
+        self.fallbacks = 0
+        """Steps the compiled solver did not certify, solved by DAQP (0 on the others)."""
         if m.solver == "compiled":
             self._compiled_setup()
         if m.solver in ("daqp", "compiled"):
@@ -225,8 +227,6 @@ class MPC:
         self._l, self._u = ws.views["lower"], ws.views["upper"]
         self._l_speed, self._u_speed = self._l[n:], self._u[n:]
         self._sides = ws.views["sides"]
-        self.fallbacks = 0
-        """Steps the compiled solver did not certify, solved by DAQP."""
         self._step = compiled_qp.step
         self._solve_filled = compiled_qp.solve_filled
 
