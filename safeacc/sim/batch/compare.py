@@ -248,7 +248,7 @@ class _TieAligned:
         res = self.mpc.solve(obs)
         k, self.k = self.k, self.k + 1
         if k < self.v_mpc.size and res.ok and abs(res.v_mpc - self.v_mpc[k]) <= TIE_TOL:
-            return replace(res, v_mpc=float(self.v_mpc[k]))
+            return res._replace(v_mpc=float(self.v_mpc[k]))
         return res
 
 
