@@ -293,8 +293,9 @@ class EgoObserver:
         numbers = f"Accel {accel:.2f} m/s^2 (+-{self._e_a}) vs [{p_lo:.3f}, {p_hi:.3f}]"
         self._track_brake(full_braking, accel, speed)
         if above and full_braking:
-            out.append(Violation("brake_weak", f"{numbers} under full braking at -{self._b}"))
-            self.brake_estimate = max(self._episode_brake, BRAKE_FLOOR)
+            if speed > self._e_v:  # a car at rest shows no deceleration: not a weak brake
+                out.append(Violation("brake_weak", f"{numbers} under full braking at -{self._b}"))
+                self.brake_estimate = max(self._episode_brake, BRAKE_FLOOR)
         elif above:
             slower = next((b for b in self._bands[1:] if b.consistent), None)
             if slower is not None:

@@ -25,6 +25,7 @@ import z3
 
 from safeacc.core import safe_controller
 from safeacc.core.config import Config
+from safeacc.core.hybrid import DecisionParams
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_ladder, fresh_ops, level_var, reals
 from safeacc.proofs.z3ops import real
@@ -65,7 +66,7 @@ def sampled(config: Config) -> Query:
     """Assume any level i in 0..n, any measured gap d >= 0 and lead speed v_a >= 0.
     Claim: the code's level_step gives a level j in 0..n with B_j <= d, j <= i + 1, and
     d >= D_j when j = i + 1 (bounds as the configured reading evaluates them)."""
-    ladder = safe_controller.Ladder.from_config(config)
+    ladder = DecisionParams.from_config(config).ladder
     ops = fresh_ops()
     n = len(ladder.levels)
     level, in_range = level_var("level", n)

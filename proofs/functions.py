@@ -10,7 +10,7 @@ from __future__ import annotations
 import z3
 
 from safeacc.core.config import Config
-from safeacc.core.safe_controller import Ladder
+from safeacc.core.hybrid import DecisionParams
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import fresh_ops, reals
 
@@ -18,7 +18,7 @@ from safeacc.proofs.symbols import fresh_ops, reals
 def zero_iff_equal(config: Config) -> Query:
     """Assume speeds v >= v' >= 0 (for B) and 0 <= v <= v' (for A).
     Claim: B(v, v') = 0 exactly when v = v', and A(v, v') = 0 exactly when v = v'."""
-    f = Ladder.from_config(config).functions
+    f = DecisionParams.from_config(config).ladder.functions
     v, w, x, y = reals("v w x y")
     return Query(
         fresh_ops(),
@@ -31,7 +31,7 @@ def zero_iff_equal(config: Config) -> Query:
 def additivity(config: Config) -> Query:
     """Assume v >= v' >= v'' >= 0 and 0 <= x <= x' <= x''.
     Claim: B(v, v'') = B(v, v') + B(v', v'') and A(x, x'') = A(x, x') + A(x', x'')."""
-    f = Ladder.from_config(config).functions
+    f = DecisionParams.from_config(config).ladder.functions
     a, b, c, x, y, z = reals("a b c x y z")
     return Query(
         fresh_ops(),
@@ -47,7 +47,7 @@ def additivity(config: Config) -> Query:
 def monotonicity(config: Config) -> Query:
     """Assume non-negative speeds.  Claim: B(v, v') strictly grows with v and strictly
     shrinks with v'; A(v, v') strictly shrinks with v and strictly grows with v'."""
-    f = Ladder.from_config(config).functions
+    f = DecisionParams.from_config(config).ladder.functions
     hi, lo, to, frm, t1, t2 = reals("hi lo to frm t1 t2")
     claim = z3.And(
         z3.Implies(z3.And(hi > lo, lo >= to, to >= 0), f.braking(hi, to) > f.braking(lo, to)),
@@ -77,7 +77,7 @@ def distances(config: Config) -> Query:
     1a-1c hold for any positive scale of B and A; this is what ties them to the car, so
     a ladder built on a B that underestimates the braking distance is refused."""
     s, tau = config.safe, config.uncertainty.actuator_lag_max
-    f = Ladder.from_config(config).functions
+    f = DecisionParams.from_config(config).ladder.functions
     v, w = reals("v w")
     bn, an = s.nominal_brake, s.nominal_accel
     stop = (v + bn * tau) * (v + bn * tau) / (2 * bn)

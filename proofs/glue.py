@@ -14,18 +14,18 @@ import z3
 
 from safeacc.core import hybrid, uncertainty
 from safeacc.core.config import Config
-from safeacc.proofs.closed_loop import Loop, World
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import fresh_ops, reals
+from safeacc.proofs.world import Loop, World
 from safeacc.proofs.z3ops import real
 
 
 def propagated(config: Config, world: World | None = None) -> Query:
     """Assume a true state (gap d, speed v >= 0, actuator state a in [-b, a_m]) with
     measurements within the declared errors, and its evolution over t >= 0 seconds: the
-    ego accelerates at most at a_m, so its speed v_t <= v + a_m t and its travel s <= v t
-    + a_m t^2 / 2 (s >= 0, v_t >= 0, a_t in [-b, a_m]; at t = 0 the state itself); the
-    lead travels l >= 0.
+    ego's actuator is at most a_m and the grade adds at most push, so its speed v_t <= v +
+    (a_m + push) t and its travel s <= v t + (a_m + push) t^2 / 2 (s >= 0, v_t >= 0, a_t in
+    [-b, a_m]; at t = 0 the state itself); the lead travels l >= 0.
     Claim: the bounds ``hybrid.state_bounds`` computes from the measurements with
     ``age = t`` hold for the state at t: d + l - s >= gap bound, v_t <= speed bound,
     a_t <= acceleration bound."""
@@ -36,6 +36,7 @@ def propagated(config: Config, world: World | None = None) -> Query:
     obs = SimpleNamespace(gap=gap, ego_speed=vm, ego_accel=am, lead_speed=lm)
     bnd = hybrid.state_bounds(lp.params, uncertainty.measured(obs, ops), t, ops)
     b, a_m = lp.b, lp.a_m
+    rise = a_m + lp.push
     assume = [
         v >= 0,
         a >= -b,
@@ -43,9 +44,9 @@ def propagated(config: Config, world: World | None = None) -> Query:
         *lp.measurement(obs, d, v, a),
         t >= 0,
         s >= 0,
-        s <= v * t + a_m * t * t / 2,
+        s <= v * t + rise * t * t / 2,
         vt >= 0,
-        vt <= v + a_m * t,
+        vt <= v + rise * t,
         at >= -b,
         at <= a_m,
         lead >= 0,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import z3
 
 from safeacc.core.config import Config
-from safeacc.core.safe_controller import Ladder
+from safeacc.core.hybrid import DecisionParams
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_ladder, fresh_ops, reals
 from safeacc.proofs.z3ops import real
@@ -26,7 +26,7 @@ def _bounds(config: Config):
 
 def levels_increasing(config: Config) -> Query:
     """Claim: the levels start at v_0 = 0 and strictly increase."""
-    lv = [real(v) for v in Ladder.from_config(config).levels]
+    lv = [real(v) for v in DecisionParams.from_config(config).ladder.levels]
     claim = z3.And(lv[0] == 0, *[lv[i] > lv[i - 1] for i in range(1, len(lv))])
     return Query(fresh_ops(), [], claim, {})
 

@@ -20,9 +20,9 @@ from safeacc.core import hybrid
 from safeacc.core.config import Config
 from safeacc.monitor.glue import GlueParams, Margins, age_excess, align, offset_bounds
 from safeacc.monitor.options import MonitorOptions
-from safeacc.proofs.closed_loop import Loop
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact, fresh_ops, q, reals
+from safeacc.proofs.world import Loop
 from safeacc.proofs.z3ops import real
 
 

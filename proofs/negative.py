@@ -1,14 +1,15 @@
 """Negative controls: a world beyond the declared uncertainty must break the proofs.
 
 For each declared bound, :func:`control` lets the world exceed it by ``amount`` (the
-latency, one sensor error or the lag range) while the controller keeps declaring the
-configuration's value, proves the world-dependent obligations for that world, and
-replays the situation in the simulator with the world's uncertainty applied (bias at
-the world's error bounds, its lag, its latency, a full-throttle request in flight): the
-declared controller, put at its own admissibility boundary at speed behind a car that
-has just stopped dead, collides.  The lead speed error is the exception: v_max assumes
-the lead may stop dead, so no safety obligation depends on it, no counterexample exists,
-and the replay does not collide (``tests/proofs/test_proofs.py`` checks both).
+latency, one sensor error, the lag range at either end, the grade or the brakes) while
+the controller keeps declaring the configuration's value, proves the world-dependent
+obligations for that world, and replays the situation in the simulator with the world's
+uncertainty applied (bias at the world's error bounds, its lag, its latency, a full-
+throttle request in flight): the declared controller, put at its own admissibility
+boundary at speed behind a car that has just stopped dead, collides. The lead speed
+error is the exception: v_max assumes the lead may stop dead, so no safety obligation
+depends on it, no counterexample exists, and the replay does not collide
+(``tests/proofs/test_proofs.py`` checks both).
 """
 
 from __future__ import annotations
@@ -17,33 +18,31 @@ import dataclasses
 from dataclasses import dataclass
 from fractions import Fraction
 
-from safeacc.core.config import Config
+from safeacc.core.config import GRAVITY, Config
 from safeacc.core.hybrid import DecisionParams, state_bounds
 from safeacc.core.uncertainty import Measured
 from safeacc.core.vmax import v_max
-from safeacc.proofs import closed_loop, glue
+from safeacc.proofs import closed_loop, controller, glue, plant
 from safeacc.proofs.core import COUNTEREXAMPLE, Obligation, Result, prove
 from safeacc.proofs.replay import FirstRequest
+from safeacc.proofs.symbols import exact
+from safeacc.proofs.world import World
 from safeacc.sim import scenarios
 from safeacc.sim.simulation import simulate
-from safeacc.sim.world import BOUNDS, World
-
-_FIELD = {
-    "latency": "latency",
-    "gap_error": "gap_error",
-    "ego_speed_error": "speed_error",
-    "ego_accel_error": "accel_error",
-    "actuator_lag": "lag_max",
-}
+from safeacc.sim.world import BOUNDS
+from safeacc.sim.world import World as SimWorld
 
 WORLD_OBLIGATIONS = (
-    ("5g", closed_loop.bounds_sound),
-    ("5h", closed_loop.speeds_sound),
-    ("5i", closed_loop.reach_monotone),
+    ("5a", plant.discretised_contract),
+    ("5b", plant.differential_conditions),
+    ("5f", plant.switches),
+    ("5k", plant.next_start),
+    ("5g", controller.bounds_sound),
+    ("5h", controller.speeds_sound),
+    ("5i", controller.reach_monotone),
     ("5j", closed_loop.reach_split),
-    ("5k", closed_loop.next_start),
     ("5d", closed_loop.one_period),
-    ("5e", closed_loop.initial_condition),
+    ("5n", closed_loop.recovery),
     ("7a", glue.propagated),
 )
 """The obligations whose assumptions describe the world."""
@@ -65,13 +64,23 @@ class Control:
         return any(r.status == COUNTEREXAMPLE for r in self.results)
 
 
-def proof_world(config: Config, bound: str, amount: float) -> closed_loop.World:
-    """The proofs' world: the declared one with ``bound`` exceeded by ``amount``."""
-    world = closed_loop.World.declared(config)
-    if bound == "lead_speed_error":
-        return world  # no obligation's world mentions the lead's speed
-    name = _FIELD[bound]
-    return dataclasses.replace(world, **{name: getattr(world, name) + Fraction(repr(amount))})
+def proof_world(config: Config, bound: str, amount: float) -> World:
+    """The proofs' world: the declared one with ``bound`` (one of
+    :data:`safeacc.sim.world.BOUNDS`) exceeded by ``amount`` [its SI unit]."""
+    world = World.declared(config)
+    x = Fraction(repr(amount))
+    changed = {
+        "latency": {"latency": world.latency + x},
+        "gap_error": {"gap_error": world.gap_error + x},
+        "ego_speed_error": {"speed_error": world.speed_error + x},
+        "ego_accel_error": {"accel_error": world.accel_error + x},
+        "lead_speed_error": {},  # no obligation's world mentions the lead's speed
+        "actuator_lag": {"lag_max": world.lag_max + x},
+        "actuator_lag_min": {"lag_min": max(world.lag_min - x, Fraction(1, 1000))},
+        "grade": {"push": world.push + exact(GRAVITY) * x},
+        "brake": {"friction": max(world.friction - x, Fraction(1, 10))},
+    }[bound]
+    return dataclasses.replace(world, **changed)
 
 
 def _boundary_gap(config: Config, speed: float, accel: float) -> float:
@@ -88,11 +97,18 @@ def _boundary_gap(config: Config, speed: float, accel: float) -> float:
     return hi
 
 
-def replay(config: Config, world: World, speeds: tuple[float, ...] = (10.0, 20.0, 30.0)):
-    """(collided, description): the declared Hybrid at its boundary in ``world``."""
+def replay(
+    config: Config,
+    world: SimWorld,
+    speeds: tuple[float, ...] = (10.0, 20.0, 30.0),
+    braking: bool = False,
+):
+    """(collided, description): the declared Hybrid at its boundary in ``world``, the car
+    at full throttle (read low by the bias), or with ``braking`` at full braking (then
+    asked for full throttle: where an apply faster than declared gains speed)."""
     s = world.sensor
-    top = config.vehicle.max_accel
-    accel_m = top - s.ego_accel  # the car at full throttle, read low by the bias
+    top = -config.safe.emergency_brake if braking else config.vehicle.max_accel
+    accel_m = top - s.ego_accel
     lines, collided = [], False
     for speed_m in speeds:
         gap_m = _boundary_gap(config, speed_m, accel_m)
@@ -122,5 +138,6 @@ def control(config: Config, bound: str, amount: float, timeout_s: float = 60.0) 
     for number, build in WORLD_OBLIGATIONS:
         ob = Obligation(number, build.__name__, lambda c, b=build: b(c, world))
         results.append(prove(ob, config, timeout_s))
-    collided, text = replay(config, World.beyond(config, bound, amount))
+    beyond = SimWorld.beyond(config, bound, amount)
+    collided, text = replay(config, beyond, braking=bound == "actuator_lag_min")
     return Control(bound, amount, results, collided, text)

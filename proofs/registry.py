@@ -5,12 +5,16 @@ from __future__ import annotations
 from safeacc.core.config import Config
 from safeacc.proofs import (
     automaton,
+    behaviour,
     closed_loop,
+    controller,
     functions,
     glue,
     ladder,
     monitor_glue,
+    plant,
     rounding,
+    safe_mode,
     switch,
     vmax_meaning,
 )
@@ -21,11 +25,15 @@ OBLIGATIONS: tuple[Obligation, ...] = (
     *ladder.OBLIGATIONS,
     *automaton.OBLIGATIONS,
     *switch.OBLIGATIONS,
+    *plant.OBLIGATIONS,
+    *controller.OBLIGATIONS,
     *closed_loop.OBLIGATIONS,
+    *safe_mode.OBLIGATIONS,
     *vmax_meaning.OBLIGATIONS,
     *rounding.OBLIGATIONS,
     *glue.OBLIGATIONS,
     *monitor_glue.OBLIGATIONS,
+    *behaviour.OBLIGATIONS,
 )
 
 

@@ -26,6 +26,7 @@ measurements and the requests) are doubles, so they enter with err = 0.
 from __future__ import annotations
 
 import dataclasses
+import math
 from fractions import Fraction
 from typing import Any
 
@@ -155,6 +156,33 @@ class ApproxOps(Z3Ops):
     def finite(self, x: Any, name: str) -> Any:
         return x
 
+    def sqrt(self, x: Any) -> Approx:
+        """Correctly rounded square root of a value >= 0 (the ``ideal`` model's test):
+        |fl(sqrt(x~)) - sqrt(x)| <= sqrt(|x~ - x|) + u sqrt(x~) + tiny (sqrt is
+        1/2-Hoelder), exact value a fresh z3 root r >= 0 with r^2 = x."""
+        if not isinstance(x, Approx):
+            raise TypeError("sqrt of a value the analysis does not track")
+        if x.lo < 0:
+            raise ValueError(f"sqrt of a value that may be negative: [{x.lo}, {x.hi}]")
+        root = z3.FreshReal("sqrt")
+        x.tape.assumptions += [root >= 0, root * root == x.e]
+        hi = _sqrt_up(x.hi)
+        err = _sqrt_up(x.err) + UNIT * _sqrt_up(x.hi + x.err) + TINY
+        return Approx(root, x.tape, _sqrt_down(x.lo), hi, err)
+
+
+def _sqrt_up(x: Fraction) -> Fraction:
+    """A rational >= sqrt(x) (x >= 0), within 2^-60 relative."""
+    scale = 2**120
+    r = math.isqrt(math.ceil(x * scale * scale))
+    return Fraction(r + 1, scale)
+
+
+def _sqrt_down(x: Fraction) -> Fraction:
+    """A rational <= sqrt(x) (x >= 0)."""
+    scale = 2**120
+    return Fraction(math.isqrt(math.floor(x * scale * scale)), scale)
+
 
 def _pair(a: Any, b: Any) -> tuple[Approx, Approx]:
     anchor = a if isinstance(a, Approx) else b
@@ -166,7 +194,7 @@ def _approx_params(config: Config, tape: Tape) -> hybrid.DecisionParams:
     p = hybrid.DecisionParams.from_config(config)
     anchor = Approx(real(0), tape, Fraction(0), Fraction(0))
     v = p.vmax
-    fields = ("brake", "max_accel", "tau", "period", "latency")
+    fields = ("brake", "max_accel", "tau", "lag_spread", "push", "period", "latency")
     vp = dataclasses.replace(v, **{f: anchor.const(getattr(v, f)) for f in fields})
     u = p.uncertainty
     up = UncertaintyParams(
@@ -193,16 +221,23 @@ def margin(config: Config) -> Query:
     ]
     bnd = hybrid.state_bounds(p, Measured(gap, v, a, lead), 0.0, ops)
     passes = vmax.admissible(bnd, u, pending, p.vmax, ops)
-    r = vmax.reach(bnd.speed, bnd.accel, vmax.envelope(u, pending, p.vmax, ops), p.vmax, ops)
     inputs = [gap, v, a, lead, u, *pending]
     assume = [c for x in inputs for c in (x.e >= q(x.lo), x.e <= q(x.hi))]
+    show = {"gap_m": gap.e, "v_m": v.e, "a_m": a.e, "u": u.e}
+    if p.vmax.model == "ideal":
+        # The paper's test v < sqrt(2 b d) has no rounding margin: the claim is that the
+        # exact test passes (it need not: a counterexample shows the missing margin).
+        root = ops.sqrt(2.0 * p.vmax.brake * ops.max(bnd.gap, 0.0))
+        claim = bnd.speed.e < root.e
+        return Query(fresh_ops(), [*assume, *tape.assumptions, passes], claim, show)
+    r = vmax.reach(bnd.speed, bnd.accel, vmax.envelope(u, pending, p.vmax, ops), p.vmax, ops)
     # The reach is one term of the inputs; only its interval matters to the claim, so it
     # is replaced by a variable R in [lo, hi] (sound: every value it takes lies there),
     # which leaves z3 a linear question.
     reach_var = z3.Real("R")
     assume += [z3.substitute(c, (r.e, reach_var)) for c in (*tape.assumptions, passes)]
     assume += [reach_var >= q(r.lo), reach_var <= q(r.hi)]
-    show = {"gap_m": gap.e, "v_m": v.e, "a_m": a.e, "u": u.e, "R": reach_var}
+    show["R"] = reach_var
     return Query(fresh_ops(), assume, reach_var < bnd.gap.e, show)
 
 

@@ -10,6 +10,7 @@ import z3
 
 from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
+from safeacc.core.hybrid import DecisionParams
 from safeacc.core.safe_controller import Ladder
 from safeacc.core.uncertainty import UncertaintyParams
 from safeacc.proofs.z3ops import Z3Ops
@@ -72,7 +73,7 @@ def exact_ladder(config: Config) -> Ladder:
     The running code evaluates B_i and D_i in floating point; the identities of
     obligations 2 and 3a are about the exact values (rounding is not covered).
     """
-    ladder = Ladder.from_config(config)
+    ladder = DecisionParams.from_config(config).ladder
     return dataclasses.replace(ladder, levels=tuple(z3.RealVal(v) for v in ladder.levels))
 
 
@@ -85,11 +86,10 @@ def exact_vmax(p: vmax.VmaxParams) -> vmax.VmaxParams:
     """
     return dataclasses.replace(
         p,
-        brake=z3.RealVal(repr(float(p.brake))),
-        max_accel=z3.RealVal(repr(float(p.max_accel))),
-        tau=z3.RealVal(repr(float(p.tau))),
-        period=z3.RealVal(repr(float(p.period))),
-        latency=z3.RealVal(repr(float(p.latency))),
+        **{
+            name: z3.RealVal(repr(float(getattr(p, name))))
+            for name in ("brake", "max_accel", "tau", "lag_spread", "push", "period", "latency")
+        },
     )
 
 

@@ -25,6 +25,7 @@ from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
+from safeacc.proofs.world import fraction
 from safeacc.proofs.z3ops import real
 
 TIGHTNESS = 0.1
@@ -59,8 +60,9 @@ def sound(config: Config) -> Query:
 def monotone(config: Config) -> Query:
     """Assume any bounds (gap, speed >= 0, acceleration in [-b, a_m]), pending requests
     and requests u <= u' in [-b, a_m].  Claim: the envelope of u lies under that of u'
-    segment by segment, and the bound's start for u is at most that for u' (so, by 6e,
-    if u' passes the admissibility test, so does u)."""
+    segment by segment, and the braking-equivalent speed and the bound's start for u are
+    at most those for u' (the lag credit kappa max(0, u_bar_1 - a) grows with the first
+    bound; so, by 6e, if u' passes the admissibility test, so does u)."""
     ops = fresh_ops()
     p = exact_params(config)
     vb, ab, u, u2 = reals("v_b a_b u u2")
@@ -73,7 +75,7 @@ def monotone(config: Config) -> Query:
     claim = z3.And(
         *[real(x) <= real(y) for (x, _), (y, _) in zip(low, high, strict=True)],
         *[real(x) >= -b for x, _ in low],
-        real(w) == real(w2),
+        real(w) <= real(w2),
         real(start) <= real(start2),
     )
     assume = [vb >= 0, ab >= -b, ab <= top, u >= -b, u <= u2, u2 <= top, *pending_ok]
@@ -81,22 +83,28 @@ def monotone(config: Config) -> Query:
 
 
 def reach_monotone(config: Config) -> Query:
-    """Assume 0 <= w, w <= w_hat <= w_hat', and segment bounds -b <= u_i <= u'_i <= a_m
-    over the durations of the configuration's envelope.  Claim: the code's reach from (w,
-    w_hat) under the u_i is at most that from (w, w_hat') under the u'_i."""
+    """The code's reach is U(w) = w^2 / (2 b_e) plus a fold of ``vmax.segment_reach`` over
+    the segments (the loop of ``vmax.reach_from``).  Assume 0 <= w <= w', 0 <= w_hat <=
+    w_hat' and bounds -b <= u <= u' <= a_m.  Claim: U(w) <= U(w') (the code's reach over
+    no segment), and for every duration of the configuration's envelope, the segment's
+    distance and the bound's value at its end grow from (w_hat, u) to (w_hat', u').  By
+    induction over the segments, the reach from (w, w_hat) under the u_i is at most that
+    from (w', w_hat') under u'_i >= u_i."""
     ops = fresh_ops()
     p = exact_params(config)
-    w, h, h2 = reals("w w_hat w_hat2")
-    n = p.vmax.pending_count + 1
-    lo = [z3.Real(f"u{i}") for i in range(n)]
-    hi = [z3.Real(f"u{i}'") for i in range(n)]
-    durations = [t for _, t in vmax.envelope(real(0), [real(0)] * (n - 1), p.vmax, ops)]
+    w, w2, h, h2, u, u2 = reals("w w2 w_hat w_hat2 u u2")
+    n = p.vmax.pending_count
+    durations = {fraction(t) for _, t in vmax.envelope(real(0), [real(0)] * n, p.vmax, ops)}
+    claims = [real(vmax.reach_from(w, h, [], p.vmax, ops))
+              <= real(vmax.reach_from(w2, h2, [], p.vmax, ops))]
+    for t in sorted(durations):
+        d1, e1 = vmax.segment_reach(h, u, real(t), p.vmax, ops)
+        d2, e2 = vmax.segment_reach(h2, u2, real(t), p.vmax, ops)
+        claims += [real(d1) <= real(d2), real(e1) <= real(e2)]
     b, top = real(p.vmax.brake), real(p.vmax.max_accel)
-    r1 = vmax.reach_from(w, h, list(zip(lo, durations, strict=True)), p.vmax.brake, ops)
-    r2 = vmax.reach_from(w, h2, list(zip(hi, durations, strict=True)), p.vmax.brake, ops)
-    assume = [w >= 0, w <= h, h <= h2]
-    assume += [z3.And(-b <= x, x <= y, y <= top) for x, y in zip(lo, hi, strict=True)]
-    return Query(ops, assume, real(r1) <= real(r2), {"w": w, "w_hat": h, "w_hat'": h2})
+    assume = [w >= 0, w <= w2, h >= 0, h <= h2, -b <= u, u <= u2, u2 <= top]
+    show = {"w": w, "w'": w2, "w_hat": h, "w_hat'": h2, "u": u, "u'": u2}
+    return Query(ops, assume, z3.And(*claims), show)
 
 
 def tight(config: Config) -> Query:

@@ -85,7 +85,7 @@ class SafeController:
         ``age`` [s]: how much older the observation is than the latency allows (0 in the
         simulator; the monitor's frames may be older).
         """
-        ok = mpc is not None and mpc.ok
+        ok = usable(mpc)
         d = hybrid.decide(
             self.params,
             self.level,
@@ -147,9 +147,19 @@ class HybridController:
         return _command(self.safe.decide(obs, res), res)
 
 
+def usable(res: MPCResult | None) -> bool:
+    """True when the advanced controller's proposal may enter the decision: it reports
+    success and both numbers are finite.  A NaN or infinite proposal flagged as a success
+    is a failed proposal (counted as a solver failure in the command), never an error."""
+    return (
+        res is not None and res.ok and math.isfinite(res.v_mpc) and math.isfinite(res.u0)
+    )
+
+
 def _solver_diagnostics(res: MPCResult) -> dict[str, object]:
+    status = res.status if usable(res) or not res.ok else "non-finite proposal"
     return {
-        "solver_status": res.status,
+        "solver_status": status,
         "solver_iterations": res.iterations,
         "solver_time_s": res.solve_time_s,
     }
@@ -167,6 +177,6 @@ def _command(d: Decision, res: MPCResult | None) -> Command:
         v_safe=float(d.v_safe),
         v_mpc=res.v_mpc if res is not None else math.nan,
         emergency=bool(d.emergency),
-        solver_ok=res.ok if res is not None else True,
+        solver_ok=usable(res) if res is not None else True,
         diagnostics=diagnostics,
     )

@@ -15,7 +15,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     levels = [0, 4, 8, 12, 16, 20, 24, 28, 32]   # m/s, the automaton's speed levels
     nominal_accel = 3.0     # m/s^2, rate of A(v, v') in nominal conditions
     nominal_brake = 3.0     # m/s^2, rate of B(v, v') in nominal conditions
-    emergency_brake = 12.0  # m/s^2, braking assumed by v_max (out-of-nominal conditions)
+    emergency_brake = 12.0  # m/s^2, braking requested out of nominal conditions (v_max's b);
+                            # at most uncertainty.brake_min (the paper's 12)
     vmax_model = "sampled"  # "sampled" (lag- and period-aware, default) or "ideal" (sqrt(2 b d))
     reading = "absolute"    # how Control(d, v_e - v_a) becomes a speed: "absolute",
                             # "closing" or "relative" (see safeacc.core.safe_controller)
@@ -42,12 +43,20 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     ego_speed_error = 0.2   # m/s, bound on |measured ego speed - true ego speed|
     ego_accel_error = 0.5   # m/s^2, bound on |measured ego acceleration - true|
     lead_speed_error = 0.5  # m/s, bound on |measured lead speed - true lead speed|
-    actuator_lag_min = 0.2  # s, range of the true actuator lag tau; vehicle.actuator_lag
-    actuator_lag_max = 0.5  # s  (the MPC's model value) must lie inside it
+    actuator_lag_min = 0.2  # s, range of the true actuator lag tau(t), which may change at
+    actuator_lag_max = 0.5  # s  any time inside it; vehicle.actuator_lag (the MPC's) lies inside
+    brake_min = 12.0        # m/s^2, the least deceleration the car delivers when braking up to
+                            # it is requested (tyres, road); >= safe.emergency_brake.  Declare
+                            # your car's: examples/realistic_brakes.toml declares 8
+    grade_min = 0.0         # the road's grade range, rise over run (+ uphill): a downhill of
+    grade_max = 0.0         # x adds up to g x to the acceleration (realistic_brakes: +-0.06)
 
 :func:`validate` refuses a configuration that makes no sense (a zero or negative rate,
 non-increasing levels, NaN, a horizon below 1, an emergency braking rate above what
-the vehicle can brake, ...) with a :class:`ConfigError` that names the key.
+the vehicle can brake or the car is declared to deliver, ...) with a :class:`ConfigError`
+that names the key.  It checks the keys only: what the proved core derives from them, and
+the checks on the derived parameters, are :meth:`safeacc.core.hybrid.DecisionParams.from_config`
+(the one place the decision's parameters come from).
 """
 
 from __future__ import annotations
@@ -115,7 +124,10 @@ class SafeConfig:
     nominal_brake: float = 3.0
     """[m/s^2]: rate of the braking function B(v, v') in nominal conditions."""
     emergency_brake: float = 12.0
-    """b [m/s^2]: braking rate assumed by v_max (out-of-nominal conditions)."""
+    """b [m/s^2]: the deceleration requested out of nominal conditions (the emergency rule,
+    v_max's braking, paper section 2.3); at most ``uncertainty.brake_min``, what the car is
+    declared to deliver.  12 m/s^2 is beyond a passenger car on most roads: declare the
+    car's (``examples/realistic_brakes.toml``: 8)."""
     vmax_model: str = "sampled"
     """"sampled" (safe for the lagged, sampled plant) or "ideal" (sqrt(2 b d))."""
     reading: str = "absolute"
@@ -181,9 +193,21 @@ class UncertaintyConfig:
     lead_speed_error: float = 0.5
     """[m/s]: bound on |measured lead speed - true lead speed|."""
     actuator_lag_min: float = 0.2
-    """[s]: smallest possible true actuator lag tau."""
+    """[s]: smallest possible true actuator lag tau.  The true lag tau(t) may change at
+    any time inside [actuator_lag_min, actuator_lag_max] (apply and release at different
+    rates, brakes and engine, temperature)."""
     actuator_lag_max: float = 0.5
     """[s]: largest possible true actuator lag tau."""
+    brake_min: float = 12.0
+    """[m/s^2]: the least deceleration the car delivers when it is asked for a deceleration
+    up to this (the tyres' and the road's friction, brake fade); ``safe.emergency_brake``
+    must not exceed it.  The default is the paper's vehicle (12); a passenger car with ABS
+    stops at about 8 on a dry road, less on a wet one: declare what yours delivers."""
+    grade_min: float = 0.0
+    """[1]: the steepest downhill, as rise over run (negative).  Gravity adds up to
+    g * |grade_min| [m/s^2] to the car's acceleration (an upper bound: g sin(atan x) <= g x)."""
+    grade_max: float = 0.0
+    """[1]: the steepest uphill, as rise over run."""
 
 
 @dataclass(frozen=True)
@@ -345,6 +369,29 @@ def _validate_uncertainty(config: Config) -> None:
     u = config.uncertainty
     for name in ("latency", "gap_error", "ego_speed_error", "ego_accel_error", "lead_speed_error"):
         _non_negative(f"uncertainty.{name}", getattr(u, name))
+    delivered = _positive("uncertainty.brake_min", u.brake_min)
+    b = config.safe.emergency_brake
+    if b > delivered:
+        raise ConfigError(
+            "safe.emergency_brake",
+            f"{b} m/s^2 exceeds what the car is declared to deliver "
+            f"(uncertainty.brake_min = {delivered} m/s^2)",
+        )
+    down = _finite("uncertainty.grade_min", u.grade_min)
+    up = _finite("uncertainty.grade_max", u.grade_max)
+    if down > 0.0:
+        raise ConfigError("uncertainty.grade_min", f"must be <= 0 (a downhill), got {down!r}")
+    if up < 0.0:
+        raise ConfigError("uncertainty.grade_max", f"must be >= 0 (an uphill), got {up!r}")
+    push = downhill_push(u)
+    rates = (("safe.nominal_brake", config.safe.nominal_brake), ("safe.emergency_brake", b))
+    for key, rate in rates:
+        if rate <= push:
+            raise ConfigError(
+                "uncertainty.grade_min",
+                f"a downhill of {-down:g} adds up to {push:.3g} m/s^2, as much as {key} = "
+                f"{rate} m/s^2 brakes: the car could not stop",
+            )
     lo = _positive("uncertainty.actuator_lag_min", u.actuator_lag_min)
     hi = _positive("uncertainty.actuator_lag_max", u.actuator_lag_max)
     tau = config.vehicle.actuator_lag
@@ -358,29 +405,15 @@ def _validate_uncertainty(config: Config) -> None:
             f"the range [{lo}, {hi}] s must contain vehicle.actuator_lag = {tau} s "
             "(the MPC's model value)",
         )
-    _check_room_to_move(config)
 
 
-START_GAP = 10.0
-"""[m]: the paper's initial gap (section 2.3), the reference for :func:`_check_room_to_move`."""
+GRAVITY = 9.80665
+"""g [m/s^2]: standard gravity."""
 
 
-def _check_room_to_move(config: Config) -> None:
-    """Refuse an uncertainty that leaves no admissible input but braking from the paper's
-    start (at rest, 10 m behind the lead): the car could never move off."""
-    from safeacc.core.hybrid import DecisionParams, state_bounds
-    from safeacc.core.uncertainty import Measured
-    from safeacc.core.vmax import admissible
-
-    p = DecisionParams.from_config(config)
-    bounds = state_bounds(p, Measured(START_GAP, 0.0, 0.0, 0.0))
-    if not admissible(bounds, config.vehicle.max_accel, p.initial_pending(), p.vmax):
-        raise ConfigError(
-            "uncertainty.latency",
-            f"with latency {config.uncertainty.latency} s (and the declared errors and lag) "
-            f"no request but braking is admissible at rest {START_GAP:g} m behind a car: "
-            "the car could never move off",
-        )
+def downhill_push(u: UncertaintyConfig) -> float:
+    """[m/s^2]: the most the road's grade adds to the car's acceleration, g * |grade_min|."""
+    return GRAVITY * max(-u.grade_min, 0.0)
 
 
 def _like(default: Any, item: Any) -> Any:

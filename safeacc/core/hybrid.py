@@ -34,14 +34,37 @@ bound behind v_max.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import NamedTuple
 
 from safeacc.core import safe_controller, switch, tracking, vmax
-from safeacc.core.config import Config
+from safeacc.core.braking import LaggedRate
+from safeacc.core.config import GRAVITY, Config, ConfigError
 from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
 from safeacc.core.uncertainty import Bounds, Measured, UncertaintyParams, bound, propagate
+
+
+def decimal(x: float) -> Fraction:
+    """The exact value of a configured number, as written (its shortest decimal form)."""
+    return Fraction(repr(float(x)))
+
+
+def at_least(x: Fraction) -> float:
+    """The float nearest above or at ``x`` in the same sense: its shortest decimal form is
+    >= ``x``.  The lag spread and the grade's push are derived from decimals; rounding them
+    up keeps the proofs' declared world (the exact decimals) inside what the code uses."""
+    f = float(x)
+    while decimal(f) < x:
+        f = math.nextafter(f, math.inf)
+    return f
+
+
+START_GAP = 10.0
+"""[m]: the paper's initial gap (section 2.3), where a configuration must let the car move
+off (:meth:`DecisionParams.from_config`)."""
 
 
 @dataclass(frozen=True)
@@ -67,22 +90,57 @@ class DecisionParams:
 
     @classmethod
     def from_config(cls, config: Config) -> DecisionParams:
-        out_of_nominal = vmax.VmaxParams.from_config(config)
-        return cls(
-            ladder=safe_controller.Ladder.from_config(config),
+        """The one place the decision's parameters are derived from a configuration, and
+        checked: :class:`safeacc.core.config.ConfigError` when the declared uncertainty
+        leaves no request but braking admissible at rest :data:`START_GAP` behind a car
+        (the car could never move off)."""
+        s, u = config.safe, config.uncertainty
+        out_of_nominal = vmax.VmaxParams(
+            brake=s.emergency_brake,
+            max_accel=config.vehicle.max_accel,
+            tau=u.actuator_lag_max,
+            lag_spread=at_least(decimal(u.actuator_lag_max) - decimal(u.actuator_lag_min)),
+            push=at_least(decimal(GRAVITY) * decimal(max(-u.grade_min, 0.0))),
+            period=config.control.period,
+            latency=u.latency,
+            model=s.vmax_model,
+            pending_count=vmax.pending_requests(u.latency, config.control.period),
+        )
+        p = cls(
+            ladder=safe_controller.Ladder(
+                levels=tuple(s.levels),
+                functions=LaggedRate(
+                    accel=s.nominal_accel, brake=s.nominal_brake, lag=u.actuator_lag_max
+                ),
+                reading=s.reading,
+            ),
             vmax=out_of_nominal,
             nominal=dataclasses.replace(
-                out_of_nominal,
-                brake=config.safe.nominal_brake,
-                max_accel=config.safe.nominal_accel,
-                model="sampled",
+                out_of_nominal, brake=s.nominal_brake, max_accel=s.nominal_accel, model="sampled"
             ),
-            uncertainty=UncertaintyParams.from_config(config),
+            uncertainty=UncertaintyParams(
+                latency=u.latency,
+                gap_error=u.gap_error,
+                speed_error=u.ego_speed_error,
+                accel_error=u.ego_accel_error,
+                lead_speed_error=u.lead_speed_error,
+                lag_min=u.actuator_lag_min,
+                lag_max=u.actuator_lag_max,
+            ),
             gain=config.control.tracking_gain,
-            nominal_accel=config.safe.nominal_accel,
-            nominal_brake=config.safe.nominal_brake,
+            nominal_accel=s.nominal_accel,
+            nominal_brake=s.nominal_brake,
             lag=config.vehicle.actuator_lag,
         )
+        bounds = state_bounds(p, Measured(START_GAP, 0.0, 0.0, 0.0))
+        if not vmax.admissible(bounds, p.vmax.max_accel, p.initial_pending(), p.vmax):
+            raise ConfigError(
+                "uncertainty.latency",
+                f"with latency {u.latency} s (and the declared errors, lag and grade) no "
+                f"request but braking is admissible at rest {START_GAP:g} m behind a car: "
+                "the car could never move off",
+            )
+        return p
 
     def initial_pending(self) -> tuple[float, ...]:
         """The pending requests before the first decision: unknown, so the worst, a_m."""
@@ -108,6 +166,23 @@ class Decision(NamedTuple):
     """Acceleration request [m/s^2]."""
     bounds: Bounds
     """The bounds on the true state the decision was taken on."""
+    inside: Bool
+    """True when the state is inside the invariant: braking at -b from now on (the pending
+    requests still acting) passes the admissibility test.  Outside it, no request in
+    [-b, a_m] is admissible (6d, 6e), the request is -b, and the driver must take over."""
+    proposal: Num
+    """[m/s^2]: the mode's request clipped to [-b, a_m], before the emergency rule (the
+    request unless it fails the admissibility test; obligation 10b)."""
+
+
+def engage_check(p: DecisionParams, m: Measured, age: Num = 0.0, ops: Ops = FLOAT) -> Bool:
+    """True when the controller may take over in the measured state ``m``: inside the
+    invariant for every true state consistent with ``m``, whatever requests are still in
+    flight from before (each at most a_m): braking at -b from now on stops the car before
+    where the car ahead is now (obligation 5m; from there on every period keeps it, 5d).
+    The paper's start passes it (5e)."""
+    bnd = state_bounds(p, m, age, ops)
+    return vmax.admissible(bnd, -p.vmax.brake, p.initial_pending(), p.vmax, ops)
 
 
 def measured_vmax(p: DecisionParams, gap: float, speed: float, accel: float) -> float:
@@ -120,7 +195,8 @@ def measured_vmax(p: DecisionParams, gap: float, speed: float, accel: float) -> 
 def state_bounds(p: DecisionParams, m: Measured, age: Num = 0.0, ops: Ops = FLOAT) -> Bounds:
     """Step 1: bounds on the true state from ``m``, moved ``age`` seconds forward."""
     v = p.vmax
-    return propagate(bound(m, p.uncertainty, v.brake, v.max_accel, ops), age, v.max_accel, ops)
+    bnd = bound(m, p.uncertainty, v.brake, v.max_accel, ops)
+    return propagate(bnd, age, v.max_accel, v.push, ops)
 
 
 def safe_request(
@@ -181,13 +257,21 @@ def decide(
     ff = ops.ite(mpc_ok, u_mpc, 0.0)
     ref = ops.ite(mpc_ok, v_mpc, speed + m.ego_accel * p.lag)
     to_safe = safe_request(p, bnd, pending, target, ref, ff, ops)
-    # At v_max: track it, but keep the braking-equivalent speed bound w (w' = u exactly,
-    # see safeacc.core.vmax) below W(d) one period ahead, so the request stays admissible.
-    w = bnd.speed + (ops.max(bnd.accel, -brake) + brake) * p.vmax.tau
+    # At v_max: track it, but keep the braking-equivalent speed bound w (w' <= u, its
+    # credit for a rise to a_m included; see safeacc.core.vmax) below W(d) one period
+    # ahead, so the request stays admissible.
+    w = vmax.braking_speed(bnd.speed, ops.max(bnd.accel, -brake), top, p.vmax, ops)
     to_cap = (vmax.w_limit(bnd.gap, p.vmax, ops) - w) / p.vmax.period
     to_vmax = ops.min(tracking.track(target, ref, ff, p.gain, brake, top, ops), to_cap)
     policy = ops.ite(mode == switch.MPC, u_mpc, ops.ite(mode == switch.SAFE, to_safe, to_vmax))
     chosen = clip(policy, -brake, top, ops)
     emergency = ops.not_(vmax.admissible(bnd, chosen, pending, p.vmax, ops))
     request = ops.ite(emergency, -brake, chosen)
-    return Decision(new_level, v_safe, v_limit, target, mode, emergency, request, bnd)
+    # An admissible request means -b is admissible too (6d, 6e): test -b only after an
+    # emergency (on floats the common case costs nothing).
+    inside: Bool = True
+    if emergency is not False:
+        inside = ops.or_(ops.not_(emergency), vmax.admissible(bnd, -brake, pending, p.vmax, ops))
+    return Decision(
+        new_level, v_safe, v_limit, target, mode, emergency, request, bnd, inside, chosen
+    )

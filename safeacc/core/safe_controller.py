@@ -45,31 +45,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from safeacc.core.braking import LaggedRate, SpeedChange
-from safeacc.core.config import Config
+from safeacc.core.braking import SpeedChange
 from safeacc.core.numeric import FLOAT, Num, Ops
 
 
 @dataclass(frozen=True)
 class Ladder:
-    """The automaton's constants: levels [m/s] and the nominal B/A functions."""
+    """The automaton's constants: levels [m/s] and the nominal B/A functions (built in
+    :meth:`safeacc.core.hybrid.DecisionParams.from_config`)."""
 
     levels: tuple[float, ...]
     functions: SpeedChange
     reading: str
-
-    @classmethod
-    def from_config(cls, config: Config) -> Ladder:
-        s = config.safe
-        return cls(
-            levels=tuple(s.levels),
-            functions=LaggedRate(
-                accel=s.nominal_accel,
-                brake=s.nominal_brake,
-                lag=config.uncertainty.actuator_lag_max,
-            ),
-            reading=s.reading,
-        )
 
     @property
     def top(self) -> int:

@@ -24,7 +24,8 @@ monitor and the proofs all call it, so it is proved with the rest (obligation 5d
 A measurement that is older than the latency allows (the monitor's frames, see
 ``monitor``) is first moved forward in time by :func:`propagate`: over ``elapsed``
 seconds the gap can shrink by at most what the ego can cover (the lead may stop dead),
-the speed can grow by at most ``a_m elapsed`` and the acceleration bound becomes a_m.
+the speed can grow by at most ``(a_m + push) elapsed`` (push: the road's grade) and the
+acceleration bound becomes a_m.
 Obligation 7a proves it sound.
 """
 
@@ -33,13 +34,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
-from safeacc.core.config import Config
 from safeacc.core.numeric import FLOAT, Num, Ops, clip
 
 
 @dataclass(frozen=True)
 class UncertaintyParams:
-    """The declared bounds the decision honours (from ``[uncertainty]``), SI units."""
+    """The declared bounds the decision honours (from ``[uncertainty]``; built in
+    :meth:`safeacc.core.hybrid.DecisionParams.from_config`), SI units."""
 
     latency: float
     """[s]: sample -> actuator receives the request."""
@@ -55,19 +56,6 @@ class UncertaintyParams:
     """[s]: smallest true actuator lag."""
     lag_max: float
     """[s]: largest true actuator lag."""
-
-    @classmethod
-    def from_config(cls, config: Config) -> UncertaintyParams:
-        u = config.uncertainty
-        return cls(
-            latency=u.latency,
-            gap_error=u.gap_error,
-            speed_error=u.ego_speed_error,
-            accel_error=u.ego_accel_error,
-            lead_speed_error=u.lead_speed_error,
-            lag_min=u.actuator_lag_min,
-            lag_max=u.actuator_lag_max,
-        )
 
 
 class Measured(NamedTuple):
@@ -131,21 +119,25 @@ def bound(
     )
 
 
-def propagate(b: Bounds, elapsed: Num, max_accel: float, ops: Ops = FLOAT) -> Bounds:
+def propagate(
+    b: Bounds, elapsed: Num, max_accel: float, push: float = 0.0, ops: Ops = FLOAT
+) -> Bounds:
     """``b`` moved ``elapsed`` seconds (>= 0) forward in time, knowing nothing in between.
 
-    The ego accelerates at most at a_m = ``max_accel`` [m/s^2], so its speed grows by at
-    most ``a_m t`` and it covers at most ``v t + a_m t^2 / 2``; the lead never reverses
-    but may stop at once, so the gap shrinks by at most that and the lead speed bound
-    is 0.  With ``elapsed`` = 0 the bounds are unchanged.
+    The ego's actuator is at most a_m = ``max_accel`` [m/s^2] and the road's grade adds at
+    most ``push`` [m/s^2], so its speed grows by at most ``(a_m + push) t`` and it covers at
+    most ``v t + (a_m + push) t^2 / 2``; the lead never reverses but may stop at once, so
+    the gap shrinks by at most that and the lead speed bound is 0.  With ``elapsed`` = 0
+    the bounds are unchanged.
     """
     if isinstance(elapsed, int | float) and elapsed == 0.0:
         return b  # a plain number, not a symbol: nothing to move (the common case)
     t = ops.max(elapsed, 0.0)
-    travel = b.speed * t + 0.5 * max_accel * t * t
+    rise = max_accel + push
+    travel = b.speed * t + 0.5 * rise * t * t
     return Bounds(
         gap=b.gap - travel,
-        speed=b.speed + max_accel * t,
+        speed=b.speed + rise * t,
         accel=ops.ite(t > 0.0, max_accel, b.accel),
         lead_speed=ops.ite(t > 0.0, 0.0, b.lead_speed),
     )

@@ -5,8 +5,10 @@ This replaces the paper's CARLA set-up by an exact simulation of the lag model
 (gap, ego speed and acceleration, lead speed and acceleration) and its acceleration
 request is held until the next one arrives.  A :class:`safeacc.sim.world.World` makes the
 world differ from the controller's model: the plant's true lag, the latency before a
-request reaches the actuator (the previous request acting meanwhile), and bounded
-sensor error on the observation; by default the world is the model.  A collision is
+request reaches the actuator (the previous request acting meanwhile), bounded
+sensor error on the observation, a lag that changes while the car drives (set per piece
+of constant input: by the direction the actuator moves, or per period), the road's
+grade (set per period) and the tyres' friction; by default the world is the model.  A collision is
 any instant with gap <= 0; within each piece of constant input it is found exactly
 enough by the bound gap(t) >= lead(t_0) - ego(t_1) (both cars only move forward) and,
 where that bound is not positive, by checking 20 instants inside the piece.  The run
@@ -28,7 +30,7 @@ from safeacc.control.interface import Controller, Observation
 from safeacc.core.config import Config, validate
 from safeacc.core.model import Plant
 from safeacc.sim.scenarios import Scenario
-from safeacc.sim.world import Actuation, Sensors, World
+from safeacc.sim.world import Actuation, Grades, Lags, Sensors, World
 
 CONTROLLERS = {
     "mpc": MPCController,
@@ -148,12 +150,15 @@ def simulate(
     ctrl.reset()
     v = config.vehicle
     dt = config.control.period
+    lags = Lags(world, v.actuator_lag)
+    grades = Grades(world.road)
     plant = Plant(
-        tau=world.actuator_lag or v.actuator_lag,
+        tau=lags.tau(0, scenario.initial_ego_accel, scenario.initial_ego_accel),
         max_accel=v.max_accel,
         max_brake=v.max_brake,
         speed=scenario.initial_ego_speed,
         actuator=scenario.initial_ego_accel,
+        friction=world.road.friction,
     )
     sensors = Sensors(world.sensor)
     first = scenario.initial_ego_accel if world.initial_request is None else world.initial_request
@@ -207,7 +212,9 @@ def simulate(
         cols["emergency"].append(cmd.emergency)
         cols["solver_ok"].append(cmd.solver_ok)
         offset = 0.0
+        plant.grade = grades.accel(t)
         for u, length in actuation.period(cmd.accel_request):
+            plant.tau = lags.tau(k, plant.actuator, plant.limit(u))
             contact = _first_contact(plant, scenario, t + offset, u, length)
             if contact is not None:
                 s, gap_c, speed_c, act_c = contact

@@ -3,8 +3,13 @@
 The controller honours the uncertainty it *declares* (``[uncertainty]``); the world
 decides what actually happens.  :func:`safeacc.simulate` applies a World:
 
-* ``actuator_lag`` [s]: the plant's true tau (default: ``vehicle.actuator_lag``, the
-  MPC's model value);
+* ``actuator_lag`` [s]: the plant's true tau, constant (default: ``vehicle.actuator_lag``,
+  the MPC's model value), or ``lag`` (:class:`LagModel`): a lag that changes while the
+  car drives, faster when the actuator applies than when it releases
+  (``"direction"``), drawn anew every period (``"random"``), or a given sequence per
+  period (``"sequence"``, what the falsifier searches);
+* ``road`` (:class:`Road`): the grade, constant or changing at random instants inside a
+  range, and the tyres' friction (the largest deceleration they deliver);
 * ``latency`` [s]: every request reaches the actuator this long after the sample it was
   computed from (``latency_model = "fixed"``), or after a delay drawn uniformly from
   [0, latency] for each request (``"random"``, seeded); requests arrive in the order
@@ -41,9 +46,16 @@ BOUNDS = (
     "ego_accel_error",
     "lead_speed_error",
     "actuator_lag",
+    "actuator_lag_min",
+    "grade",
+    "brake",
 )
 """The declared bounds a world can exceed (:meth:`World.beyond`): the ``[uncertainty]``
-keys, the lag range by its largest value."""
+keys, the lag range by its largest value (the release slower) and by its smallest (the
+apply faster), the grade by a steeper downhill and the brakes by less friction."""
+LAG_KINDS = ("direction", "random", "sequence")
+GRAVITY = 9.80665
+"""g [m/s^2]."""
 WORST_SIGN = {"gap": 1.0, "ego_speed": -1.0, "ego_accel": -1.0, "lead_speed": 1.0}
 """The sign of the error that makes the controller optimistic, per channel."""
 
@@ -89,11 +101,114 @@ class SensorError:
 
 
 @dataclass(frozen=True)
+class LagModel:
+    """A true actuator lag tau(t) that changes while the car drives (SI units).
+
+    * ``"direction"``: ``rise`` [s] while the actuator state rises towards the request,
+      ``fall`` [s] while it falls (brake-by-wire applies faster than a vacuum booster
+      releases; the engine answers differently from the brakes).  With rise = tau_min and
+      fall = tau_max this is the worst case of every lag inside [tau_min, tau_max]: it
+      bounds the actuator state from above (the comparison principle), so the car's
+      position too;
+    * ``"random"``: a lag drawn uniformly from [``low``, ``high``] every control period
+      (seeded by ``seed``);
+    * ``"sequence"``: ``values[k]`` [s] in period k, the last one held after the end (what
+      the falsifier's search chooses).
+    """
+
+    kind: str
+    rise: float = 0.0
+    fall: float = 0.0
+    low: float = 0.0
+    high: float = 0.0
+    seed: int = 0
+    values: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.kind not in LAG_KINDS:
+            raise ValueError(f"lag kind must be one of {', '.join(LAG_KINDS)}, got {self.kind!r}")
+        if self.kind == "direction":
+            _check("lag rise", self.rise, positive=True)
+            _check("lag fall", self.fall, positive=True)
+        elif self.kind == "random":
+            _check("lag low", self.low, positive=True)
+            if not _check("lag high", self.high, positive=True) >= self.low:
+                raise ValueError(f"lag high {self.high} must be >= lag low {self.low}")
+        else:
+            if not self.values:
+                raise ValueError("a lag sequence needs at least one value")
+            for i, v in enumerate(self.values):
+                _check(f"lag values[{i}]", v, positive=True)
+
+    def describe(self) -> dict[str, object]:
+        """The model's parameters, as stored with a trace."""
+        if self.kind == "direction":
+            return {"kind": self.kind, "rise": self.rise, "fall": self.fall}
+        if self.kind == "random":
+            return {"kind": self.kind, "low": self.low, "high": self.high, "seed": self.seed}
+        return {"kind": self.kind, "values": list(self.values)}
+
+
+@dataclass(frozen=True)
+class Road:
+    """The road under the car: its grade and the friction the tyres have on it.
+
+    The grade (rise over run, positive uphill) lies in [``grade_low``, ``grade_high``]:
+    constant when the two are equal, otherwise drawn anew at random instants (exponential
+    gaps of mean ``switch_time`` [s], seeded by ``seed``).  It adds -g sin(atan(grade))
+    [m/s^2] to the car's acceleration (the declared bound g |grade| is a little above).
+    ``friction`` [m/s^2]: the largest deceleration the tyres deliver (None: unlimited,
+    only the brakes' ``vehicle.max_brake`` limits it).
+    """
+
+    grade_low: float = 0.0
+    grade_high: float = 0.0
+    switch_time: float = 5.0
+    seed: int = 0
+    friction: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("grade_low", "grade_high"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and -1 < value < 1):
+                raise ValueError(f"road {name} must be a finite grade in (-1, 1), got {value!r}")
+        if self.grade_low > self.grade_high:
+            raise ValueError(
+                f"road grade_low {self.grade_low} is above grade_high {self.grade_high}"
+            )
+        _check("road switch_time", self.switch_time, positive=True)
+        if self.friction is not None:
+            _check("road friction", self.friction, positive=True)
+
+    @property
+    def flat(self) -> bool:
+        """True for the default road: flat, unlimited friction."""
+        return self == Road()
+
+    def describe(self) -> dict[str, object]:
+        """The road's parameters, as stored with a trace."""
+        return {
+            "grade_low": self.grade_low,
+            "grade_high": self.grade_high,
+            "friction": self.friction,
+        }
+
+
+def grade_accel(grade: float) -> float:
+    """[m/s^2]: what a road of ``grade`` (rise over run, + uphill) adds to the acceleration."""
+    return -GRAVITY * grade / math.sqrt(1.0 + grade * grade) if grade else 0.0
+
+
+@dataclass(frozen=True)
 class World:
     """The simulated world (see the module docstring); the default is the model itself."""
 
     actuator_lag: float | None = None
-    """True actuator lag [s]; None: ``vehicle.actuator_lag``."""
+    """True actuator lag [s], constant; None: ``vehicle.actuator_lag`` (or ``lag``)."""
+    lag: LagModel | None = None
+    """A true lag that changes (:class:`LagModel`); exclusive with ``actuator_lag``."""
+    road: Road = field(default_factory=Road)
+    """The grade and the friction (:class:`Road`); the default is flat and unlimited."""
     latency: float = 0.0
     """[s]: delay from sample to actuator (fixed, or the bound of a random delay)."""
     latency_model: str = "fixed"
@@ -110,21 +225,32 @@ class World:
             raise ValueError(f"initial_request must be finite, got {self.initial_request!r}")
         if self.actuator_lag is not None:
             _check("world actuator_lag", self.actuator_lag, positive=True)
+            if self.lag is not None:
+                raise ValueError("a world has a constant actuator_lag or a changing lag, not both")
         _check("world latency", self.latency)
         if self.latency_model not in LATENCY_MODELS:
             models = ", ".join(LATENCY_MODELS)
             raise ValueError(f"latency_model must be one of {models}, got {self.latency_model!r}")
 
     @classmethod
-    def inside(cls, config: Config, sensor: str = "bias", lag: str = "max", seed: int = 0) -> World:
+    def inside(
+        cls, config: Config, sensor: str = "bias", lag: str = "direction", seed: int = 0
+    ) -> World:
         """The world at the declared bounds: full latency, every sensor error at its bound
-        (``sensor`` kind), the true lag at ``lag`` = "max" or "min" of the declared range."""
+        (``sensor`` kind), the steepest declared downhill, the tyres delivering no more than
+        ``brake_min``, and the true lag: ``"direction"`` (the default, the worst case: the
+        actuator applies at the fastest declared lag and releases at the slowest, which
+        bounds every lag that changes inside the range), or constant at the range's
+        ``"max"`` or ``"min"``."""
         u = config.uncertainty
-        if lag not in ("max", "min"):
-            raise ValueError(f"lag must be 'max' or 'min', got {lag!r}")
+        if lag not in ("direction", "max", "min"):
+            raise ValueError(f"lag must be 'direction', 'max' or 'min', got {lag!r}")
+        changing = LagModel("direction", rise=u.actuator_lag_min, fall=u.actuator_lag_max)
         return cls(
-            actuator_lag=u.actuator_lag_max if lag == "max" else u.actuator_lag_min,
+            actuator_lag={"max": u.actuator_lag_max, "min": u.actuator_lag_min}.get(lag),
+            lag=changing if lag == "direction" else None,
             latency=u.latency,
+            road=Road(grade_low=u.grade_min, grade_high=u.grade_min, friction=u.brake_min),
             sensor=SensorError(
                 kind=sensor,
                 gap=u.gap_error,
@@ -145,10 +271,23 @@ class World:
         if bound not in BOUNDS:
             raise ValueError(f"bound must be one of {', '.join(BOUNDS)}, got {bound!r}")
         base = dataclasses.replace(cls.inside(config), initial_request=config.vehicle.max_accel)
+        lag = base.lag
+        assert lag is not None  # inside() is the direction-dependent lag
         if bound == "latency":
             return dataclasses.replace(base, latency=base.latency + excess)
         if bound == "actuator_lag":
-            return dataclasses.replace(base, actuator_lag=(base.actuator_lag or 0.0) + excess)
+            return dataclasses.replace(base, lag=dataclasses.replace(lag, fall=lag.fall + excess))
+        if bound == "actuator_lag_min":
+            rise = max(lag.rise - excess, 1e-3)
+            return dataclasses.replace(base, lag=dataclasses.replace(lag, rise=rise))
+        if bound == "grade":
+            steeper = base.road.grade_low - excess
+            road = dataclasses.replace(base.road, grade_low=steeper, grade_high=steeper)
+            return dataclasses.replace(base, road=road)
+        if bound == "brake":
+            friction = base.road.friction or config.vehicle.max_brake
+            road = dataclasses.replace(base.road, friction=max(friction - excess, 0.1))
+            return dataclasses.replace(base, road=road)
         channel = bound.removesuffix("_error")
         sensor = dataclasses.replace(
             base.sensor, **{channel: getattr(base.sensor, channel) + excess}
@@ -156,14 +295,70 @@ class World:
         return dataclasses.replace(base, sensor=sensor)
 
     def describe(self) -> dict[str, object]:
-        """The world's parameters, as stored with a trace."""
-        return {
+        """The world's parameters, as stored with a trace (the changing lag and the road
+        only when they are not the default)."""
+        out: dict[str, object] = {
             "actuator_lag": self.actuator_lag,
             "latency": self.latency,
             "latency_model": self.latency_model,
             "sensor": self.sensor.kind,
             **{f"{k}_error": v for k, v in self.sensor.bounds().items()},
         }
+        if self.lag is not None:
+            out["lag"] = self.lag.describe()
+        if not self.road.flat:
+            out["road"] = self.road.describe()
+        return out
+
+
+class Lags:
+    """The true actuator lag of one run: :meth:`tau` for each piece of constant input."""
+
+    def __init__(self, world: World, model_lag: float) -> None:
+        self._constant = world.actuator_lag or model_lag
+        self._model = world.lag
+        self._rng = np.random.default_rng(world.lag.seed if world.lag is not None else 0)
+        self._period = -1
+        self._drawn = self._constant
+
+    def tau(self, period: int, actuator: float, applied: float) -> float:
+        """[s]: the lag while the actuator state goes from ``actuator`` towards the applied
+        input ``applied`` [m/s^2], in control period ``period`` (0, 1, ...)."""
+        m = self._model
+        if m is None:
+            return self._constant
+        if m.kind == "direction":
+            return m.rise if applied > actuator else m.fall
+        if m.kind == "sequence":
+            return m.values[min(period, len(m.values) - 1)]
+        while self._period < period:  # "random": one draw per period, in order
+            self._drawn = float(self._rng.uniform(m.low, m.high))
+            self._period += 1
+        return self._drawn
+
+
+class Grades:
+    """The road's grade during one run: :meth:`accel` at an instant."""
+
+    def __init__(self, road: Road) -> None:
+        self._road = road
+        self._rng = np.random.default_rng(road.seed)
+        self._grade = road.grade_low if road.grade_low == road.grade_high else self._draw()
+        self._next = self._gap() if road.grade_low < road.grade_high else math.inf
+
+    def _draw(self) -> float:
+        return float(self._rng.uniform(self._road.grade_low, self._road.grade_high))
+
+    def _gap(self) -> float:
+        return float(self._rng.exponential(self._road.switch_time))
+
+    def accel(self, t: float) -> float:
+        """[m/s^2]: what the grade adds to the acceleration from instant ``t`` [s] on (times
+        asked in increasing order)."""
+        while t >= self._next:
+            self._grade = self._draw()
+            self._next += self._gap()
+        return grade_accel(self._grade)
 
 
 class Sensors:

@@ -17,6 +17,7 @@ from safeacc import (
     Observation,
     SafeController,
 )
+from safeacc.control.mpc import MPCResult
 from safeacc.core.hybrid import DecisionParams, state_bounds
 from safeacc.core.uncertainty import Measured
 from safeacc.core.vmax import v_max
@@ -117,3 +118,29 @@ def test_safe_controller_uses_nominal_rates() -> None:
     assert cmd.mode == "safe" and cmd.target_speed == 32.0
     assert cmd.accel_request == CONFIG.safe.nominal_accel
     assert cmd.diagnostics["level"] == 8
+
+
+class _Lying:
+    """An advanced controller that reports success with a non-finite proposal."""
+
+    def __init__(self, v_mpc: float, u0: float) -> None:
+        self.v_mpc, self.u0 = v_mpc, u0
+
+    def solve(self, obs):
+        return MPCResult(True, self.v_mpc, self.u0, "solved", 1, 0.0)
+
+    def reset(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize(
+    ("v_mpc", "u0"), [(math.nan, 0.0), (10.0, math.nan), (math.inf, 1.0), (5.0, -math.inf)]
+)
+def test_a_non_finite_proposal_flagged_ok_is_a_counted_failure_not_an_error(v_mpc, u0):
+    """Issue 13: a NaN proposal with its success flag set is a failed proposal."""
+    c = HybridController(Config(), advanced=_Lying(v_mpc, u0))
+    cmd = c.step(Observation(gap=30.0, ego_speed=10.0, ego_accel=0.0, lead_speed=10.0))
+    assert not cmd.solver_ok
+    assert cmd.diagnostics["solver_status"] == "non-finite proposal"
+    assert math.isfinite(cmd.accel_request) and math.isfinite(cmd.target_speed)
+    assert cmd.target_speed <= cmd.v_max

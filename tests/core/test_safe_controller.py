@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from safeacc import Config, Observation, SafeController, simulate
 from safeacc.core.braking import LaggedRate
 from safeacc.core.config import READINGS
+from safeacc.core.hybrid import DecisionParams
 from safeacc.core.safe_controller import Ladder, level_step, safe_step
 from safeacc.sim.scenarios import sudden_brake
 
@@ -24,7 +25,7 @@ def _b(v: float, rate: float = 3.0, lag: float = LAG) -> float:
 
 def _ladder(reading: str = "absolute", config: Config | None = None) -> Ladder:
     config = (config or Config()).replace(safe={"reading": reading})
-    return Ladder.from_config(config)
+    return DecisionParams.from_config(config).ladder
 
 
 @pytest.mark.parametrize("reading", READINGS)
@@ -163,7 +164,7 @@ def test_invariant_with_other_levels_and_rates(trace: list[float]) -> None:
     config = Config().replace(
         safe={"levels": (0.0, 2.5, 7.0, 15.0, 30.0), "nominal_accel": 2.0, "nominal_brake": 5.0}
     )
-    lad = Ladder.from_config(config)
+    lad = DecisionParams.from_config(config).ladder
     b, d = lad.bounds(0.0)
     assert b == pytest.approx([_b(v, 5.0) for v in (0.0, 2.5, 7.0, 15.0, 30.0)], rel=1e-15)
     level = 0

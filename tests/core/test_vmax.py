@@ -16,7 +16,6 @@ from safeacc.core.model import Plant
 from safeacc.core.uncertainty import Bounds, Measured
 from safeacc.core.vmax import (
     ROUNDING_MARGIN,
-    VmaxParams,
     admissible,
     envelope,
     pending_requests,
@@ -28,8 +27,8 @@ from safeacc.core.vmax import (
 from safeacc.sim.world import Actuation, World
 
 CFG = Config()
-SAMPLED = VmaxParams.from_config(CFG)
-IDEAL = VmaxParams.from_config(CFG.replace(safe={"vmax_model": "ideal"}))
+SAMPLED = DecisionParams.from_config(CFG).vmax
+IDEAL = DecisionParams.from_config(CFG.replace(safe={"vmax_model": "ideal"})).vmax
 B, AM, TAU_MAX, DT, LAT = 12.0, 3.0, 0.5, 0.1, 0.1
 PARAMS = DecisionParams.from_config(CFG)
 U = CFG.uncertainty
@@ -64,7 +63,7 @@ def test_pending_count_is_exact_on_the_declared_decimals(latency, period, count)
 
 @given(u=REQUESTS, pending=st.lists(REQUESTS, min_size=3, max_size=3))
 def test_envelope_covers_latency_and_period_and_never_rises(u, pending) -> None:
-    p = VmaxParams.from_config(CFG.replace(uncertainty={"latency": 0.25}))
+    p = DecisionParams.from_config(CFG.replace(uncertainty={"latency": 0.25})).vmax
     segs = envelope(u, pending, p)
     assert len(segs) == 4
     assert sum(t for _, t in segs) == pytest.approx(0.25 + DT)
@@ -74,7 +73,7 @@ def test_envelope_covers_latency_and_period_and_never_rises(u, pending) -> None:
 
 
 def test_envelope_without_latency_is_one_period_and_wrong_pending_is_refused() -> None:
-    p = VmaxParams.from_config(CFG.replace(uncertainty={"latency": 0.0}))
+    p = DecisionParams.from_config(CFG.replace(uncertainty={"latency": 0.0})).vmax
     assert envelope(1.5, [], p) == [(1.5, DT)]
     with pytest.raises(ValueError, match="pending"):
         envelope(1.5, [0.0], p)
@@ -105,10 +104,10 @@ def test_vmax_non_increasing_in_accel(gap: float, a1: float, a2: float) -> None:
 
 
 def test_declared_uncertainty_lowers_vmax() -> None:
-    ideal = VmaxParams.from_config(Config().replace(uncertainty={
+    ideal = DecisionParams.from_config(Config().replace(uncertainty={
         "latency": 0.0, "gap_error": 0.0, "ego_speed_error": 0.0, "ego_accel_error": 0.0,
         "actuator_lag_min": 0.3, "actuator_lag_max": 0.3,
-    }))  # fmt: skip
+    })).vmax  # fmt: skip
     exact = Bounds(30.0, 10.0, 0.0, 0.0)
     assert v_max(bounds(30.0, 10.0, 0.0), 10.0, SAMPLED) < v_max(exact, 10.0, ideal)
 

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from safeacc import Config
 from safeacc.core import hybrid, safe_controller, switch, vmax
 from safeacc.core.config import READINGS
+from safeacc.core.hybrid import DecisionParams
 from safeacc.core.uncertainty import Bounds, Measured
 from safeacc.proofs.core import value
 from safeacc.proofs.symbols import exact_params, exact_vmax, fresh_ops
@@ -19,7 +20,7 @@ from safeacc.proofs.z3ops import Z3Ops, real
 
 CFG = Config()
 PARAMS = hybrid.DecisionParams.from_config(CFG)
-VP = vmax.VmaxParams.from_config(CFG)
+VP = DecisionParams.from_config(CFG).vmax
 
 speed = st.floats(0.0, 40.0, allow_nan=False)
 gap = st.floats(0.0, 250.0, allow_nan=False)
@@ -50,7 +51,7 @@ def test_switch_agrees(v_mpc, v_safe, v_max):
 
 @given(gap, speed, accel, st.sampled_from(("sampled", "ideal")))
 def test_v_max_agrees(d, v, a, model_name):
-    p = vmax.VmaxParams.from_config(CFG.replace(safe={"vmax_model": model_name}))
+    p = DecisionParams.from_config(CFG.replace(safe={"vmax_model": model_name})).vmax
     ops = fresh_ops()
     b = Bounds(d, v + 0.2, a, 0.0)
     zb = Bounds(*(z3.RealVal(x) for x in b))
@@ -96,7 +97,7 @@ def test_float_test_never_admits_what_the_exact_reach_refuses(v, a, u, pend, ulp
 
 @given(st.integers(0, 8), gap, speed, st.sampled_from(READINGS))
 def test_level_step_agrees(level, d, lead, reading):
-    ladder = safe_controller.Ladder.from_config(CFG.replace(safe={"reading": reading}))
+    ladder = DecisionParams.from_config(CFG.replace(safe={"reading": reading})).ladder
     ops = fresh_ops()
     new_f, v_f = safe_controller.safe_step(ladder, level, d, lead)
     new_z, v_z = safe_controller.safe_step(

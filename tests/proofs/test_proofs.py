@@ -21,11 +21,11 @@ from safeacc.proofs import (
     PROVED,
     UNKNOWN,
     Obligation,
-    closed_loop,
     negative,
     prove,
     run_all,
 )
+from safeacc.proofs import world as proof_world_module
 from safeacc.proofs.core import VACUOUS, Query
 from safeacc.proofs.symbols import exp_neg_enclosure, fresh_ops
 from tests.conftest import REPO_ROOT
@@ -94,6 +94,9 @@ NEGATIVE_AMOUNTS = {
     "ego_speed_error": 0.5,
     "ego_accel_error": 2.0,
     "actuator_lag": 0.2,
+    "actuator_lag_min": 0.2,
+    "grade": 0.1,
+    "brake": 4.0,
 }
 """How far the world exceeds each bound the paper's idealisation declares as 0 (the lag
 range a point); chosen so the boundary replay collides (a smaller excess is refuted by
@@ -122,13 +125,13 @@ def test_negative_control_lead_speed_error_does_not_matter_to_safety():
 def test_vacuous_assumptions_are_a_failure(monkeypatch):
     """Issue 7, 8: with the exp enclosure's bounds crossed (an empty interval) every claim
     would follow; prove must say the obligation is vacuous."""
-    real = closed_loop.exp_neg_enclosure
+    real = proof_world_module.exp_neg_enclosure
 
     def swapped(x, terms=30):  # an empty enclosure: lower bound above the upper one
         lo, hi = real(x, terms)
         return hi + 1, lo - 1
 
-    monkeypatch.setattr(closed_loop, "exp_neg_enclosure", swapped)
+    monkeypatch.setattr(proof_world_module, "exp_neg_enclosure", swapped)
     r = _by_number(run_all(Config(), only="5a"))["5a"]
     assert r.status == VACUOUS and not r.passed
     assert r.assumptions == "unsatisfiable" and "contradict" in r.reason

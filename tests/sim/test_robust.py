@@ -10,13 +10,17 @@ or adversarial sign-switching), every seed drawn too.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from safeacc import Config, simulate
+from safeacc.proofs import negative
 from safeacc.sim import scenarios
-from safeacc.sim.world import SensorError, World
+from safeacc.sim.world import LagModel, Road, SensorError, World
 
 CONFIG = Config()
 U = CONFIG.uncertainty
@@ -45,12 +49,31 @@ def leads(draw: st.DrawFn) -> scenarios.Scenario:
     return scenarios.from_profile(grid, braked, initial_gap=base.initial_gap, name="hard brake")
 
 
+LAGS = st.floats(U.actuator_lag_min, U.actuator_lag_max)
+
+
+@st.composite
+def lag_models(draw: st.DrawFn) -> LagModel | None:
+    """A lag that changes inside the declared range, or None (the constant lag)."""
+    kind = draw(st.sampled_from((None, "direction", "random", "sequence")))
+    if kind is None:
+        return None
+    if kind == "direction":
+        return LagModel("direction", rise=draw(LAGS), fall=draw(LAGS))
+    if kind == "random":
+        low, high = sorted((draw(LAGS), draw(LAGS)))
+        return LagModel("random", low=low, high=high, seed=draw(st.integers(0, 2**16)))
+    return LagModel("sequence", values=tuple(draw(st.lists(LAGS, min_size=1, max_size=50))))
+
+
 @st.composite
 def worlds_inside(draw: st.DrawFn) -> World:
     """A world the default declared bounds admit."""
     frac = st.floats(0.0, 1.0)
+    lag = draw(lag_models())
     return World(
-        actuator_lag=draw(st.floats(U.actuator_lag_min, U.actuator_lag_max)),
+        actuator_lag=draw(LAGS) if lag is None else None,
+        lag=lag,
         latency=draw(frac) * U.latency,
         latency_model=draw(st.sampled_from(("fixed", "random"))),
         latency_seed=draw(st.integers(0, 2**16)),
@@ -74,14 +97,42 @@ def test_inside_the_declared_bounds_nothing_collides(lead, world, controller) ->
 
 
 def test_outside_the_declared_bounds_collisions_can_occur() -> None:
-    """The same controller in a world beyond its bounds (latency 0.3 s against 0.1, lag
-    0.8 s against 0.5, the gap read 2 m long) collides behind a lead that stops dead."""
+    """The same controller in a world beyond its bounds (latency 0.5 s against 0.1, lag
+    1.0 s against 0.5, the gap read 3 m long, brakes that deliver 4 m/s^2 of the 12
+    declared) collides behind a lead that stops dead."""
     lead = scenarios.with_instant_stop(scenarios.sinusoid(6.0, 20.0, duration=60.0), 25.0)
     beyond = World(
-        actuator_lag=0.8,
-        latency=0.3,
-        sensor=SensorError(kind="bias", gap=2.0, ego_speed=0.2, ego_accel=0.5),
+        actuator_lag=1.0,
+        road=Road(friction=4.0),
+        latency=0.5,
+        sensor=SensorError(kind="bias", gap=3.0, ego_speed=0.2, ego_accel=0.5),
         initial_request=CONFIG.vehicle.max_accel,
     )
     assert not simulate("hybrid", lead, CONFIG, World.inside(CONFIG)).collided
     assert simulate("hybrid", lead, CONFIG, beyond).collided
+
+
+@pytest.mark.parametrize(("rise", "fall"), [(0.2, 0.5), (0.2, 0.35), (0.3, 0.5)])
+@pytest.mark.parametrize("braking", [False, True])
+def test_a_direction_dependent_lag_inside_the_range_does_not_collide(rise, fall, braking):
+    """Issue 13, the headline: apply at ``rise``, release at ``fall`` (inside [0.2, 0.5]),
+    the declared controller at its own v_max boundary from 10, 20, 30 m/s behind a car
+    that stops dead, a full-throttle request in flight (before the fix: 4 of 4 collide)."""
+    world = World.beyond(CONFIG, "actuator_lag", 0.0)
+    assert world.lag is not None
+    world = dataclasses.replace(world, lag=LagModel("direction", rise=rise, fall=fall))
+    collided, text = negative.replay(CONFIG, world, braking=braking)
+    assert not collided, text
+
+
+def test_brakes_weaker_than_declared_collide_and_declared_ones_do_not():
+    """Issue 13: brakes that deliver 9 m/s^2 where 12 are declared collide at the
+    boundary; declaring 9 (and braking at most 9 in an emergency) does not."""
+    wet = Road(friction=9.0)
+    weak = dataclasses.replace(World.beyond(CONFIG, "actuator_lag", 0.0), road=wet)
+    collided, text = negative.replay(CONFIG, weak)
+    assert collided, text
+    declared = CONFIG.replace(safe={"emergency_brake": 9.0}, uncertainty={"brake_min": 9.0})
+    world = dataclasses.replace(World.beyond(declared, "actuator_lag", 0.0), road=wet)
+    collided, text = negative.replay(declared, world)
+    assert not collided, text

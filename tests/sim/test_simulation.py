@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from safeacc import Command, Config, Observation, Trace, simulate
-from safeacc.core.safe_controller import Ladder
+from safeacc.core.hybrid import DecisionParams
 from safeacc.paper import evaluate
 from safeacc.sim import scenarios
 from safeacc.sim.scenarios import Scenario, from_profile, sinusoid, sudden_brake
@@ -101,7 +101,7 @@ def test_mpc_collides_out_of_nominal() -> None:
 def test_safe_level_invariant_along_a_trace() -> None:
     """The Safe Controller's automaton keeps B(v_level) <= gap; its v_safe is a level."""
     trace = simulate("safe", sudden_brake(12.0, 30.0, 8.0))
-    lad = Ladder.from_config(CONFIG)
+    lad = DecisionParams.from_config(CONFIG).ladder
     b, _ = lad.bounds(0.0)
     cmd = trace.mode != ""
     for v_safe, gap in zip(trace.v_safe[cmd], trace.gap[cmd], strict=True):
