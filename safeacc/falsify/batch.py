@@ -251,6 +251,20 @@ class Chunk:
     stop: int
 
 
+MIN_SPLIT = 8
+"""A campaign of at least ``MIN_SPLIT * MIN_BATCH`` scenarios is cut into at least this
+many batches, so that up to this many workers all have one."""
+MIN_BATCH = 250
+"""Scenarios a batch is not cut below (a smaller campaign is one batch)."""
+
+
+def batch_size(n: int, chunk: int) -> int:
+    """Scenarios per batch of an n-scenario campaign: ``chunk``, but no more than an
+    eighth of the campaign (``MIN_SPLIT``) and no less than ``MIN_BATCH``.  It depends on
+    n alone, not on the workers, so the records are the same on any executor."""
+    return min(chunk, max(MIN_BATCH, -(-n // MIN_SPLIT)))
+
+
 def run_chunk(chunk: Chunk) -> list[Records]:
     """A chunk's records, one :class:`Records` per controller (what a worker runs)."""
     specs = [
@@ -269,8 +283,8 @@ def run_random(
     chunk: int = BATCH_CHUNK,
     bar: tqdm | None = None,
 ) -> dict[str, Records]:
-    """Scenarios 0..n-1 of ``seed`` for every (batchable) controller, ``chunk`` at a time
-    (at most n / workers, so that no worker idles)."""
+    """Scenarios 0..n-1 of ``seed`` for every (batchable) controller, in batches of
+    :func:`batch_size` (``chunk`` at most)."""
     bad = [c for c in controllers if c not in BATCHABLE]
     if bad:
         raise ValueError(
@@ -278,9 +292,7 @@ def run_random(
         )
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise ValueError(f"the batch size must be a positive integer, got {chunk!r}")
-    # Never more than a worker's share of the campaign in one batch, so that every
-    # worker has a batch at any campaign size (records do not depend on the batching).
-    chunk = min(chunk, max(1, -(-n // executor.workers)))
+    chunk = batch_size(n, chunk)
     items = [
         Chunk(tuple(controllers), ctx, seed, tuple(families), a, min(a + chunk, n))
         for a in range(0, n, chunk)

@@ -3,7 +3,6 @@ replayable worst cases, determinism, bad input, the families' numpy leads."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -12,7 +11,15 @@ import pytest
 
 from safeacc.cli.main import main
 from safeacc.core.config import Config
-from safeacc.falsify.batch import BATCHABLE, Records, run_random
+from safeacc.falsify.batch import (
+    BATCH_CHUNK,
+    BATCHABLE,
+    MIN_BATCH,
+    MIN_SPLIT,
+    Records,
+    batch_size,
+    run_random,
+)
 from safeacc.falsify.campaign import random_campaign
 from safeacc.falsify.families import (
     FAMILIES,
@@ -24,7 +31,7 @@ from safeacc.falsify.families import (
 )
 from safeacc.falsify.report import read_scenario_file
 from safeacc.sim.batch.leads import lead_grid
-from safeacc.sim.executors import LocalExecutor, make_executor
+from safeacc.sim.executors import make_executor
 
 CTX = Context(Config())
 GAP_TOLERANCE = 0.01
@@ -173,26 +180,12 @@ def test_a_subclass_overriding_lead_is_not_sampled_by_its_parents_formulas() -> 
 
 
 def test_the_default_batch_size_gives_every_worker_a_batch() -> None:
-    """A campaign smaller than workers x BATCH_CHUNK is split so that no worker idles,
-    and its records are those of one batch."""
-
-    class Counting(LocalExecutor):
-        def map(self, fn, items, chunk=None):  # type: ignore[no-untyped-def]
-            self.items = len(items)
-            return super().map(fn, items, chunk)
-
-    with Counting(workers=2) as ex:
-        split = run_random(["hybrid"], 30, 8, CTX, ex, PARAMETRIC)["hybrid"]
-        assert ex.items == 2
-    with make_executor("local", workers=1) as ex:
-        whole = run_random(["hybrid"], 30, 8, CTX, ex, PARAMETRIC)["hybrid"]
-    # Equal to rounding (which rows share a batch changes the last bits, on the numpy QP
-    # path as on the compiled one: measured 2.3e-13 m at most), the outcomes exactly.
-    for f in dataclasses.fields(Records):
-        a, b = getattr(split, f.name), getattr(whole, f.name)
-        if isinstance(a, np.ndarray) and a.dtype.kind == "f":
-            np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9, err_msg=f.name)
-        elif isinstance(a, np.ndarray):
-            np.testing.assert_array_equal(a, b, err_msg=f.name)
-        else:
-            assert a == b, f.name
+    """At least MIN_SPLIT batches once the campaign has MIN_SPLIT * MIN_BATCH scenarios
+    (the issue's 5,000 on 2 workers: 8 batches, not 1), never more than BATCH_CHUNK per
+    batch, one batch for a small campaign; the same on any number of workers."""
+    assert batch_size(5000, BATCH_CHUNK) == 625
+    assert batch_size(1_000_000, BATCH_CHUNK) == BATCH_CHUNK
+    assert batch_size(30, BATCH_CHUNK) == MIN_BATCH >= 30
+    assert batch_size(5000, 100) == 100  # an explicit smaller batch is kept
+    for n in (2000, 2001, 40_000, 39_999):
+        assert -(-n // batch_size(n, BATCH_CHUNK)) >= MIN_SPLIT
