@@ -31,7 +31,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     max_accel = 3.0         # m/s^2, upper bound of the MPC's acceleration command
     min_speed = 0.0         # m/s, lower bound of the predicted ego speed
     max_speed = 32.0        # m/s, upper bound of the predicted ego speed (road limit)
-    solver = "daqp"         # QP solver: "daqp" (dual active set, default) or "osqp" (ADMM)
+    solver = "daqp"         # QP solver: "daqp" (dual active set, default), "osqp" (ADMM)
+                            # or "compiled" (numba active set, DAQP fallback)
     max_iter = 4000         # iteration limit per step (DAQP: working-set changes; OSQP: ADMM)
     eps_abs = 1e-6          # OSQP absolute tolerance (DAQP solves exactly: not used)
     eps_rel = 1e-6          # OSQP relative tolerance (not used by DAQP)
@@ -71,7 +72,7 @@ from typing import Any
 
 VMAX_MODELS = ("sampled", "ideal")
 READINGS = ("absolute", "closing", "relative")
-MPC_SOLVERS = ("daqp", "osqp")
+MPC_SOLVERS = ("daqp", "osqp", "compiled")
 CONFIG_HELP = (
     "TOML configuration (default: the built-in defaults, with the declared uncertainty;"
     " examples/paper.toml is the paper's idealisation)"
@@ -159,8 +160,10 @@ class MPCConfig:
     solver: str = "daqp"
     """QP solver of the condensed program (safeacc.control.mpc): "daqp" (DAQP, a dual active-set
     method, warm-started from the previous working set; the default: faster and as
-    reliable, README "Benchmarks") or "osqp" (OSQP, ADMM, with the fixed-rho retry; the
-    reference the tests compare DAQP to)."""
+    reliable, README "Benchmarks"), "osqp" (OSQP, ADMM, with the fixed-rho retry; the
+    reference the tests compare DAQP to) or "compiled" (a numba-compiled warm-started
+    active set with DAQP as fallback, equal to DAQP up to rounding; DAQP alone where numba
+    is missing; safeacc.control.compiled_qp)."""
     max_iter: int = 4000
     """Iteration limit per step: DAQP's working-set changes, or OSQP's ADMM iterations."""
     eps_abs: float = 1e-6

@@ -11,7 +11,15 @@ import pytest
 
 from safeacc.cli.main import main
 from safeacc.core.config import Config
-from safeacc.falsify.batch import BATCHABLE, Records, run_random
+from safeacc.falsify.batch import (
+    BATCH_CHUNK,
+    BATCHABLE,
+    MIN_BATCH,
+    MIN_SPLIT,
+    Records,
+    batch_size,
+    run_random,
+)
 from safeacc.falsify.campaign import random_campaign
 from safeacc.falsify.families import (
     FAMILIES,
@@ -169,3 +177,15 @@ def test_a_subclass_overriding_lead_is_not_sampled_by_its_parents_formulas() -> 
     want = [s.lead(float(x))[0] for x in t]
     np.testing.assert_array_equal(lead_grid(s, t)[:, 0], want)
     assert not np.allclose(PhasedSinusoid.lead_grid(s, t)[:, 0], want)  # the parent's
+
+
+def test_the_default_batch_size_gives_every_worker_a_batch() -> None:
+    """At least MIN_SPLIT batches once the campaign has MIN_SPLIT * MIN_BATCH scenarios
+    (the issue's 5,000 on 2 workers: 8 batches, not 1), never more than BATCH_CHUNK per
+    batch, one batch for a small campaign; the same on any number of workers."""
+    assert batch_size(5000, BATCH_CHUNK) == 625
+    assert batch_size(1_000_000, BATCH_CHUNK) == BATCH_CHUNK
+    assert batch_size(30, BATCH_CHUNK) == MIN_BATCH >= 30
+    assert batch_size(5000, 100) == 100  # an explicit smaller batch is kept
+    for n in (2000, 2001, 40_000, 39_999):
+        assert -(-n // batch_size(n, BATCH_CHUNK)) >= MIN_SPLIT
