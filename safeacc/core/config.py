@@ -45,6 +45,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     actuator_lag_min = 0.2  # s, range of the true actuator lag tau; vehicle.actuator_lag
     actuator_lag_max = 0.5  # s  (the MPC's model value) must lie inside it
 
+    [acc]                   # the driver-facing ACC: safeacc.acc.config lists its keys
+
 :func:`validate` refuses a configuration that makes no sense (a zero or negative rate,
 non-increasing levels, NaN, a horizon below 1, an emergency braking rate above what
 the vehicle can brake, ...) with a :class:`ConfigError` that names the key.
@@ -59,6 +61,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
+
+from safeacc.acc.config import ACCConfig, problems
 
 VMAX_MODELS = ("sampled", "ideal")
 READINGS = ("absolute", "closing", "relative")
@@ -195,6 +199,7 @@ class Config:
     safe: SafeConfig = field(default_factory=SafeConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    acc: ACCConfig = field(default_factory=ACCConfig)
 
     def replace(self, **sections: Mapping[str, Any]) -> Config:
         """A copy with some keys changed, e.g. ``cfg.replace(safe={"vmax_model": "ideal"})``.
@@ -215,6 +220,7 @@ _SECTIONS = {
     "safe": SafeConfig,
     "mpc": MPCConfig,
     "uncertainty": UncertaintyConfig,
+    "acc": ACCConfig,
 }
 
 
@@ -338,6 +344,8 @@ def validate(config: Config) -> Config:
     _positive("mpc.eps_rel", m.eps_rel)
     _integer("mpc.rho_interval", m.rho_interval, 1)
     _validate_uncertainty(config)
+    for key, message in problems(config.acc, vhi, emergency):
+        raise ConfigError(key, message)
     return config
 
 

@@ -1,0 +1,312 @@
+"""The ACC layer on top of the proved Hybrid Controller: the driver's references in, the
+request out, the proved decision unchanged in between.
+
+Per period (the simulator's :class:`safeacc.acc.controller.ACCController` and the
+monitor's :mod:`safeacc.monitor.driver` run the same functions):
+
+1. :func:`conditions`: what the state machine needs, among it whether the state is
+   inside the proved invariant (the measured speed below v_max, computed by the proved
+   functions :func:`safeacc.core.hybrid.state_bounds` and :func:`safeacc.core.vmax.v_max`;
+   below v_max every request in [-b, a_m] is admissible, obligation 6a);
+2. :func:`safeacc.acc.machine.step`;
+3. in an ACTIVE state, the advanced controller (the MPC) is asked with the driver's
+   references (:func:`advanced_observation`) and its proposal is held inside the comfort
+   limits (:func:`shape`); in OFF, STANDBY and OVERRIDE the proposal is the driver's own
+   demand (:func:`driver_plan`);
+4. the proved decision, :func:`safeacc.core.hybrid.decide` (unchanged: its obligations
+   hold for *any* proposal, so for the ACC's too);
+5. :func:`select`: the request sent.  ACTIVE: the decision's request (at a standstill in
+   HOLD at most -``acc.hold_brake``).  OFF, STANDBY, OVERRIDE: the driver's demand as long
+   as it is admissible (it keeps the invariant: the system never brakes against the
+   driver), else the decision's request, with a forward-collision warning.
+
+The references (:func:`advanced_observation`) reach the MPC without a change to it: its
+cost is the gap error d_k - d_c and the speed error v_k - v_lead,k, and the gap enters
+affinely, so the MPC asked with the gap ``gap + d_c - d_ref`` optimises the gap error to
+``d_ref`` exactly.  Speed control is the same program with a virtual target at the gap
+reference moving at the set speed.  In FOLLOW the lower of the two (estimated by the
+linear laws :func:`_speed_law` and :func:`_follow_law`, continuous where they meet) is
+asked for, as the usual ACC arbitration takes the smaller acceleration.
+
+The gap reference (:func:`gap_reference`) is the larger of the driver's time gap,
+d0 + t_gap v (ISO 15622), and the *envelope gap* (:func:`envelope_gap`): the smallest gap
+at which v_max stays ``acc.vmax_margin`` above the speed, with the acceleration at the
+comfort limit, its measurement error, and the widening of the frames' alignment at
+``acc.offset_budget`` of sampling offset.  Asking for no less keeps steady following
+inside v_max with a margin: the Switch does not fall to v_max every period (the chatter
+of issue 14) and a sampling offset within the budget does not reach the emergency rule.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from safeacc.acc.config import ACCConfig
+from safeacc.acc.machine import ACTIVE, Conditions, DriverInput, Memory, State
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPCResult
+from safeacc.core import switch, vmax
+from safeacc.core.config import Config
+from safeacc.core.hybrid import Decision, DecisionParams, state_bounds
+from safeacc.core.model import discretise, lag_motion
+from safeacc.core.numeric import clip
+from safeacc.core.uncertainty import Bounds, Measured
+
+ENVELOPE_GAP_MAX = 2000.0
+"""[m]: the largest envelope gap searched (far beyond any sensor range)."""
+ENVELOPE_TOLERANCE = 0.01
+"""[m]: the bisection's resolution of the envelope gap (rounded up)."""
+
+
+@dataclass(frozen=True)
+class LayerParams:
+    """The constants of the ACC layer (from the configuration)."""
+
+    acc: ACCConfig
+    decision: DecisionParams
+    period: float
+    """[s]."""
+    gain: float
+    """k [1/s]: control.tracking_gain."""
+    mpc_gap_target: float
+    """d_c [m]: mpc.gap_target, the MPC's own gap target."""
+    max_speed: float
+    """[m/s]: mpc.max_speed, the largest set speed."""
+    speed_gain: float
+    """[s]: how much one m/s^2 of the first input changes the MPC's predicted speed one
+    period ahead (B_d's speed entry, eq. 4-5)."""
+    comfort_rate: float
+    """[m/s^3]: the fastest change of the actuator while requests and acceleration stay
+    in the comfort limits, (a_c + b_c) / tau_min at the lowest speed."""
+    max_accel: float
+    """a_m [m/s^2]: vehicle.max_accel."""
+    brake: float
+    """b [m/s^2]: safe.emergency_brake."""
+    latency: float
+    """L [s]: uncertainty.latency."""
+    lag: float
+    """tau [s]: vehicle.actuator_lag, the model's lag."""
+
+    @classmethod
+    def from_config(cls, config: Config) -> LayerParams:
+        acc = config.acc
+        accel_low, brake_low, _ = acc.comfort(0.0)
+        return cls(
+            acc=acc,
+            decision=DecisionParams.from_config(config),
+            period=config.control.period,
+            gain=config.control.tracking_gain,
+            mpc_gap_target=config.mpc.gap_target,
+            max_speed=config.mpc.max_speed,
+            speed_gain=float(
+                discretise(config.vehicle.actuator_lag, config.control.period).B[1]
+            ),
+            comfort_rate=(accel_low + brake_low) / config.uncertainty.actuator_lag_min,
+            max_accel=config.vehicle.max_accel,
+            brake=config.safe.emergency_brake,
+            latency=config.uncertainty.latency,
+            lag=config.vehicle.actuator_lag,
+        )
+
+
+def vmax_of(p: LayerParams, m: Measured, age: float = 0.0) -> tuple[Bounds, float]:
+    """(bounds, v_max [m/s]) exactly as :func:`safeacc.core.hybrid.decide` computes them."""
+    bnd = state_bounds(p.decision, m, age)
+    return bnd, float(vmax.v_max(bnd, m.ego_speed, p.decision.vmax))
+
+
+def inside(p: LayerParams, m: Measured, age: float = 0.0) -> bool:
+    """True when the measured speed is below v_max (the engagement condition)."""
+    return float(m.ego_speed) < vmax_of(p, m, age)[1]
+
+
+def conditions(
+    p: LayerParams,
+    m: Measured,
+    target: bool,
+    fault: bool,
+    age: float = 0.0,
+) -> Conditions:
+    """The state machine's :class:`Conditions` for this period's measurements."""
+    return Conditions(
+        speed=float(m.ego_speed),
+        target=target,
+        target_departing=target and float(m.lead_speed) > 0.5,
+        inside=inside(p, m, age),
+        fault=fault,
+    )
+
+
+def envelope_gap(p: LayerParams, speed: float) -> float:
+    """The smallest gap [m] (to ``ENVELOPE_TOLERANCE``, rounded up) at which v_max, for
+    the acceleration at the comfort limit and the sampling offset ``acc.offset_budget``,
+    is at least ``speed + acc.vmax_margin`` [m/s] (module docstring)."""
+    acc = p.acc
+    budget = acc.offset_budget
+    accel = acc.comfort(speed)[0] + p.comfort_rate * budget
+    raised = speed + p.max_accel * budget
+    want = speed + acc.vmax_margin
+
+    def enough(gap: float) -> bool:
+        m = Measured(gap, raised, accel, 0.0)
+        return vmax_of(p, m)[1] - (raised - speed) >= want
+
+    lo, hi = 0.0, ENVELOPE_GAP_MAX
+    if enough(lo):
+        return lo
+    while hi - lo > ENVELOPE_TOLERANCE:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if enough(mid) else (mid, hi)
+    return hi
+
+
+def time_gap_target(p: LayerParams, setting: int, speed: float) -> float:
+    """The driver's gap target d0 + t_gap v [m] (ISO 15622's time gap)."""
+    return p.acc.standstill_gap + p.acc.time_gap(setting) * max(speed, 0.0)
+
+
+def gap_reference(p: LayerParams, setting: int, speed: float) -> float:
+    """The gap [m] the MPC is asked to keep: the time gap, at least the envelope gap."""
+    return max(time_gap_target(p, setting, speed), envelope_gap(p, speed))
+
+
+def _speed_law(p: LayerParams, set_speed: float, obs: Observation) -> float:
+    """Speed control's acceleration estimate [m/s^2]: k (v_set - v)."""
+    return p.gain * (set_speed - obs.ego_speed)
+
+
+def _follow_law(p: LayerParams, gap_ref: float, obs: Observation) -> float:
+    """Following's estimate [m/s^2]: k^2/4 (d - d_ref) + k (v_lead - v), critically damped."""
+    k = p.gain
+    return 0.25 * k * k * (obs.gap - gap_ref) + k * (obs.lead_speed - obs.ego_speed)
+
+
+def predict(p: LayerParams, obs: Observation, previous: float) -> Observation:
+    """``obs`` moved forward by the latency L under the request ``previous`` [m/s^2]
+    still acting (the model's lag, the lead's measured acceleration held): the state the
+    new request will meet when it reaches the actuator (latency compensation; the MPC
+    itself plans from the instant of the measurement)."""
+    lat = p.latency
+    if lat <= 0.0:
+        return obs
+    dp, v, a = lag_motion(obs.ego_speed, obs.ego_accel, previous, lat, p.lag)
+    lead_v = max(obs.lead_speed + obs.lead_accel * lat, 0.0)
+    lead_dp = 0.5 * (obs.lead_speed + lead_v) * lat
+    return Observation(obs.gap + lead_dp - dp, max(v, 0.0), a, lead_v, obs.lead_accel)
+
+
+def advanced_observation(
+    p: LayerParams, mem: Memory, obs: Observation, target: bool
+) -> Observation:
+    """What the MPC is asked in an ACTIVE state: the driver's references (module
+    docstring).  ``obs`` is the measured observation (already moved by :func:`predict`),
+    ``target`` whether a lead is detected."""
+    assert mem.set_speed is not None
+    gap_ref = gap_reference(p, mem.time_gap_setting, obs.ego_speed)
+    speed_control = Observation(
+        p.mpc_gap_target, obs.ego_speed, obs.ego_accel, mem.set_speed, 0.0
+    )
+    if not target or _speed_law(p, mem.set_speed, obs) <= _follow_law(p, gap_ref, obs):
+        return speed_control
+    return Observation(
+        obs.gap + p.mpc_gap_target - gap_ref,
+        obs.ego_speed,
+        obs.ego_accel,
+        obs.lead_speed,
+        obs.lead_accel,
+    )
+
+
+def shape(p: LayerParams, res: MPCResult, speed: float, previous: float) -> MPCResult:
+    """The MPC's proposal held inside the comfort limits at ``speed`` [m/s]: its first
+    input clipped to [-b_c, a_c] and to ``previous`` [m/s^2] (the last request sent) plus
+    or minus the jerk limit over one period; the predicted speed moved with it."""
+    if not res.ok:
+        return res
+    accel, brake, jerk = p.acc.comfort(speed)
+    step = jerk * p.period
+    u = clip(clip(res.u0, -brake, accel), previous - step, previous + step)
+    return MPCResult(
+        ok=True,
+        v_mpc=res.v_mpc + p.speed_gain * (u - res.u0),
+        u0=u,
+        status=res.status,
+        iterations=res.iterations,
+        solve_time_s=res.solve_time_s,
+        retried=res.retried,
+    )
+
+
+def hysteresis(p: LayerParams, res: MPCResult, mode: int, v_safe: float, v_max: float) -> MPCResult:
+    """The proposal with the ACC's hysteresis around the Switch's bounds: after a period
+    in VMAX (SAFE) mode a proposal within ``acc.hysteresis`` [m/s] below v_max (above
+    v_safe) is taken as the bound itself, so the Switch stays in that mode until the
+    proposal has left the band.  The Switch's obligations hold for any proposal, so
+    for this one (the request it leads to is the tracking law towards the bound with
+    the proposal's feedforward: continuous at the band's edge)."""
+    if not res.ok:
+        return res
+    h = p.acc.hysteresis
+    v = res.v_mpc
+    if mode == switch.VMAX and v_max - h < v < v_max:
+        v = v_max
+    elif mode == switch.SAFE and v_safe < v < v_safe + h:
+        v = v_safe
+    else:
+        return res
+    return MPCResult(
+        ok=True, v_mpc=v, u0=res.u0, status=res.status, iterations=res.iterations,
+        solve_time_s=res.solve_time_s, retried=res.retried,
+    )  # fmt: skip
+
+
+def driver_plan(p: LayerParams, inp: DriverInput, speed: float) -> MPCResult:
+    """The driver's demand as a plan for ``decide``: ``(v + u_d / k, u_d)`` with u_d the
+    pedals' demand clipped to [-b, a_m]; the tracking law then gives exactly u_d."""
+    u = clip(inp.driver_accel, -p.brake, p.max_accel)
+    return MPCResult(True, speed + u / p.gain, u, "driver", 0, 0.0)
+
+
+@dataclass(frozen=True)
+class Selection:
+    """What :func:`select` decided."""
+
+    request: float
+    """[m/s^2]: the request sent."""
+    driver: bool
+    """True when the driver's demand was sent as it is."""
+    take_over: bool
+    """Take-over request: the ACC disengaged on a fault, or needs more than the comfort
+    deceleration, or the emergency rule fired while engaged."""
+    fcw: bool
+    """Forward-collision warning: the emergency rule fired, or the driver's demand left
+    the invariant (was not admissible) and the system braked."""
+
+
+def select(
+    p: LayerParams,
+    mem: Memory,
+    inp: DriverInput,
+    d: Decision,
+    pending: Sequence[float],
+    speed: float,
+) -> Selection:
+    """The request sent for state ``mem.state`` (module docstring, step 5).
+
+    ``d`` is this period's decision, ``pending`` the requests before it (the latest
+    first), ``speed`` [m/s] the measured ego speed.
+    """
+    brake_c = p.acc.comfort(speed)[1]
+    if mem.state in ACTIVE:
+        request = float(d.accel)
+        if mem.state == State.HOLD:
+            request = max(min(request, -p.acc.hold_brake), -p.brake)
+        emergency = bool(d.emergency)
+        hard = request < -brake_c - 1e-9
+        return Selection(request, False, mem.take_over or emergency or hard, emergency)
+    u = clip(inp.driver_accel, -p.brake, p.max_accel)
+    ok = bool(vmax.admissible(d.bounds, u, pending, p.decision.vmax))
+    if ok:
+        return Selection(u, True, mem.take_over, False)
+    return Selection(float(d.accel), False, True, True)
