@@ -22,6 +22,8 @@ Every key, its unit and its default::
     offset_budget = 0.05              # s, largest sampling offset between LeadObject and
                                       # EgoState the gap reference allows for
     hysteresis = 0.5                  # m/s, the ACC layer's band around the Switch's bounds
+    approach_brake = 1.5              # m/s^2, deceleration planned to take up a gap error
+    approach_gain = 0.3               # 1/s, closing speed per m of gap error near the target
     hold_brake = 1.5                  # m/s^2, deceleration requested while held at standstill
     auto_resume_time = 3.0            # s, ISO 22179: after a longer standstill only the
                                       # driver resumes
@@ -89,6 +91,10 @@ class ACCConfig:
     """[s]."""
     hysteresis: float = 0.5
     """[m/s]."""
+    approach_brake: float = 1.5
+    """[m/s^2, positive]."""
+    approach_gain: float = 0.3
+    """[1/s]."""
     hold_brake: float = 1.5
     """[m/s^2, positive]."""
     auto_resume_time: float = 3.0
@@ -117,6 +123,7 @@ class ACCConfig:
 POSITIVE = (
     "standstill_gap", "set_speed_step", "comfort_accel_high", "comfort_accel_low",
     "comfort_brake_high", "comfort_brake_low", "jerk_high", "jerk_low", "hold_brake",
+    "approach_brake", "approach_gain",
 )  # fmt: skip
 NON_NEGATIVE = (
     "engage_speed_max", "vmax_margin", "offset_budget", "hysteresis", "auto_resume_time",

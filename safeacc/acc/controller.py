@@ -168,11 +168,11 @@ class ACCController:
         pending = self.safe.pending
         res = self._proposal(obs, target, inp)
         d = self.safe.decide(obs, res)
-        sel = layer.select(p, mem, inp, d, pending, obs.ego_speed)
+        sel = layer.select(p, mem, inp, d, res, pending, obs.ego_speed)
         if self.safe.pending:
             self.safe.pending = (sel.request, *self.safe.pending[1:])
         self._mode, self._last = int(d.mode), sel.request
-        mode = MODE_NAMES[int(d.mode)]
+        mode = MODE_NAMES[sel.mode]
         self.records.append(
             ACCRecord(
                 time=t, state=mem.state, set_speed=mem.set_speed,

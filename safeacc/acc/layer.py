@@ -21,12 +21,16 @@ monitor's :mod:`safeacc.monitor.driver` run the same functions):
    driver), else the decision's request, with a forward-collision warning.
 
 The references (:func:`advanced_observation`) reach the MPC without a change to it: its
-cost is the gap error d_k - d_c and the speed error v_k - v_lead,k, and the gap enters
-affinely, so the MPC asked with the gap ``gap + d_c - d_ref`` optimises the gap error to
-``d_ref`` exactly.  Speed control is the same program with a virtual target at the gap
-reference moving at the set speed.  In FOLLOW the lower of the two (estimated by the
-linear laws :func:`_speed_law` and :func:`_follow_law`, continuous where they meet) is
-asked for, as the usual ACC arbitration takes the smaller acceleration.
+cost is the gap error d_k - d_c and the speed error v_k - v_lead,k, so the MPC is asked
+about a virtual target: at d_c plus the gap error to the reference where that error is
+negative (too close: the MPC backs off to the reference exactly, since the gap enters
+the cost affinely), moving at the smaller of the set speed and the *approach speed*,
+the lead's speed plus a closing speed that falls to 0 at the reference (a braking curve
+at ``acc.approach_brake`` far from it, linear near it).  Speed control (no target) is
+the virtual target at d_c moving at the set speed.  The MPC's horizon (1 s) is too
+short to see a slow car 100 m ahead; the approach speed makes it slow down in time, at
+about ``acc.approach_brake``.  Everything is continuous in the gap, so the MPC's
+reference does not jump between speed control and following.
 
 The gap reference (:func:`gap_reference`) is the larger of the driver's time gap,
 d0 + t_gap v (ISO 15622), and the *envelope gap* (:func:`envelope_gap`): the smallest gap
@@ -39,11 +43,12 @@ of issue 14) and a sampling offset within the budget does not reach the emergenc
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from safeacc.acc.config import ACCConfig
-from safeacc.acc.machine import ACTIVE, Conditions, DriverInput, Memory, State
+from safeacc.acc.machine import ACTIVE, STANDSTILL_SPEED, Conditions, DriverInput, Memory, State
 from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
 from safeacc.core import switch, vmax
@@ -171,15 +176,15 @@ def gap_reference(p: LayerParams, setting: int, speed: float) -> float:
     return max(time_gap_target(p, setting, speed), envelope_gap(p, speed))
 
 
-def _speed_law(p: LayerParams, set_speed: float, obs: Observation) -> float:
-    """Speed control's acceleration estimate [m/s^2]: k (v_set - v)."""
-    return p.gain * (set_speed - obs.ego_speed)
-
-
-def _follow_law(p: LayerParams, gap_ref: float, obs: Observation) -> float:
-    """Following's estimate [m/s^2]: k^2/4 (d - d_ref) + k (v_lead - v), critically damped."""
-    k = p.gain
-    return 0.25 * k * k * (obs.gap - gap_ref) + k * (obs.lead_speed - obs.ego_speed)
+def approach_speed(p: LayerParams, gap_error: float, lead_speed: float) -> float:
+    """The speed [m/s] at which to approach a target ``gap_error`` [m] beyond the gap
+    reference: the lead's speed plus the closing speed from which the error is taken
+    up at ``acc.approach_brake``, sqrt(2 b_a e), and near the reference the linear
+    ``acc.approach_gain`` e (the smaller of the two; 0 at or inside the reference)."""
+    e = max(gap_error, 0.0)
+    acc = p.acc
+    closing = min(math.sqrt(2.0 * acc.approach_brake * e), acc.approach_gain * e)
+    return max(lead_speed, 0.0) + closing
 
 
 def predict(p: LayerParams, obs: Observation, previous: float) -> Observation:
@@ -199,22 +204,23 @@ def predict(p: LayerParams, obs: Observation, previous: float) -> Observation:
 def advanced_observation(
     p: LayerParams, mem: Memory, obs: Observation, target: bool
 ) -> Observation:
-    """What the MPC is asked in an ACTIVE state: the driver's references (module
-    docstring).  ``obs`` is the measured observation (already moved by :func:`predict`),
-    ``target`` whether a lead is detected."""
+    """What the MPC is asked in an ACTIVE state: a virtual target at the MPC's own gap
+    target d_c plus the gap error to the reference where it is negative (too close),
+    moving at the smaller of the set speed and the approach speed (:func:`approach_speed`;
+    module docstring).  ``obs`` is the measured observation (already moved by
+    :func:`predict`), ``target`` whether a lead is detected."""
     assert mem.set_speed is not None
-    gap_ref = gap_reference(p, mem.time_gap_setting, obs.ego_speed)
-    speed_control = Observation(
-        p.mpc_gap_target, obs.ego_speed, obs.ego_accel, mem.set_speed, 0.0
-    )
-    if not target or _speed_law(p, mem.set_speed, obs) <= _follow_law(p, gap_ref, obs):
-        return speed_control
+    if not target:
+        return Observation(p.mpc_gap_target, obs.ego_speed, obs.ego_accel, mem.set_speed, 0.0)
+    error = obs.gap - gap_reference(p, mem.time_gap_setting, obs.ego_speed)
+    speed = approach_speed(p, error, obs.lead_speed)
+    lead_accel = obs.lead_accel if error <= 0.0 and speed <= mem.set_speed else 0.0
     return Observation(
-        obs.gap + p.mpc_gap_target - gap_ref,
+        p.mpc_gap_target + min(error, 0.0),
         obs.ego_speed,
         obs.ego_accel,
-        obs.lead_speed,
-        obs.lead_accel,
+        min(speed, mem.set_speed),
+        lead_accel,
     )
 
 
@@ -274,11 +280,14 @@ class Selection:
 
     request: float
     """[m/s^2]: the request sent."""
+    mode: int
+    """The mode reported (:mod:`safeacc.core.switch` codes): MPC when the ACC's own
+    proposal or the driver's demand was sent, else the decision's mode."""
     driver: bool
     """True when the driver's demand was sent as it is."""
     take_over: bool
     """Take-over request: the ACC disengaged on a fault, or needs more than the comfort
-    deceleration, or the emergency rule fired while engaged."""
+    deceleration while moving, or the emergency rule fired while engaged."""
     fcw: bool
     """Forward-collision warning: the emergency rule fired, or the driver's demand left
     the invariant (was not admissible) and the system braked."""
@@ -289,24 +298,36 @@ def select(
     mem: Memory,
     inp: DriverInput,
     d: Decision,
+    proposal: MPCResult,
     pending: Sequence[float],
     speed: float,
 ) -> Selection:
     """The request sent for state ``mem.state`` (module docstring, step 5).
 
-    ``d`` is this period's decision, ``pending`` the requests before it (the latest
-    first), ``speed`` [m/s] the measured ego speed.
+    ``d`` is this period's decision, ``proposal`` the plan it was given (the ACC's
+    shaped MPC proposal in an ACTIVE state), ``pending`` the requests before it (the
+    latest first), ``speed`` [m/s] the measured ego speed.
+
+    ACTIVE: the smaller of the decision's request and the ACC's proposal (at a
+    standstill in HOLD at most -``acc.hold_brake``), never below -b.  The decision's
+    request is admissible or -b (obligation 5d), and a smaller request in [-b, a_m] is
+    admissible when a larger one is (the reach bound grows with the request,
+    :mod:`safeacc.core.vmax`; obligation D2 of ``proofs/driving.py``), so the ACC may
+    lower the decision's request, never raise it: the Switch's v_safe, a floor for the
+    paper's efficiency, never drives the car above the driver's set speed.
     """
     brake_c = p.acc.comfort(speed)[1]
     if mem.state in ACTIVE:
-        request = float(d.accel)
+        cap = proposal.u0 if proposal.ok else float(d.accel)
         if mem.state == State.HOLD:
-            request = max(min(request, -p.acc.hold_brake), -p.brake)
+            cap = min(cap, -p.acc.hold_brake)
+        request = max(min(float(d.accel), cap), -p.brake)
+        own = cap <= float(d.accel) or bool(d.mode == switch.MPC)
         emergency = bool(d.emergency)
-        hard = request < -brake_c - 1e-9
-        return Selection(request, False, mem.take_over or emergency or hard, emergency)
+        hard = request < -brake_c - 1e-9 and speed >= STANDSTILL_SPEED
+        mode = switch.MPC if own and not emergency else int(d.mode)
+        return Selection(request, mode, False, mem.take_over or emergency or hard, emergency)
     u = clip(inp.driver_accel, -p.brake, p.max_accel)
-    ok = bool(vmax.admissible(d.bounds, u, pending, p.decision.vmax))
-    if ok:
-        return Selection(u, True, mem.take_over, False)
-    return Selection(float(d.accel), False, True, True)
+    if bool(vmax.admissible(d.bounds, u, pending, p.decision.vmax)):
+        return Selection(u, switch.MPC, True, mem.take_over, False)
+    return Selection(float(d.accel), int(d.mode), False, True, True)
