@@ -56,6 +56,26 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "FaultBrake": ("-", 0, 1, 1),
         "RejectedFrames": ("frames", 0, 4095, 1),
     },
+    # The ACC's driver messages (issue 14, safeacc.monitor.driver).
+    "DriverInput": {
+        **{name: ("-", 0, 1, 1) for name in (
+            "MainSwitch", "SetButton", "ResumeButton", "CancelButton", "SpeedUpButton",
+            "SpeedDownButton", "GapButton", "BrakePressed", "GasPressed",
+        )},
+        "DriverAccel": ("m/s^2", -20, 20, 0.01),
+        "SampleTime": ("ms", 0, 65535, 1),
+    },
+    "AccStatus": {
+        "State": ("-", 0, 5, 1),
+        "SetSpeed": ("m/s", 0, 80, 0.01),
+        "TimeGap": ("s", 0, 2.55, 0.01),
+        "TargetDetected": ("-", 0, 1, 1),
+        "TakeOverRequest": ("-", 0, 1, 1),
+        "FCW": ("-", 0, 1, 1),
+        "TimeGapSetting": ("-", 0, 3, 1),
+        "DriverDemand": ("-", 0, 1, 1),
+        "GapTarget": ("m", 0, 655.35, 0.01),
+    },
 }
 MODES = {0: "MPC", 1: "SAFE", 2: "VMAX", 3: "EMERGENCY", 4: "FAULT"}
 EGO = {"Speed": 1.0, "Accel": 0.0, "SampleTime": 0.0}
@@ -81,6 +101,16 @@ SAMPLES: dict[str, dict[str, float | int | str]] = {
         "FaultLag": 1,
         "FaultBrake": 0,
         "RejectedFrames": 3,
+    },
+    "DriverInput": {
+        "MainSwitch": 1, "SetButton": 0, "ResumeButton": 1, "CancelButton": 0,
+        "SpeedUpButton": 0, "SpeedDownButton": 1, "GapButton": 0, "BrakePressed": 0,
+        "GasPressed": 1, "DriverAccel": -3.21, "SampleTime": 4321,
+    },
+    "AccStatus": {
+        "State": "FOLLOW", "SetSpeed": 27.5, "TimeGap": 1.8, "TargetDetected": 1,
+        "TakeOverRequest": 0, "FCW": 1, "TimeGapSetting": 2, "DriverDemand": 0,
+        "GapTarget": 54.32,
     },
 }
 
@@ -638,6 +668,9 @@ def test_decode_of_arbitrary_frames_returns_valid_values_or_frame_error(frames):
             if sig == "Mode":
                 assert value in MODES.values()
                 continue
+            if sig == "State":  # AccStatus.State (issue 14), a choice name like Mode
+                assert value in {str(c) for c in s.choices.values()}
+                continue
             assert isinstance(value, int | float) and math.isfinite(value), sig
             assert s.minimum <= value <= s.maximum, sig
 
@@ -659,6 +692,9 @@ def test_encode_of_random_in_range_values_round_trips(case):
         expected = dict(values)
         if name == "SpeedCommand" and isinstance(values["Mode"], int):
             expected["Mode"] = MODES[values["Mode"]]
+        if name == "AccStatus" and isinstance(values["State"], int):
+            choices = msg_of(name).get_signal_by_name("State").choices
+            expected["State"] = str(choices[values["State"]])
         assert_close(name, expected, got)
 
 
