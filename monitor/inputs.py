@@ -29,7 +29,7 @@ from safeacc.monitor.logfmt import event
 
 log = logging.getLogger("monitor.inputs")
 
-INPUTS = ("LeadObject", "EgoState", "AdvancedCommand")
+INPUTS = ("LeadObject", "EgoState", "AdvancedCommand", "DriverInput")
 """The messages the monitor consumes; every other DBC message is ignored (counted)."""
 KEEP = 16
 """Accepted frames kept per message (more than arrive in a period)."""

@@ -67,9 +67,11 @@ from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
 from safeacc.core.config import Config, validate
 from safeacc.core.tracking import track
+from safeacc.core.uncertainty import Measured
 from safeacc.monitor import glue
 from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
+from safeacc.monitor.driver import DriverLink
 from safeacc.monitor.inputs import Frame, InputStore, Snapshot
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, validate_options
@@ -190,6 +192,9 @@ class Monitor:
             ``control.period``; a :class:`safeacc.monitor.clock.LockstepClock` for simulation.
         solver: for ``advanced = "mpc"``, a picklable factory of the solver run in the
             worker process (default ``functools.partial(MPCController, config)``).
+        acc: run the ACC (:mod:`safeacc.monitor.driver`): read DriverInput, send AccStatus,
+            ask the advanced controller with the driver's references only while the ACC
+            is active, pass the driver's admissible demand otherwise.
 
     Raises:
         safeacc.ConfigError: invalid configuration or options.
@@ -203,6 +208,7 @@ class Monitor:
         *,
         clock: PeriodClock | None = None,
         solver: Factory | None = None,
+        acc: bool = False,
     ) -> None:
         self.config = validate(config or Config())
         self.options = validate_options(options or MonitorOptions(), self.config)
@@ -237,6 +243,8 @@ class Monitor:
         self._last_normal: float | None = None  # request of the last normal period
         self._faults: frozenset[str] = frozenset()
         self._rejected_seen = 0
+        # The ACC (issue 14, safeacc.monitor.driver): DriverInput in, AccStatus out.
+        self.driver = DriverLink(self.config, self.options) if acc else None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -459,10 +467,25 @@ class Monitor:
             faults.add("FaultLatency")
             self._count("late_periods")
         withheld = bool(faults & WITHHOLD)
-        proposal, v_advanced = self._proposal(mpc_obs, snap, withheld, faults, start)
+        drv, asked = self.driver, mpc_obs
+        if drv is not None:
+            valid = int(lead.signals["Valid"]) == 1
+            accept = functools.partial(self._accept, "DriverInput", now=now, faults=faults)
+            drv.begin(snap, now, accept, Measured(*m), valid, withheld, age)
+            asked = drv.observation(mpc_obs)
+        proposal, v_advanced = self._proposal(
+            mpc_obs if asked is None else asked, snap, withheld or asked is None, faults, start
+        )
         result = proposal.result if proposal is not None else None
+        if drv is not None:
+            result = drv.plan(result, Measured(*m), age, self._safe.level)
+        pending = self._safe.pending
         d = self._safe.decide(Observation(*m, self._lead_accel), result, age=age)
         request = float(d.accel)
+        mode = MODES[int(d.mode)]
+        if drv is not None:
+            sel = drv.select(d, result, pending)
+            request, mode = sel.request, MODES[sel.mode]
         fallback = withheld or (proposal is not None and result is None)
         held = False
         closing = float(d.bounds.lead_speed) < float(d.bounds.speed)
@@ -474,7 +497,7 @@ class Monitor:
             self._hold = request if self._hold is not None else None
         else:
             self._hold = None
-        mode = "EMERGENCY" if d.emergency else MODES[int(d.mode)]
+        mode = "EMERGENCY" if d.emergency else mode
         output = Output(
             mode=mode,
             target_speed=float(d.target),
@@ -493,6 +516,9 @@ class Monitor:
         self._last_normal = None if fallback else sent
         if held:
             self._count("held_periods")
+        if drv is not None:
+            drv.sent(sent)
+            self._send("AccStatus", drv.status())
 
     def _measurements(
         self, lead: Frame, t_l: float, verdict: LeadVerdict, ego: Frame, t_e: float

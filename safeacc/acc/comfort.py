@@ -3,7 +3,8 @@
 From a :class:`safeacc.sim.simulation.Trace` (the plant's actual acceleration, sampled
 every period): the largest deceleration and the largest 2-s average deceleration
 [m/s^2] (ISO 15622 averages the automatic deceleration over 2 s), RMS and peak jerk
-[m/s^3] (backward differences of the acceleration over one period), the Switch's mode
+[m/s^3] (backward differences of the acceleration over one period) and the share of
+periods above the jerk limit at their speed (``acc.jerk_*``), the Switch's mode
 changes per minute, the share of periods in each mode, the EMERGENCY periods while
 moving (holding the brake at a standstill does not count) and the requests below the
 comfort deceleration at the speed of the period (:meth:`safeacc.acc.config.ACCConfig.comfort`:
@@ -36,6 +37,8 @@ def figures(trace: Trace, start: float = 0.0) -> dict[str, Any]:
     acc = trace.config.acc
     limit = np.array([-acc.comfort(float(v))[1] for v in speeds])
     jerk = np.diff(a) / period
+    v = trace.ego_speed[keep]
+    jerk_limit = np.array([trace.config.acc.comfort(float(x))[2] for x in v[1:]])
     window = max(round(AVERAGE_WINDOW / period), 1)
     mean2 = np.convolve(a, np.ones(window) / window, mode="valid") if a.size >= window else a
     minutes = modes.size * period / 60.0
@@ -47,6 +50,7 @@ def figures(trace: Trace, start: float = 0.0) -> dict[str, Any]:
         "max_accel": float(max(a.max(), 0.0)) if a.size else 0.0,
         "rms_jerk": float(np.sqrt((jerk**2).mean())) if jerk.size else 0.0,
         "peak_jerk": float(np.abs(jerk).max()) if jerk.size else 0.0,
+        "jerk_over_limit_share": float((np.abs(jerk) > jerk_limit).mean()) if jerk.size else 0.0,
         "mode_changes": changes,
         "mode_changes_per_min": changes / minutes if minutes > 0 else 0.0,
         "mode_share": {m: n / modes.size for m, n in sorted(count.items())},

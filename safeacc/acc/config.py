@@ -15,8 +15,8 @@ Every key, its unit and its default::
     comfort_accel_low = 4.0           # m/s^2, ... below 5 m/s (linear in between)
     comfort_brake_high = 3.5          # m/s^2, largest comfort deceleration above 20 m/s
     comfort_brake_low = 5.0           # m/s^2, ... below 5 m/s
-    jerk_high = 2.5                   # m/s^3, largest change of the request above 20 m/s
-    jerk_low = 5.0                    # m/s^3, ... below 5 m/s
+    jerk_high = 2.5                   # m/s^3, jerk limit above 20 m/s (checked by
+    jerk_low = 5.0                    # m/s^3, ... below 5 m/s      safeacc.acc.comfort)
     vmax_margin = 1.0                 # m/s, how far below v_max the gap reference keeps
                                       # the car in steady following
     offset_budget = 0.05              # s, largest sampling offset between LeadObject and
@@ -33,9 +33,10 @@ automatic acceleration at most 4 m/s^2 below 5 m/s and 2 m/s^2 above 20 m/s; ave
 automatic deceleration at most 5 m/s^2 below 5 m/s and 3.5 m/s^2 above 20 m/s, each
 over 2 s; average rate of change of the deceleration at most 5 m/s^3 below 5 m/s and
 2.5 m/s^3 above 20 m/s), the same figures opendbc's car ports use as ACCEL_MAX = 2.0 and
-ACCEL_MIN = -3.5.  They bound the *advanced* controller's proposal in normal ACC
-operation; the proved layer (the Switch, v_max, the emergency rule) keeps its full
-authority beyond them.
+ACCEL_MIN = -3.5.  The acceleration limits bound the *advanced* controller's proposal in
+normal ACC operation (the jerk limits are checked on the runs, not enforced:
+:func:`safeacc.acc.layer.shape` says why); the proved layer (the Switch, v_max, the
+emergency rule) keeps its full authority beyond them.
 
 The section is validated by :func:`problems`, which the core configuration's
 ``validate`` calls (so this module imports nothing from :mod:`safeacc.core`).

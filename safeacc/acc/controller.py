@@ -148,7 +148,7 @@ class ACCController:
             return layer.driver_plan(p, inp, obs.ego_speed)
         ahead = layer.predict(p, obs, self._last)
         res = self.mpc.solve(layer.advanced_observation(p, mem, ahead, target))
-        res = layer.shape(p, res, obs.ego_speed, self._last)
+        res = layer.shape(p, res, obs.ego_speed)
         bnd, v_max = layer.vmax_of(p, measured(obs))
         _, v_safe = safe_controller.safe_step(
             p.decision.ladder, self.safe.level, bnd.gap, bnd.lead_speed

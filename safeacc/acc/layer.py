@@ -224,15 +224,20 @@ def advanced_observation(
     )
 
 
-def shape(p: LayerParams, res: MPCResult, speed: float, previous: float) -> MPCResult:
+def shape(p: LayerParams, res: MPCResult, speed: float) -> MPCResult:
     """The MPC's proposal held inside the comfort limits at ``speed`` [m/s]: its first
-    input clipped to [-b_c, a_c] and to ``previous`` [m/s^2] (the last request sent) plus
-    or minus the jerk limit over one period; the predicted speed moved with it."""
+    input clipped to [-b_c, a_c], the predicted speed moved with it.
+
+    The jerk limit is not enforced by clipping the change of the input: a rate limiter
+    the MPC does not know of adds phase lag, and with the lag and latency of the
+    declared world it drove steady following into a limit cycle (speed swinging by
+    +-1.8 m/s, RMS jerk 1.8 m/s^3, against 0.02 m/s^3 without it, measured on the
+    scenario of ``tests/acc/test_controller.py``); the MPC's own input weight keeps the
+    jerk low, and :mod:`safeacc.acc.comfort` checks it against ``acc.jerk_*``."""
     if not res.ok:
         return res
-    accel, brake, jerk = p.acc.comfort(speed)
-    step = jerk * p.period
-    u = clip(clip(res.u0, -brake, accel), previous - step, previous + step)
+    accel, brake, _ = p.acc.comfort(speed)
+    u = clip(res.u0, -brake, accel)
     return MPCResult(
         ok=True,
         v_mpc=res.v_mpc + p.speed_gain * (u - res.u0),

@@ -1,0 +1,263 @@
+"""The ACC's driver messages in the monitor (issue 14): ``DriverInput`` in, ``AccStatus`` out.
+
+:class:`DriverLink` is the monitor's ACC (``Monitor(..., acc=True)``): each period it
+reads the new ``DriverInput`` frames (accepted by the codec's E2E checks, then by the
+monitor's freshness check on their ``SampleTime``, like LeadObject and EgoState), steps
+the state machine (:mod:`safeacc.acc.machine`), tells the loop what to ask the advanced
+controller (:meth:`DriverLink.observation`: the driver's references, or nothing outside
+an ACTIVE state), turns the answer into the plan for the proved decision
+(:meth:`DriverLink.plan`), chooses the request sent (:meth:`DriverLink.select`, which
+lowers the decision's request to the ACC's comfort proposal or passes the driver's
+admissible demand, :func:`safeacc.acc.layer.select`), and gives the ``AccStatus``
+signals (:meth:`DriverLink.status`).
+
+A ``DriverInput`` not renewed for ``monitor.stale_periods`` periods (or never received)
+is a fault for the ACC: the monitor cannot see the brake pedal, so an engaged ACC
+disengages with a take-over request, and the input is taken as "buttons and pedals
+released".  Any fault bit of :data:`safeacc.monitor.loop.WITHHOLD` does the same.
+
+:class:`DriverSender` is the driver's side on the bus for bus-sim: a
+:class:`safeacc.monitor.faults.Fault` that adds one ``DriverInput`` per period from a
+:class:`safeacc.acc.controller.Script`, stamped like the period's sensor frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+
+from safeacc.acc import layer, machine
+from safeacc.acc.controller import Script
+from safeacc.acc.machine import ACTIVE, DriverInput, State
+from safeacc.can_bridge import Codec, database
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPCResult
+from safeacc.core import safe_controller
+from safeacc.core.config import Config
+from safeacc.core.hybrid import Decision
+from safeacc.core.uncertainty import Measured
+from safeacc.monitor.faults import Fault, values
+from safeacc.monitor.inputs import Frame, Snapshot
+from safeacc.monitor.options import MonitorOptions
+
+FIELDS = {
+    "main_switch": "MainSwitch",
+    "set": "SetButton",
+    "resume": "ResumeButton",
+    "cancel": "CancelButton",
+    "speed_up": "SpeedUpButton",
+    "speed_down": "SpeedDownButton",
+    "gap_button": "GapButton",
+    "brake_pressed": "BrakePressed",
+    "gas_pressed": "GasPressed",
+}
+"""DriverInput's flag signals by :class:`safeacc.acc.machine.DriverInput` field."""
+RELEASED = DriverInput()
+"""The input taken while DriverInput is stale: everything released."""
+
+
+def signals_of(inp: DriverInput, sample_time: float) -> dict[str, float | int]:
+    """The DriverInput signals of ``inp`` with ``SampleTime`` [ms]."""
+    out: dict[str, float | int] = {sig: int(bool(getattr(inp, f))) for f, sig in FIELDS.items()}
+    out["DriverAccel"] = inp.driver_accel
+    out["SampleTime"] = sample_time
+    return out
+
+
+def input_of(signals: dict[str, float | int | str]) -> DriverInput:
+    """The :class:`DriverInput` of decoded DriverInput signals."""
+    flags = {f: int(signals[sig]) == 1 for f, sig in FIELDS.items()}
+    return DriverInput(driver_accel=float(signals["DriverAccel"]), **flags)
+
+
+@dataclass
+class DriverStats:
+    """Counters of the monitor's ACC."""
+
+    frames: int = 0
+    """DriverInput frames accepted."""
+    stale_periods: int = 0
+    """Periods with a stale (or no) DriverInput."""
+    engagements: int = 0
+    take_over_periods: int = 0
+    fcw_periods: int = 0
+    driver_periods: int = 0
+    """Periods in which the driver's own demand was sent."""
+    states: dict[str, int] = field(default_factory=dict)
+    """Periods per ACC state."""
+
+
+@dataclass(frozen=True)
+class DriverRecord:
+    """One period of the monitor's ACC (SI units)."""
+
+    time: float
+    state: State
+    set_speed: float | None
+    time_gap: float
+    gap_target: float
+    target: bool
+    request: float
+    take_over: bool
+    fcw: bool
+    driver: bool
+
+
+class DriverLink:
+    """The ACC in the monitor (module docstring)."""
+
+    def __init__(self, config: Config, options: MonitorOptions) -> None:
+        self.params = layer.LayerParams.from_config(config)
+        self._stale = options.stale_periods * config.control.period
+        self._history = options.history
+        self.memory = machine.initial(config.acc)
+        self.stats = DriverStats()
+        self.records: deque[DriverRecord] = deque(maxlen=options.history)
+        self._seen = 0
+        self._input: tuple[DriverInput, float] | None = None
+        self._last = 0.0  # the request sent last period [m/s^2]
+        self._mode = 0
+        self._target = False
+        self._speed = 0.0
+        self._time = 0.0
+        self._selection: layer.Selection | None = None
+
+    def begin(
+        self,
+        snap: Snapshot,
+        now: float,
+        accept: Callable[[Frame], float | None],
+        m: Measured,
+        target: bool,
+        fault: bool,
+        age: float,
+    ) -> None:
+        """Read the new DriverInput frames (``accept``: the monitor's freshness check,
+        the frame's instant or None), then step the state machine on the decision's
+        measurements ``m``; ``target``: a valid LeadObject; ``fault``: a WITHHOLD bit."""
+        for frame in snap.since("DriverInput", self._seen):
+            self._seen = frame.seq
+            t = accept(frame)
+            if t is not None:
+                self._input = (input_of(frame.signals), t)
+                self.stats.frames += 1
+        stale = self._input is None or now - self._input[1] > self._stale + 1e-9
+        if stale:
+            self.stats.stale_periods += 1
+        inp = RELEASED if stale or self._input is None else self._input[0]
+        if stale and self._input is not None:  # the main switch as last seen
+            inp = dataclasses.replace(RELEASED, main_switch=self._input[0].main_switch)
+        p = self.params
+        cond = layer.conditions(p, m, target, fault or stale, age)
+        before = self.memory.state
+        self.memory = machine.step(self.memory, inp, cond, p.acc, p.period, p.max_speed)
+        if before not in machine.ENGAGED and self.memory.state in machine.ENGAGED:
+            self.stats.engagements += 1
+        self._inp, self._target, self._speed, self._time = inp, target, float(m.ego_speed), now
+
+    def observation(self, obs: Observation) -> Observation | None:
+        """What to ask the advanced controller for the plain observation ``obs``: the
+        driver's references in an ACTIVE state, None (do not ask) otherwise."""
+        if self.memory.state not in ACTIVE:
+            return None
+        ahead = layer.predict(self.params, obs, self._last)
+        return layer.advanced_observation(self.params, self.memory, ahead, self._target)
+
+    def plan(
+        self, result: MPCResult | None, m: Measured, age: float, level: int
+    ) -> MPCResult | None:
+        """The plan for the decision: the advanced answer within the comfort limits and
+        with the hysteresis (ACTIVE; None when there is no answer), or the driver's
+        demand (OFF, STANDBY, OVERRIDE)."""
+        p = self.params
+        if self.memory.state not in ACTIVE:
+            return layer.driver_plan(p, self._inp, self._speed)
+        if result is None:
+            return None
+        res = layer.shape(p, result, self._speed)
+        bnd, v_max = layer.vmax_of(p, m, age)
+        _, v_safe = safe_controller.safe_step(
+            p.decision.ladder, level, bnd.gap, bnd.lead_speed
+        )
+        return layer.hysteresis(p, res, self._mode, min(float(v_safe), v_max), v_max)
+
+    def select(
+        self, d: Decision, plan: MPCResult | None, pending: Sequence[float]
+    ) -> layer.Selection:
+        """The request to send (:func:`safeacc.acc.layer.select`); ``pending``: the
+        requests before this period's decision."""
+        p = self.params
+        proposal = plan or MPCResult(False, 0.0, 0.0, "none", 0, 0.0)
+        sel = layer.select(p, self.memory, self._inp, d, proposal, pending, self._speed)
+        self._selection = sel
+        self._mode = int(d.mode)
+        self._last = sel.request
+        s = self.stats
+        s.take_over_periods += sel.take_over
+        s.fcw_periods += sel.fcw
+        s.driver_periods += sel.driver
+        name = self.memory.state.name
+        s.states[name] = s.states.get(name, 0) + 1
+        mem = self.memory
+        self.records.append(
+            DriverRecord(
+                time=self._time, state=mem.state, set_speed=mem.set_speed,
+                time_gap=p.acc.time_gap(mem.time_gap_setting), gap_target=self.gap_target(),
+                target=self._target, request=sel.request, take_over=sel.take_over,
+                fcw=sel.fcw, driver=sel.driver,
+            )
+        )  # fmt: skip
+        return sel
+
+    def sent(self, request: float) -> None:
+        """The request actually sent [m/s^2] (quantised, or lowered by the fallback rule)."""
+        self._last = request
+
+    def gap_target(self) -> float:
+        """The gap [m] the ACC asks for at the current speed."""
+        return layer.gap_reference(self.params, self.memory.time_gap_setting, self._speed)
+
+    def status(self) -> dict[str, float | int | str]:
+        """The AccStatus signals of this period."""
+        mem, sel = self.memory, self._selection
+        return {
+            "State": mem.state.name,
+            "SetSpeed": mem.set_speed or 0.0,
+            "TimeGap": self.params.acc.time_gap(mem.time_gap_setting),
+            "TargetDetected": int(self._target),
+            "TakeOverRequest": int(sel.take_over) if sel else int(mem.take_over),
+            "FCW": int(sel.fcw) if sel else 0,
+            "TimeGapSetting": mem.time_gap_setting,
+            "DriverDemand": int(sel.driver) if sel else 0,
+            "GapTarget": min(self.gap_target(), 655.35),
+        }
+
+
+@dataclass
+class DriverSender(Fault):
+    """The driver on the bus for bus-sim: one DriverInput per period from ``script``,
+    stamped with the period's EgoState SampleTime (none in a period without one; a
+    :class:`safeacc.monitor.faults.Fault` that adds a frame)."""
+
+    script: Script = field(default_factory=Script)
+    period: float = 0.1
+    """[s]: control.period (the script's time of period k is k period)."""
+
+    def __post_init__(self) -> None:
+        self._codec = Codec()
+
+    def reset(self) -> None:
+        self._codec = Codec()
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        ego = database().get_message_by_name("EgoState").frame_id
+        stamp = next((values(f)["SampleTime"] for f in frames if f.arbitration_id == ego), None)
+        if stamp is None:
+            return frames
+        inp = self.script.input(period * self.period)
+        frame = self._codec.encode("DriverInput", signals_of(inp, float(stamp)))
+        return [*frames, frame]
