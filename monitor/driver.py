@@ -44,6 +44,9 @@ from safeacc.monitor.faults import Fault, values
 from safeacc.monitor.inputs import Frame, Snapshot
 from safeacc.monitor.options import MonitorOptions
 
+acc_mpc_config = layer.mpc_config
+"""The configuration of the monitor's MPC worker with the ACC (the ACC's weights)."""
+
 FIELDS = {
     "main_switch": "MainSwitch",
     "set": "SetButton",

@@ -71,7 +71,7 @@ from safeacc.core.uncertainty import Measured
 from safeacc.monitor import glue
 from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
-from safeacc.monitor.driver import DriverLink
+from safeacc.monitor.driver import DriverLink, acc_mpc_config
 from safeacc.monitor.inputs import Frame, InputStore, Snapshot
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, validate_options
@@ -215,7 +215,8 @@ class Monitor:
         self._bus = bus
         self._period_s = self.config.control.period
         self._clock: PeriodClock = clock or WallClock(self._period_s)
-        self._factory: Factory = solver or functools.partial(MPCController, self.config)
+        mpc_config = acc_mpc_config(self.config) if acc else self.config
+        self._factory: Factory = solver or functools.partial(MPCController, mpc_config)
         self._advanced: AdvancedWorker | None = None
         self._glue = glue.GlueParams.from_config(self.config, self.options)
         self._safe = SafeController(self.config)

@@ -24,6 +24,8 @@ Every key, its unit and its default::
     hysteresis = 0.5                  # m/s, the ACC layer's band around the Switch's bounds
     approach_brake = 1.5              # m/s^2, deceleration planned to take up a gap error
     approach_gain = 0.3               # 1/s, closing speed per m of gap error near the target
+    mpc_weights = [5.0, 20.0, 1.0]    # the ACC's MPC weights Q (mpc.weights' units): the
+                                      # paper's [50, 400, 1] limit-cycle in the declared world
     hold_brake = 1.5                  # m/s^2, deceleration requested while held at standstill
     auto_resume_time = 3.0            # s, ISO 22179: after a longer standstill only the
                                       # driver resumes
@@ -96,6 +98,9 @@ class ACCConfig:
     """[m/s^2, positive]."""
     approach_gain: float = 0.3
     """[1/s]."""
+    mpc_weights: tuple[float, float, float] = (5.0, 20.0, 1.0)
+    """Q = diag(gap [1/m^2], speed [s^2/m^2], acceleration [s^4/m^2]) of the ACC's MPC
+    (the paper's mpc.weights stay for the paper's study)."""
     hold_brake: float = 1.5
     """[m/s^2, positive]."""
     auto_resume_time: float = 3.0
@@ -161,6 +166,12 @@ def problems(acc: ACCConfig, max_speed: float, emergency_brake: float) -> list[t
             found.append(
                 (f"acc.time_gaps[{i}]", f"{g} s is below ISO 15622's {ISO_MIN_TIME_GAP} s")
             )
+    w = acc.mpc_weights
+    if isinstance(w, str | bytes) or not hasattr(w, "__iter__") or len(tuple(w)) != 3:
+        return [("acc.mpc_weights", f"needs 3 weights (gap, speed, accel), got {w!r}")]
+    for i, x in enumerate(w):
+        if not _number(x) or x < 0.0:
+            return [(f"acc.mpc_weights[{i}]", f"must be a finite number >= 0, got {x!r}")]
     lo, hi = ISO_TIME_GAP_RANGE
     if not any(lo <= g <= hi for g in gaps):
         found.append(("acc.time_gaps", f"needs one setting in [{lo}, {hi}] s (ISO 15622)"))

@@ -129,7 +129,7 @@ class ACCController:
         self.driver = driver or Script()
         self.sensor_range = sensor_range
         self.params = layer.LayerParams.from_config(self.config)
-        self.mpc = MPCController(self.config)
+        self.mpc = MPCController(layer.mpc_config(self.config))
         self.safe = SafeController(self.config)
         self.reset()
 

@@ -115,6 +115,13 @@ class LayerParams:
         )
 
 
+def mpc_config(config: Config) -> Config:
+    """The configuration of the ACC's MPC: ``config`` with ``acc.mpc_weights`` as the
+    MPC's weights (the paper's weights limit-cycle in the declared world with the
+    latency compensation, :func:`predict`; measured in ``tests/acc``)."""
+    return config.replace(mpc={"weights": tuple(config.acc.mpc_weights)})
+
+
 def vmax_of(p: LayerParams, m: Measured, age: float = 0.0) -> tuple[Bounds, float]:
     """(bounds, v_max [m/s]) exactly as :func:`safeacc.core.hybrid.decide` computes them."""
     bnd = state_bounds(p.decision, m, age)
