@@ -115,11 +115,24 @@ class LayerParams:
         )
 
 
+SPEED_BOUND_MARGIN = 2.0
+"""[m/s]: how far above mpc.max_speed (the largest set speed) the ACC's MPC puts its
+speed bound.  The set speed is the MPC's reference; a hard bound at the set speed made
+the MPC brake at its limit whenever a speed measurement read above it (the empty-road
+phantom braking of issue 14)."""
+
+
 def mpc_config(config: Config) -> Config:
     """The configuration of the ACC's MPC: ``config`` with ``acc.mpc_weights`` as the
     MPC's weights (the paper's weights limit-cycle in the declared world with the
-    latency compensation, :func:`predict`; measured in ``tests/acc``)."""
-    return config.replace(mpc={"weights": tuple(config.acc.mpc_weights)})
+    latency compensation, :func:`predict`; measured in ``tests/acc``) and its speed bound
+    :data:`SPEED_BOUND_MARGIN` above mpc.max_speed."""
+    return config.replace(
+        mpc={
+            "weights": tuple(config.acc.mpc_weights),
+            "max_speed": config.mpc.max_speed + SPEED_BOUND_MARGIN,
+        }
+    )
 
 
 def vmax_of(p: LayerParams, m: Measured, age: float = 0.0) -> tuple[Bounds, float]:

@@ -1,0 +1,224 @@
+"""The ACC in the monitor on python-can virtual buses (issue 14): DriverInput in, AccStatus
+out, the state and the command checked each period; no phantom braking, no chatter.
+
+The real Monitor (``acc=True``, the MPC in its worker process) in lock-step with bus-sim;
+the driver is :class:`safeacc.monitor.driver.DriverSender`, the sensor sampling offset
+:class:`safeacc.monitor.faults.Delay` (the LeadObject sampled that much before the
+EgoState), the sensor errors at the declared bounds (:func:`bus_world`).
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+
+import can
+import pytest
+
+from safeacc.acc.comfort import figures
+from safeacc.acc.controller import Action, Script, script
+from safeacc.acc.machine import State
+from safeacc.can_bridge import Codec, FrameError
+from safeacc.core.config import Config
+from safeacc.monitor import LockstepClock, Monitor, run_bus_sim
+from safeacc.monitor import faults as F
+from safeacc.monitor.bus_sim import bus_world
+from safeacc.monitor.driver import DriverLink, DriverSender, input_of, signals_of
+from safeacc.monitor.loop import PeriodRecord
+from safeacc.monitor.options import MonitorOptions
+from safeacc.sim.scenarios import Scenario, from_profile
+from safeacc.sim.simulation import Trace
+
+CONFIG = Config()
+PERIOD = CONFIG.control.period
+
+
+class StatusLog(can.Listener):
+    """Decodes every AccStatus on the bus (a third node: the instrument cluster)."""
+
+    def __init__(self) -> None:
+        self.codec = Codec()
+        self.frames: list[dict] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        try:
+            signals = self.codec.decode(msg)
+        except FrameError:
+            return
+        if msg.arbitration_id == self.codec.database.get_message_by_name("AccStatus").frame_id:
+            self.frames.append(signals)
+
+
+@dataclass
+class Run:
+    trace: Trace
+    records: list[PeriodRecord]
+    monitor: Monitor
+    status: list[dict]
+
+
+def run(
+    scenario: Scenario,
+    driver: Script,
+    offset: float = 0.0,
+    kind: str = "adversarial",
+    extra: tuple[F.Fault, ...] = (),
+) -> Run:
+    ch = f"test-driver-{uuid.uuid4().hex}"
+    world, errors = bus_world(CONFIG, kind=kind, seed=3)
+    faults: list[F.Fault] = [DriverSender(script=driver, period=PERIOD), *extra]
+    if offset > 0.0:
+        faults.append(F.Delay(0, float("inf"), offset))
+    log = StatusLog()
+    with can.Bus(interface="virtual", channel=ch) as sim_bus, \
+            can.Bus(interface="virtual", channel=ch) as mon_bus, \
+            can.Bus(interface="virtual", channel=ch) as hud_bus:  # fmt: skip
+        notifier = can.Notifier(hud_bus, [log], timeout=0.02)
+        clock = LockstepClock()
+        monitor = Monitor(mon_bus, CONFIG, clock=clock, acc=True)
+        with monitor:
+            trace = run_bus_sim(
+                sim_bus, scenario, CONFIG, clock=clock, faults=faults, world=world, errors=errors
+            )
+        notifier.stop()
+    return Run(trace, monitor.records, monitor, log.frames)
+
+
+def following(duration: float = 40.0) -> Scenario:
+    return from_profile([0.0, duration], [20.0, 20.0], 50.0, 20.0)
+
+
+def engaged(ups: int = 5) -> Script:
+    presses = [(1.0 + 0.4 * i, "speed_up") for i in range(ups)]
+    return script((0.0, "main_on"), (0.5, "set"), *presses)
+
+
+def test_driver_input_signals_round_trip() -> None:
+    inp = Script((Action(0.0, "main_on"), Action(0.0, "gas", 1.0, 1.25))).input(0.5)
+    codec = Codec()
+    got = input_of(codec.decode(codec.encode("DriverInput", signals_of(inp, 500.0))))
+    assert got == inp
+
+
+def steady(r: Run, start: float = 10.0) -> dict:
+    f = figures(r.trace, start=start)
+    f["emergency_total"] = r.monitor.stats.emergency_periods
+    return f
+
+
+@pytest.mark.parametrize("offset", [0.05])
+def test_steady_following_with_sampling_offset_no_emergency_no_chatter(offset: float) -> None:
+    """Issue 14: 20-30 ms between LeadObject and EgoState gave 38-41 EMERGENCY periods in
+    75 s of steady following, and the Switch alternated ~100 times; with the ACC's gap
+    reference (inside v_max with the offset budget) none, and no mode change."""
+    r = run(following(), engaged(), offset=offset)
+    f = steady(r)
+    assert f["emergency_total"] == 0
+    assert f["requests_below"] == 0
+    assert f["mode_changes_per_min"] <= 3.0
+    states = [State[s["State"]] for s in r.status]
+    assert states[10:] and all(s == State.FOLLOW for s in states[10:])
+    assert all(s["TargetDetected"] == 1 and s["TakeOverRequest"] == 0 for s in r.status[10:])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("offset", [0.0, 0.02, 0.03, 0.04])
+@pytest.mark.parametrize("kind", ["bias", "uniform"])
+def test_steady_following_offsets_within_the_budget(offset: float, kind: str) -> None:
+    f = steady(run(following(), engaged(), offset=offset, kind=kind))
+    assert f["emergency_total"] == 0 and f["requests_below"] == 0
+    assert f["mode_changes_per_min"] <= 3.0
+
+
+def test_empty_road_at_set_speed_no_phantom_braking() -> None:
+    """Issue 14: cruising at the 32 m/s bound with no car ahead, the monitor sent -6 m/s^2
+    pulses; the ACC at set speed 32 m/s sends nothing below the comfort deceleration."""
+    road = from_profile([0.0, 30.0], [32.0, 32.0], 1000.0, 32.0)
+    r = run(road, script((0.0, "main_on"), (0.5, "set")))
+    f = steady(r, start=1.0)
+    assert f["emergency_total"] == 0 and f["requests_below"] == 0
+    # The adversarial errors (the measured acceleration flipping by 1 m/s^2) still move
+    # the MPC's request: measured at -1.97 m/s^2 at worst on this run.
+    assert min(rec.accel_request for rec in r.records[10:]) > -2.5
+    assert all(s["State"] == "SPEED" and s["TargetDetected"] == 0 for s in r.status[10:])
+    assert r.status[-1]["SetSpeed"] == pytest.approx(32.0, abs=0.3)  # the measured speed
+
+
+def test_transitions_on_the_bus_each_period() -> None:
+    """Engage, set speed +, time gap, override, brake cancel, resume, main off: the
+    AccStatus of every period and the SpeedCommand it goes with."""
+    drive = script(
+        (0.0, "main_on"), (0.5, "set"), (1.0, "speed_up"), (1.4, "speed_up"),
+        (3.0, "gap_button"), Action(5.0, "gas", 1.0, 1.0), Action(8.0, "brake", 1.0, -2.0),
+        (11.0, "resume"), (14.0, "main_off"),
+    )  # fmt: skip
+    r = run(following(16.0), drive, kind="none")
+    assert len(r.status) == len(r.records)
+    sent = {rec.index: rec for rec in r.records}
+    for k, s in enumerate(r.status):
+        t = k * PERIOD
+        rec = sent[k]
+        if k == 0:
+            continue  # the first period is FAULT (no frames yet)
+        expected = (
+            State.STANDBY if t < 0.5
+            else State.FOLLOW if t < 5.0
+            else State.OVERRIDE if t < 6.0
+            else State.FOLLOW if t < 8.0
+            else State.STANDBY if t < 11.0
+            else State.FOLLOW if t < 14.0
+            else State.OFF
+        )  # fmt: skip
+        assert State[s["State"]] == expected, (t, s)
+        if expected in (State.STANDBY, State.OFF, State.OVERRIDE) and s["DriverDemand"]:
+            demand = 1.0 if expected == State.OVERRIDE else (-2.0 if 8.0 <= t < 9.0 else 0.0)
+            assert rec.accel_request == pytest.approx(demand, abs=0.006), (t, rec)
+        if expected == State.OVERRIDE:
+            assert s["DriverDemand"] == 1  # the driver's +1 m/s^2 is never braked against
+        if 0.5 < t < 14.0:
+            want = 22.0 if t >= 1.4 else 21.0 if t >= 1.0 else 20.0
+            assert s["SetSpeed"] == pytest.approx(want, abs=0.3)  # set at the measured speed
+        gaps = CONFIG.acc.time_gaps
+        assert s["TimeGap"] == pytest.approx(
+            gaps[(CONFIG.acc.time_gap_default + (t >= 3.0)) % len(gaps)]
+        ) or expected == State.OFF
+    assert not r.trace.collided
+
+
+def test_stale_driver_input_disengages_with_a_take_over_request() -> None:
+    drop = F.Drop(150, float("inf"), "DriverInput")
+    r = run(following(25.0), engaged(), kind="none", extra=(drop,))
+    limit = 150 + r.monitor.options.stale_periods + 2
+    assert all(State[s["State"]] == State.FOLLOW for s in r.status[20:150])
+    assert any(s["TakeOverRequest"] == 1 for s in r.status[150:limit])
+    assert all(State[s["State"]] == State.STANDBY for s in r.status[limit:])
+    assert r.monitor.driver is not None and r.monitor.driver.stats.stale_periods > 0
+    assert not r.trace.collided
+
+
+def test_corrupt_driver_input_is_refused_and_counted() -> None:
+    bad = F.CorruptCrc(20, 40, "DriverInput")
+    r = run(following(8.0), engaged(), kind="none", extra=(bad,))
+    assert r.monitor.stats.rejected.get("CRC_MISMATCH", 0) >= 15
+    assert any(s["TakeOverRequest"] == 1 for s in r.status[20:45])
+
+
+def test_monitor_without_acc_sends_no_acc_status() -> None:
+    ch = f"test-driver-{uuid.uuid4().hex}"
+    log = StatusLog()
+    with can.Bus(interface="virtual", channel=ch) as sim_bus, \
+            can.Bus(interface="virtual", channel=ch) as mon_bus, \
+            can.Bus(interface="virtual", channel=ch) as hud_bus:  # fmt: skip
+        notifier = can.Notifier(hud_bus, [log], timeout=0.02)
+        clock = LockstepClock()
+        monitor = Monitor(mon_bus, CONFIG, clock=clock)
+        with monitor:
+            run_bus_sim(sim_bus, following(2.0), CONFIG, clock=clock)
+        notifier.stop()
+    assert monitor.driver is None and log.frames == []
+
+
+def test_driver_link_starts_off() -> None:
+    link = DriverLink(CONFIG, MonitorOptions())
+    assert link.memory.state == State.OFF
+    assert link.status()["State"] == "OFF" and link.status()["SetSpeed"] == 0.0
