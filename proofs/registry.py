@@ -6,6 +6,7 @@ from safeacc.core.config import Config
 from safeacc.proofs import (
     automaton,
     closed_loop,
+    driving,
     functions,
     glue,
     ladder,
@@ -26,6 +27,7 @@ OBLIGATIONS: tuple[Obligation, ...] = (
     *rounding.OBLIGATIONS,
     *glue.OBLIGATIONS,
     *monitor_glue.OBLIGATIONS,
+    *driving.OBLIGATIONS,
 )
 
 

@@ -55,7 +55,7 @@ from safeacc.core import switch, vmax
 from safeacc.core.config import Config
 from safeacc.core.hybrid import Decision, DecisionParams, state_bounds
 from safeacc.core.model import discretise, lag_motion
-from safeacc.core.numeric import clip
+from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
 from safeacc.core.uncertainty import Bounds, Measured
 
 ENVELOPE_GAP_MAX = 2000.0
@@ -84,10 +84,10 @@ class LayerParams:
     comfort_rate: float
     """[m/s^3]: the fastest change of the actuator while requests and acceleration stay
     in the comfort limits, (a_c + b_c) / tau_min at the lowest speed."""
-    max_accel: float
-    """a_m [m/s^2]: vehicle.max_accel."""
-    brake: float
-    """b [m/s^2]: safe.emergency_brake."""
+    max_accel: Num
+    """a_m [m/s^2]: vehicle.max_accel (an exact rational in the proofs)."""
+    brake: Num
+    """b [m/s^2]: safe.emergency_brake (an exact rational in the proofs)."""
     latency: float
     """L [s]: uncertainty.latency."""
     lag: float
@@ -141,9 +141,33 @@ def vmax_of(p: LayerParams, m: Measured, age: float = 0.0) -> tuple[Bounds, floa
     return bnd, float(vmax.v_max(bnd, m.ego_speed, p.decision.vmax))
 
 
-def inside(p: LayerParams, m: Measured, age: float = 0.0) -> bool:
-    """True when the measured speed is below v_max (the engagement condition)."""
-    return float(m.ego_speed) < vmax_of(p, m, age)[1]
+def inside(p: LayerParams, m: Measured, age: Num = 0.0, ops: Ops = FLOAT) -> Bool:
+    """True when the measured speed is below v_max (the engagement condition; obligation
+    D3 of ``proofs/driving.py``: then every request in [-b, a_m] is admissible)."""
+    bnd = state_bounds(p.decision, m, age, ops)
+    return m.ego_speed < vmax.v_max(bnd, m.ego_speed, p.decision.vmax, ops)
+
+
+def active_request(decided: Num, cap: Num, brake: Num, ops: Ops = FLOAT) -> Num:
+    """An ACTIVE state's request [m/s^2]: the decision's request ``decided`` lowered to
+    the ACC's ``cap``, never below -``brake`` (obligation D1)."""
+    return ops.max(ops.min(decided, cap), -brake)
+
+
+def driver_request(
+    p: LayerParams,
+    bounds: Bounds,
+    demand: Num,
+    pending: Sequence[Num],
+    decided: Num,
+    ops: Ops = FLOAT,
+) -> tuple[Num, Bool]:
+    """(request [m/s^2], the driver's demand kept the invariant) in OFF, STANDBY and
+    OVERRIDE: the driver's ``demand`` clipped to [-b, a_m] when it is admissible, else the
+    decision's request ``decided`` (obligation D2)."""
+    u = clip(demand, -p.brake, p.max_accel, ops)
+    ok = vmax.admissible(bounds, u, pending, p.decision.vmax, ops)
+    return ops.ite(ok, u, decided), ok
 
 
 def conditions(
@@ -158,7 +182,7 @@ def conditions(
         speed=float(m.ego_speed),
         target=target,
         target_departing=target and float(m.lead_speed) > 0.5,
-        inside=inside(p, m, age),
+        inside=bool(inside(p, m, age)),
         fault=fault,
     )
 
@@ -335,24 +359,25 @@ def select(
 
     ACTIVE: the smaller of the decision's request and the ACC's proposal (at a
     standstill in HOLD at most -``acc.hold_brake``), never below -b.  The decision's
-    request is admissible or -b (obligation 5d), and a smaller request in [-b, a_m] is
-    admissible when a larger one is (the reach bound grows with the request,
-    :mod:`safeacc.core.vmax`; obligation D2 of ``proofs/driving.py``), so the ACC may
-    lower the decision's request, never raise it: the Switch's v_safe, a floor for the
-    paper's efficiency, never drives the car above the driver's set speed.
+    request is -b or admissible (obligation 5c), and a smaller request in [-b, a_m] is
+    admissible when a larger one is (the reach bound grows with the request, 6d and
+    6e), so the ACC may lower the decision's request, never raise it (D1 of
+    ``proofs/driving.py``): the Switch's v_safe, a floor for the paper's efficiency,
+    never drives the car above the driver's set speed.  OFF, STANDBY, OVERRIDE:
+    :func:`driver_request` (D2).
     """
     brake_c = p.acc.comfort(speed)[1]
     if mem.state in ACTIVE:
         cap = proposal.u0 if proposal.ok else float(d.accel)
         if mem.state == State.HOLD:
             cap = min(cap, -p.acc.hold_brake)
-        request = max(min(float(d.accel), cap), -p.brake)
+        request = float(active_request(float(d.accel), cap, p.brake))
         own = cap <= float(d.accel) or bool(d.mode == switch.MPC)
         emergency = bool(d.emergency)
         hard = request < -brake_c - 1e-9 and speed >= STANDSTILL_SPEED
         mode = switch.MPC if own and not emergency else int(d.mode)
         return Selection(request, mode, False, mem.take_over or emergency or hard, emergency)
-    u = clip(inp.driver_accel, -p.brake, p.max_accel)
-    if bool(vmax.admissible(d.bounds, u, pending, p.decision.vmax)):
-        return Selection(u, switch.MPC, True, mem.take_over, False)
-    return Selection(float(d.accel), int(d.mode), False, True, True)
+    request, ok = driver_request(p, d.bounds, inp.driver_accel, pending, float(d.accel))
+    if ok:
+        return Selection(float(request), switch.MPC, True, mem.take_over, False)
+    return Selection(float(request), int(d.mode), False, True, True)

@@ -1,0 +1,115 @@
+"""Obligations D1-D3: the driver-facing ACC layer keeps the proved invariant (issue 14).
+
+The ACC (:mod:`safeacc.acc.layer`) sits on top of the proved decision
+(:func:`safeacc.core.hybrid.decide`) and changes only the request it sends.  Each
+obligation runs the very function the simulator and the monitor run, on z3 terms:
+
+* D1 (ACTIVE states: speed control, following, standstill hold): the request
+  :func:`safeacc.acc.layer.active_request` sends, for ANY ACC proposal (the comfort
+  proposal, the hold braking), is -b or lies in [-b, a_m] at most the decision's request.
+  With 5c (the decision's request is -b or admissible) and 6d/6e (a smaller request in
+  [-b, a_m] is admissible when a larger one is), the request sent is -b or admissible:
+  5d applies to it as to the decision's, so the ACC keeps the invariant and never
+  commands more than v_max allows in any active state.
+* D2 (OFF, STANDBY, OVERRIDE: the driver drives): :func:`safeacc.acc.layer.driver_request`
+  sends the driver's demand (clipped to [-b, a_m]) exactly when it passes the
+  admissibility test, and the decision's request otherwise.  So the system never brakes
+  against the driver while the driver's demand keeps the invariant, and when it does not
+  the request is the decision's (-b or admissible, 5c): the invariant is kept in every
+  ACC state.
+* D3 (engagement): :func:`safeacc.acc.layer.inside`, the condition the state machine
+  engages and resumes on, implies that full acceleration a_m passes the admissibility
+  test (with 6d/6e every request in [-b, a_m] does): the ACC engages only inside the
+  invariant.
+
+What is *not* proved here: the state machine's transitions themselves (they are Python
+control flow over the driver's buttons, tested transition by transition in
+``tests/acc/test_machine.py`` and per period in the simulator and on the bus), the
+comfort figures and the absence of chatter (measured, README "Driving it").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import z3
+
+from safeacc.acc import layer
+from safeacc.core import hybrid, uncertainty, vmax
+from safeacc.core.config import Config
+from safeacc.proofs.core import Obligation, Query
+from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
+from safeacc.proofs.z3ops import real
+
+
+def _params(config: Config) -> layer.LayerParams:
+    """The ACC layer's parameters with the decision's constants exact (z3 rationals)."""
+    p = layer.LayerParams.from_config(config)
+    exact = exact_params(config)
+    return dataclasses.replace(
+        p, decision=exact, brake=exact.vmax.brake, max_accel=exact.vmax.max_accel
+    )
+
+
+def _state(config: Config, ops):
+    p = _params(config)
+    gap, v, a, lead, age = reals("gap_m v_m a_m lead_m age")
+    obs = SimpleNamespace(gap=gap, ego_speed=v, ego_accel=a, lead_speed=lead)
+    m = uncertainty.measured(obs, ops)
+    bnd = hybrid.state_bounds(p.decision, m, age, ops)
+    pending, pending_ok = pending_vars(p.decision.vmax)
+    domain = [v >= 0, lead >= 0, age >= 0, *pending_ok]
+    show = {"gap_m": gap, "v_m": v, "a_m": a, "age": age}
+    show |= {f"pending{i + 1}": x for i, x in enumerate(pending)}
+    return p, m, bnd, pending, domain, show, age
+
+
+def active_lowers(config: Config) -> Query:
+    """Assume the decision's request u in [-b, a_m] (5c's range) and ANY ACC cap c.
+    Claim: the ACC's request is -b, or it lies in [-b, a_m] and is at most u."""
+    ops = fresh_ops()
+    p = _params(config)
+    u, cap = reals("decided cap")
+    b, top = real(p.brake), real(p.max_accel)
+    req = real(layer.active_request(u, cap, p.brake, ops))
+    claim = z3.Or(req == -b, z3.And(req >= -b, req <= top, req <= u))
+    return Query(ops, [u >= -b, u <= top], claim, {"decided": u, "cap": cap, "request": req})
+
+
+def driver_kept(config: Config) -> Query:
+    """Assume any measurements, age >= 0, pending requests in [-b, a_m], ANY driver demand
+    and ANY decision request.  Claim: the request is the driver's demand clipped to
+    [-b, a_m] and admissible exactly when the flag says so, and the decision's request
+    otherwise."""
+    ops = fresh_ops()
+    p, _, bnd, pending, domain, show, _ = _state(config, ops)
+    demand, decided = reals("demand decided")
+    req, ok = layer.driver_request(p, bnd, demand, pending, decided, ops)
+    b, top = real(p.brake), real(p.max_accel)
+    u = z3.If(demand < -b, -b, z3.If(demand > top, top, demand))
+    admissible = vmax.admissible(bnd, u, pending, p.decision.vmax, ops)
+    claim = z3.And(
+        ok == admissible,
+        z3.Implies(ok, z3.And(real(req) == u, u >= -b, u <= top)),
+        z3.Implies(z3.Not(ok), real(req) == decided),
+    )
+    return Query(ops, domain, claim, {**show, "demand": demand, "decided": decided})
+
+
+def engage_inside(config: Config) -> Query:
+    """Assume any measurements, age >= 0 and pending requests in [-b, a_m], with the
+    engagement condition ``inside`` true.  Claim: full acceleration a_m passes the
+    admissibility test (with 6d/6e, so does every request in [-b, a_m])."""
+    ops = fresh_ops()
+    p, m, bnd, pending, domain, show, age = _state(config, ops)
+    assume = [*domain, layer.inside(p, m, age, ops)]
+    ok = vmax.admissible(bnd, p.decision.vmax.max_accel, pending, p.decision.vmax, ops)
+    return Query(ops, assume, ok, show)
+
+
+OBLIGATIONS = (
+    Obligation("D1", "ACC active: request is -b or at most the decision's", active_lowers),
+    Obligation("D2", "ACC off/standby/override: driver's demand iff admissible", driver_kept),
+    Obligation("D3", "ACC engages only inside the invariant", engage_inside),
+)

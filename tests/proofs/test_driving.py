@@ -1,0 +1,51 @@
+"""Obligations D1-D3 (proofs/driving.py): proved for the shipped configurations, and each
+catches a mutant of the function it is about."""
+
+from __future__ import annotations
+
+import pytest
+
+from safeacc.acc import layer
+from safeacc.core.config import Config, load_config
+from safeacc.core.numeric import Ops
+from safeacc.proofs import COUNTEREXAMPLE, PROVED, driving, prove
+from tests.conftest import REPO_ROOT
+
+OBLIGATIONS = {ob.number: ob for ob in driving.OBLIGATIONS}
+
+
+@pytest.mark.parametrize("config", ["default", "paper.toml"])
+@pytest.mark.parametrize("number", sorted(OBLIGATIONS))
+def test_proved(number: str, config: str) -> None:
+    cfg = Config() if config == "default" else load_config(REPO_ROOT / "examples" / config)
+    assert prove(OBLIGATIONS[number], cfg).status == PROVED
+
+
+def test_d1_catches_an_acc_that_raises_the_request(monkeypatch: pytest.MonkeyPatch) -> None:
+    def raises(decided, cap, brake, ops: Ops):  # the ACC's cap instead of the minimum
+        return ops.max(cap, -brake)
+
+    monkeypatch.setattr(layer, "active_request", raises)
+    assert prove(OBLIGATIONS["D1"], Config()).status == COUNTEREXAMPLE
+
+
+def test_d2_catches_an_override_that_ignores_the_invariant(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    real = layer.driver_request
+
+    def always(p, bounds, demand, pending, decided, ops):
+        request, ok = real(p, bounds, demand, pending, decided, ops)
+        return ops.ite(ok, request, demand), ok  # the driver's demand even when not admissible
+
+    monkeypatch.setattr(layer, "driver_request", always)
+    assert prove(OBLIGATIONS["D2"], Config()).status == COUNTEREXAMPLE
+
+
+def test_d3_catches_engagement_above_v_max(monkeypatch: pytest.MonkeyPatch) -> None:
+    def loose(p, m, age, ops):  # 2 m/s above v_max still "inside"
+        bnd = layer.state_bounds(p.decision, m, age, ops)
+        return m.ego_speed < layer.vmax.v_max(bnd, m.ego_speed, p.decision.vmax, ops) + 2.0
+
+    monkeypatch.setattr(layer, "inside", loose)
+    assert prove(OBLIGATIONS["D3"], Config()).status == COUNTEREXAMPLE
