@@ -14,7 +14,12 @@ signals (:meth:`DriverLink.status`).
 A ``DriverInput`` not renewed for ``monitor.stale_periods`` periods (or never received)
 is a fault for the ACC: the monitor cannot see the brake pedal, so an engaged ACC
 disengages with a take-over request, and the input is taken as "buttons and pedals
-released".  Any fault bit of :data:`safeacc.monitor.loop.WITHHOLD` does the same.
+released".  Any fault bit of :data:`safeacc.monitor.loop.WITHHOLD` but FaultLead does the
+same.  FaultLead (an implausible lead stream: among others a gap that grows faster than
+the lead can drive away, which is what a cut-out looks like) withholds the advanced
+controller as before, and the proved decision drives on the plausibility check's
+corrected gap, but the ACC stays engaged: when the fault clears it follows the new
+target, or resumes towards the set speed, without the driver.
 
 :class:`DriverSender` is the driver's side on the bus for bus-sim: a
 :class:`safeacc.monitor.faults.Fault` that adds one ``DriverInput`` per period from a
@@ -141,7 +146,8 @@ class DriverLink:
     ) -> None:
         """Read the new DriverInput frames (``accept``: the monitor's freshness check,
         the frame's instant or None), then step the state machine on the decision's
-        measurements ``m``; ``target``: a valid LeadObject; ``fault``: a WITHHOLD bit."""
+        measurements ``m``; ``target``: a valid LeadObject; ``fault``: a fault the ACC
+        disengages on (module docstring)."""
         for frame in snap.since("DriverInput", self._seen):
             self._seen = frame.seq
             t = accept(frame)

@@ -472,7 +472,8 @@ class Monitor:
         if drv is not None:
             valid = int(lead.signals["Valid"]) == 1
             accept = functools.partial(self._accept, "DriverInput", now=now, faults=faults)
-            drv.begin(snap, now, accept, Measured(*m), valid, withheld, age)
+            stop = bool(faults & (WITHHOLD - {"FaultLead"}))
+            drv.begin(snap, now, accept, Measured(*m), valid, stop, age)
             asked = drv.observation(mpc_obs)
         proposal, v_advanced = self._proposal(
             mpc_obs if asked is None else asked, snap, withheld or asked is None, faults, start
