@@ -133,6 +133,7 @@ class DriverLink:
         self._speed = 0.0
         self._time = 0.0
         self._selection: layer.Selection | None = None
+        self._estimate: Observation | None = None
 
     def begin(
         self,
@@ -172,8 +173,10 @@ class DriverLink:
         """What to ask the advanced controller for the plain observation ``obs``: the
         driver's references in an ACTIVE state, None (do not ask) otherwise."""
         if self.memory.state not in ACTIVE:
+            self._estimate = None
             return None
-        ahead = layer.predict(self.params, obs, self._last)
+        self._estimate = layer.estimate(self.params, self._estimate, obs, self._last)
+        ahead = layer.predict(self.params, self._estimate, self._last)
         return layer.advanced_observation(self.params, self.memory, ahead, self._target)
 
     def plan(

@@ -141,12 +141,15 @@ class ACCController:
         self._k = 0
         self._mode = switch.MPC
         self._last = 0.0
+        self._estimate: Observation | None = None
 
     def _proposal(self, obs: Observation, target: bool, inp: DriverInput) -> MPCResult:
         p, mem = self.params, self.memory
         if mem.state not in ACTIVE:
+            self._estimate = None
             return layer.driver_plan(p, inp, obs.ego_speed)
-        ahead = layer.predict(p, obs, self._last)
+        self._estimate = filtered = layer.estimate(p, self._estimate, obs, self._last)
+        ahead = layer.predict(p, filtered, self._last)
         res = self.mpc.solve(layer.advanced_observation(p, mem, ahead, target))
         res = layer.shape(p, res, obs.ego_speed)
         bnd, v_max = layer.vmax_of(p, measured(obs))
