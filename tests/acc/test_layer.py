@@ -1,0 +1,106 @@
+"""The ACC layer's pieces (safeacc.acc.layer): references, comfort clip, hysteresis, the
+driver's plan, the estimator."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from safeacc.acc import layer
+from safeacc.acc.machine import DriverInput, Memory, State
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPCResult
+from safeacc.core import switch
+from safeacc.core.config import Config
+from safeacc.core.uncertainty import Measured
+
+CONFIG = Config()
+P = layer.LayerParams.from_config(CONFIG)
+FOLLOW = Memory(state=State.FOLLOW, set_speed=25.0, time_gap_setting=2)
+
+
+def test_envelope_gap_grows_with_speed_and_is_the_smallest() -> None:
+    gaps = [layer.envelope_gap(P, v) for v in (0.0, 5.0, 10.0, 20.0, 30.0)]
+    assert gaps == sorted(gaps)
+    v = 20.0
+    g = layer.envelope_gap(P, v)
+    accel = CONFIG.acc.comfort(v)[0] + P.comfort_rate * CONFIG.acc.offset_budget
+    raised = v + P.max_accel * CONFIG.acc.offset_budget
+
+    def margin(gap: float) -> float:
+        return layer.vmax_of(P, Measured(gap, raised, accel, 0.0))[1] - (raised - v) - v
+
+    assert margin(g) >= CONFIG.acc.vmax_margin
+    assert margin(g - 2 * layer.ENVELOPE_TOLERANCE) < CONFIG.acc.vmax_margin
+
+
+def test_approach_speed_is_continuous_and_zero_at_the_reference() -> None:
+    assert layer.approach_speed(P, 0.0, 12.0) == 12.0
+    assert layer.approach_speed(P, -5.0, 12.0) == 12.0
+    assert layer.approach_speed(P, 1.0, 12.0) == pytest.approx(12.3)
+    far = layer.approach_speed(P, 100.0, 0.0)
+    assert far == pytest.approx(math.sqrt(2 * CONFIG.acc.approach_brake * 100.0))
+    eps = 1e-6
+    knee = 2 * CONFIG.acc.approach_brake / CONFIG.acc.approach_gain**2
+    assert layer.approach_speed(P, knee + eps, 0.0) == pytest.approx(
+        layer.approach_speed(P, knee - eps, 0.0), abs=1e-5
+    )
+
+
+def test_advanced_observation_targets() -> None:
+    far = Observation(200.0, 20.0, 0.0, 20.0)
+    speed = layer.advanced_observation(P, FOLLOW, far, target=False)
+    assert (speed.gap, speed.lead_speed) == (CONFIG.mpc.gap_target, 25.0)
+    ref = layer.gap_reference(P, 2, 20.0)
+    close = Observation(ref - 5.0, 20.0, 0.0, 18.0, -0.5)
+    got = layer.advanced_observation(P, FOLLOW, close, target=True)
+    assert got.gap == pytest.approx(CONFIG.mpc.gap_target - 5.0)
+    assert (got.lead_speed, got.lead_accel) == (18.0, -0.5)
+    # A fast lead beyond the reference: the set speed caps the target.
+    beyond = layer.advanced_observation(P, FOLLOW, Observation(ref + 50, 20.0, 0.0, 24.0), True)
+    assert beyond.lead_speed == 25.0 and beyond.gap == CONFIG.mpc.gap_target
+
+
+def test_shape_clips_to_comfort_and_moves_the_predicted_speed() -> None:
+    res = MPCResult(True, 20.6, 6.0, "solved", 3, 0.0)
+    out = layer.shape(P, res, 25.0)
+    assert out.u0 == 2.0
+    assert out.v_mpc == pytest.approx(20.6 + P.speed_gain * (2.0 - 6.0))
+    assert layer.shape(P, MPCResult(False, math.nan, math.nan, "x", 0, 0.0), 25.0).ok is False
+
+
+def test_hysteresis_holds_the_mode_inside_the_band_only() -> None:
+    res = MPCResult(True, 19.8, 0.1, "solved", 1, 0.0)
+    held = layer.hysteresis(P, res, switch.VMAX, 10.0, 20.0)
+    assert held.v_mpc == 20.0 and held.u0 == 0.1
+    assert layer.hysteresis(P, res, switch.MPC, 10.0, 20.0) is res
+    low = MPCResult(True, 19.0, 0.1, "solved", 1, 0.0)
+    assert layer.hysteresis(P, low, switch.VMAX, 10.0, 20.0) is low
+    near_safe = MPCResult(True, 10.3, 0.1, "solved", 1, 0.0)
+    assert layer.hysteresis(P, near_safe, switch.SAFE, 10.0, 20.0).v_mpc == 10.0
+
+
+def test_driver_plan_gives_the_demand_through_the_tracking_law() -> None:
+    plan = layer.driver_plan(P, DriverInput(driver_accel=20.0), 10.0)
+    assert plan.u0 == CONFIG.vehicle.max_accel
+    assert plan.v_mpc == pytest.approx(10.0 + plan.u0 / CONFIG.control.tracking_gain)
+
+
+def test_active_request_lowers_never_raises() -> None:
+    b = CONFIG.safe.emergency_brake
+    assert layer.active_request(1.0, 0.5, b) == 0.5
+    assert layer.active_request(-2.0, 0.5, b) == -2.0
+    assert layer.active_request(-2.0, -50.0, b) == -b
+
+
+def test_estimate_filters_and_restarts_on_a_new_target() -> None:
+    prev = Observation(40.0, 20.0, 0.0, 20.0)
+    noisy = Observation(40.5, 20.2, 0.5, 20.5)
+    got = layer.estimate(P, prev, noisy, 0.0)
+    assert abs(got.ego_speed - 20.0) < 0.2 and abs(got.ego_accel) < 0.5
+    assert abs(got.gap - 40.0) < 0.5 and abs(got.lead_speed - 20.0) < 0.5
+    cut_out = Observation(90.0, 20.0, 0.0, 25.0)
+    restarted = layer.estimate(P, prev, cut_out, 0.0)
+    assert (restarted.gap, restarted.lead_speed) == (90.0, 25.0)
+    assert layer.estimate(P, None, noisy, 0.0) is noisy
