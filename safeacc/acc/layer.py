@@ -231,9 +231,9 @@ def approach_speed(p: LayerParams, gap_error: float, lead_speed: float) -> float
     return max(lead_speed, 0.0) + closing
 
 
-ESTIMATE_GAINS = (0.3, 0.2, 0.3, 0.3)
-"""The estimator's gains on the measured ego speed and acceleration, gap and lead speed
-(:func:`estimate`)."""
+ESTIMATE_GAINS = (0.3, 0.2, 0.3, 0.3, 0.2)
+"""The estimator's gains on the measured ego speed and acceleration, gap, lead speed and
+lead acceleration (:func:`estimate`)."""
 RETARGET_GAP = 3.0
 """[m]: a gap measurement this far from the estimate is a new target (cut-in, cut-out):
 the estimate restarts from the measurement."""
@@ -243,26 +243,28 @@ def estimate(
     p: LayerParams, before: Observation | None, obs: Observation, previous: float
 ) -> Observation:
     """``obs`` filtered: the last estimate ``before`` moved one period (the ego by the
-    model's lag under the request ``previous`` [m/s^2], the lead at its measured
+    model's lag under the request ``previous`` [m/s^2], the lead at the estimated
     acceleration), corrected towards the measurement by :data:`ESTIMATE_GAINS` (None,
     or a gap :data:`RETARGET_GAP` off: the measurement itself).  For the advanced
     controller only (the proved decision takes the measurements with their declared
     errors): measurement errors that change sign each period made the MPC's requests
-    change with them."""
+    change with them, and the monitor's lead acceleration, a difference of two lead
+    speeds 0.1 s apart, moves by 10 m/s^2 when their errors flip."""
     if before is None:
         return obs
     dt = p.period
     travel, v_pred, a_pred = lag_motion(before.ego_speed, before.ego_accel, previous, dt, p.lag)
-    lead_pred = max(before.lead_speed + obs.lead_accel * dt, 0.0)
+    lead_pred = max(before.lead_speed + before.lead_accel * dt, 0.0)
     gap_pred = before.gap + 0.5 * (before.lead_speed + lead_pred) * dt - travel
-    g_v, g_a, g_d, g_l = ESTIMATE_GAINS
+    g_v, g_a, g_d, g_l, g_la = ESTIMATE_GAINS
     v = max(v_pred + g_v * (obs.ego_speed - v_pred), 0.0)
     a = a_pred + g_a * (obs.ego_accel - a_pred)
     if abs(obs.gap - gap_pred) > RETARGET_GAP:
-        return Observation(obs.gap, v, a, obs.lead_speed, obs.lead_accel)
+        return Observation(obs.gap, v, a, obs.lead_speed, 0.0)
     gap = gap_pred + g_d * (obs.gap - gap_pred)
     lead = max(lead_pred + g_l * (obs.lead_speed - lead_pred), 0.0)
-    return Observation(gap, v, a, lead, obs.lead_accel)
+    lead_accel = before.lead_accel + g_la * (obs.lead_accel - before.lead_accel)
+    return Observation(gap, v, a, lead, lead_accel)
 
 
 def predict(p: LayerParams, obs: Observation, previous: float) -> Observation:

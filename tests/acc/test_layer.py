@@ -102,5 +102,5 @@ def test_estimate_filters_and_restarts_on_a_new_target() -> None:
     assert abs(got.gap - 40.0) < 0.5 and abs(got.lead_speed - 20.0) < 0.5
     cut_out = Observation(90.0, 20.0, 0.0, 25.0)
     restarted = layer.estimate(P, prev, cut_out, 0.0)
-    assert (restarted.gap, restarted.lead_speed) == (90.0, 25.0)
+    assert (restarted.gap, restarted.lead_speed, restarted.lead_accel) == (90.0, 25.0, 0.0)
     assert layer.estimate(P, None, noisy, 0.0) is noisy
