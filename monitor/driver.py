@@ -24,11 +24,15 @@ target, or resumes towards the set speed, without the driver.
 :class:`DriverSender` is the driver's side on the bus for bus-sim: a
 :class:`safeacc.monitor.faults.Fault` that adds one ``DriverInput`` per period from a
 :class:`safeacc.acc.controller.Script`, stamped like the period's sensor frames.
+``python -m safeacc.monitor.driver "0:main_on 1:set 3:speed_up" --channel vcan0`` plays
+a script on a real bus (:func:`send_script`).
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -36,9 +40,9 @@ from dataclasses import dataclass, field
 import can
 
 from safeacc.acc import layer, machine
-from safeacc.acc.controller import Script
+from safeacc.acc.controller import Action, Script
 from safeacc.acc.machine import ACTIVE, DriverInput, State
-from safeacc.can_bridge import Codec, database
+from safeacc.can_bridge import Codec, database, open_bus, stamp
 from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
 from safeacc.core import safe_controller
@@ -273,3 +277,56 @@ class DriverSender(Fault):
         inp = self.script.input(period * self.period)
         frame = self._codec.encode("DriverInput", signals_of(inp, float(stamp)))
         return [*frames, frame]
+
+
+def parse_script(text: str) -> Script:
+    """A :class:`Script` from ``"TIME:KIND[:DURATION[:ACCEL]] ..."`` (seconds, m/s^2), e.g.
+    ``"0:main_on 1:set 3:speed_up 8:gas:2:1.0 12:brake:1:-2"``; ValueError naming the bad
+    item."""
+    actions = []
+    for item in text.split():
+        parts = item.split(":")
+        try:
+            numbers = [float(x) for x in parts[2:]]
+            actions.append(Action(float(parts[0]), parts[1], *numbers))
+        except (IndexError, ValueError, TypeError) as exc:
+            raise ValueError(f"driver script item {item!r}: {exc}") from None
+    return Script(tuple(actions))
+
+
+def send_script(bus: can.BusABC, drive: Script, duration: float, period: float = 0.1) -> int:
+    """Play ``drive`` on ``bus`` in real time: one DriverInput per ``period`` [s] for
+    ``duration`` [s], stamped with ``time.time()``; the number of frames sent."""
+    codec, start = Codec(), time.monotonic()
+    count = int(duration / period + 1e-9) + 1
+    for k in range(count):
+        delay = start + k * period - time.monotonic()
+        if delay > 0.0:
+            time.sleep(delay)
+        inp = drive.input(k * period)
+        bus.send(codec.encode("DriverInput", signals_of(inp, stamp(time.time()))))
+    return count
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m safeacc.monitor.driver``: press the ACC's buttons on a bus (e.g. vcan0
+    with a ``safeacc monitor`` whose Monitor runs with ``acc=True``)."""
+    parser = argparse.ArgumentParser(prog="python -m safeacc.monitor.driver", description=(
+        "Send DriverInput frames (E2E-protected, stamped) from a scripted driver."))  # fmt: skip
+    parser.add_argument("script", help='e.g. "0:main_on 1:set 3:speed_up 8:gas:2:1.0"')
+    parser.add_argument("--interface", default="socketcan")
+    parser.add_argument("--channel", default="vcan0")
+    parser.add_argument("--duration", type=float, default=30.0, help="[s]")
+    args = parser.parse_args(argv)
+    try:
+        drive = parse_script(args.script)
+    except ValueError as exc:
+        parser.error(str(exc))
+    with open_bus(args.interface, args.channel) as bus:
+        sent = send_script(bus, drive, args.duration)
+    print(f"sent {sent} DriverInput frames on {args.channel}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -23,7 +23,14 @@ from safeacc.core.config import Config
 from safeacc.monitor import LockstepClock, Monitor, run_bus_sim
 from safeacc.monitor import faults as F
 from safeacc.monitor.bus_sim import bus_world
-from safeacc.monitor.driver import DriverLink, DriverSender, input_of, signals_of
+from safeacc.monitor.driver import (
+    DriverLink,
+    DriverSender,
+    input_of,
+    parse_script,
+    send_script,
+    signals_of,
+)
 from safeacc.monitor.loop import PeriodRecord
 from safeacc.monitor.options import MonitorOptions
 from safeacc.sim.scenarios import Scenario, from_profile
@@ -222,3 +229,19 @@ def test_driver_link_starts_off() -> None:
     link = DriverLink(CONFIG, MonitorOptions())
     assert link.memory.state == State.OFF
     assert link.status()["State"] == "OFF" and link.status()["SetSpeed"] == 0.0
+
+
+def test_script_text_and_real_time_sender() -> None:
+    drive = parse_script("0:main_on 0.5:set 1:gas:0.5:1.25")
+    assert drive.input(0.6).set and drive.input(1.2).gas_pressed
+    assert drive.input(1.2).driver_accel == 1.25
+    with pytest.raises(ValueError, match="'2:fly'"):
+        parse_script("2:fly")
+    ch = f"test-driver-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=ch) as tx, \
+            can.Bus(interface="virtual", channel=ch) as rx:  # fmt: skip
+        sent = send_script(tx, drive, 0.3, period=0.05)
+        codec = Codec()
+        frames = [rx.recv(1.0) for _ in range(sent)]
+    decoded = [input_of(codec.decode(f)) for f in frames if f is not None]
+    assert sent == 7 and len(decoded) == sent and all(d.main_switch for d in decoded)
