@@ -21,7 +21,7 @@ from safeacc.control.mpc import MPCResult
 from safeacc.core import safe_controller, switch
 from safeacc.core.config import Config, validate
 from safeacc.core.switch import MODE_NAMES
-from safeacc.core.uncertainty import measured
+from safeacc.core.uncertainty import Measured
 
 SENSOR_RANGE = 150.0
 """[m]: a lead beyond this gap is not detected (the monitor's default sensor_range)."""
@@ -152,7 +152,7 @@ class ACCController:
         ahead = layer.predict(p, filtered, self._last)
         res = self.mpc.solve(layer.advanced_observation(p, mem, ahead, target))
         res = layer.shape(p, res, obs.ego_speed)
-        bnd, v_max = layer.vmax_of(p, measured(obs))
+        bnd, v_max = layer.vmax_of(p, _measured(obs))
         _, v_safe = safe_controller.safe_step(
             p.decision.ladder, self.safe.level, bnd.gap, bnd.lead_speed
         )
@@ -164,7 +164,7 @@ class ACCController:
         self._k += 1
         inp = self.driver.input(t)
         target = obs.gap <= self.sensor_range
-        cond = layer.conditions(p, measured(obs), target, fault=False)
+        cond = layer.conditions(p, _measured(obs), target, fault=False)
         self.memory = mem = machine.step(
             self.memory, inp, cond, p.acc, p.period, p.max_speed
         )
@@ -197,6 +197,11 @@ class ACCController:
             diagnostics={"acc_state": mem.state.name, "take_over": sel.take_over,
                          "fcw": sel.fcw},
         )  # fmt: skip
+
+
+def _measured(obs: Observation) -> Measured:
+    """The decision's measurements of an observation (finite: Observation checks)."""
+    return Measured(obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed)
 
 
 def engaged_drive(set_at: float = 0.5) -> Script:

@@ -61,7 +61,7 @@ def driver(start_speed: float, set_speed: float = SET_SPEED) -> Script:
 
 def groups(cycles: Path | None) -> dict[str, list[Scenario]]:
     """The scenario groups of the comfort table."""
-    out = {
+    out: dict[str, list[Scenario]] = {
         "paper sinusoids (9)": [scenarios.sinusoid(a, t) for a in AMPLITUDES for t in PERIODS],
         "paper sudden brakes (27)": [
             scenarios.sudden_brake(a, t, r)
