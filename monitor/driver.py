@@ -125,7 +125,6 @@ class DriverLink:
     def __init__(self, config: Config, options: MonitorOptions) -> None:
         self.params = layer.LayerParams.from_config(config)
         self._stale = options.stale_periods * config.control.period
-        self._history = options.history
         self.memory = machine.initial(config.acc)
         self.stats = DriverStats()
         self.records: deque[DriverRecord] = deque(maxlen=options.history)
@@ -134,6 +133,7 @@ class DriverLink:
         self._last = 0.0  # the request sent last period [m/s^2]
         self._mode = 0
         self._target = False
+        self._inp = RELEASED
         self._speed = 0.0
         self._time = 0.0
         self._selection: layer.Selection | None = None

@@ -10,7 +10,6 @@ it decided per period is in :attr:`ACCController.records`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 from safeacc.acc import layer, machine
@@ -202,13 +201,3 @@ class ACCController:
 def _measured(obs: Observation) -> Measured:
     """The decision's measurements of an observation (finite: Observation checks)."""
     return Measured(obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed)
-
-
-def engaged_drive(set_at: float = 0.5) -> Script:
-    """The driver turns the main switch on and presses set at ``set_at`` [s]."""
-    return script((0.0, "main_on"), (set_at, "set"))
-
-
-def states(records: Sequence[ACCRecord]) -> list[State]:
-    """The ACC state of each period."""
-    return [r.state for r in records]
