@@ -58,6 +58,8 @@ from safeacc.core.model import discretise, lag_motion
 from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
 from safeacc.core.uncertainty import Bounds, Measured
 
+STOPPED_LEAD = 0.5
+"""[m/s]: a lead slower than this is treated as stopped by :func:`approach_speed`."""
 ENVELOPE_GAP_MAX = 2000.0
 """[m]: the largest envelope gap searched (far beyond any sensor range)."""
 ENVELOPE_TOLERANCE = 0.01
@@ -224,11 +226,15 @@ def approach_speed(p: LayerParams, gap_error: float, lead_speed: float) -> float
     """The speed [m/s] at which to approach a target ``gap_error`` [m] beyond the gap
     reference: the lead's speed plus the closing speed from which the error is taken
     up at ``acc.approach_brake``, sqrt(2 b_a e), and near the reference the linear
-    ``acc.approach_gain`` e (the smaller of the two; 0 at or inside the reference)."""
+    ``acc.approach_gain`` e (the smaller of the two; 0 at or inside the reference).
+    Behind a stopped lead (below :data:`STOPPED_LEAD`) the braking curve alone, so the
+    car comes to a stop at the reference instead of creeping towards it."""
     e = max(gap_error, 0.0)
     acc = p.acc
-    closing = min(math.sqrt(2.0 * acc.approach_brake * e), acc.approach_gain * e)
-    return max(lead_speed, 0.0) + closing
+    braking = math.sqrt(2.0 * acc.approach_brake * e)
+    if lead_speed < STOPPED_LEAD:  # stop at the reference in finite time, not creep
+        return braking
+    return lead_speed + min(braking, acc.approach_gain * e)
 
 
 ESTIMATE_GAINS = (0.3, 0.2, 0.3, 0.3, 0.2)

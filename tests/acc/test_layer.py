@@ -39,12 +39,16 @@ def test_approach_speed_is_continuous_and_zero_at_the_reference() -> None:
     assert layer.approach_speed(P, 0.0, 12.0) == 12.0
     assert layer.approach_speed(P, -5.0, 12.0) == 12.0
     assert layer.approach_speed(P, 1.0, 12.0) == pytest.approx(12.3)
-    far = layer.approach_speed(P, 100.0, 0.0)
-    assert far == pytest.approx(math.sqrt(2 * CONFIG.acc.approach_brake * 100.0))
+    far = layer.approach_speed(P, 100.0, 5.0)
+    assert far == pytest.approx(5.0 + math.sqrt(2 * CONFIG.acc.approach_brake * 100.0))
     eps = 1e-6
     knee = 2 * CONFIG.acc.approach_brake / CONFIG.acc.approach_gain**2
-    assert layer.approach_speed(P, knee + eps, 0.0) == pytest.approx(
-        layer.approach_speed(P, knee - eps, 0.0), abs=1e-5
+    assert layer.approach_speed(P, knee + eps, 5.0) == pytest.approx(
+        layer.approach_speed(P, knee - eps, 5.0), abs=1e-5
+    )
+    # Behind a stopped lead: the braking curve, to a stop at the reference.
+    assert layer.approach_speed(P, 1.0, 0.0) == pytest.approx(
+        math.sqrt(2 * CONFIG.acc.approach_brake)
     )
 
 

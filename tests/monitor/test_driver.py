@@ -245,3 +245,21 @@ def test_script_text_and_real_time_sender() -> None:
         frames = [rx.recv(1.0) for _ in range(sent)]
     decoded = [input_of(codec.decode(f)) for f in frames if f is not None]
     assert sent == 7 and len(decoded) == sent and all(d.main_switch for d in decoded)
+
+
+def test_hold_resume_and_cancel_on_the_bus() -> None:
+    """The lead stops: HOLD (at most -hold_brake sent) until the driver's resume, then
+    FOLLOW; the cancel button goes to STANDBY."""
+    lead = from_profile([0.0, 3.0, 8.0, 20.0, 25.0, 40.0], [12.0, 12.0, 0.0, 0.0, 8.0, 8.0],
+                        35.0, 12.0)  # fmt: skip
+    drive = script((0.0, "main_on"), (0.5, "set"), (22.0, "resume"), (32.0, "cancel"))
+    r = run(lead, drive, kind="none")
+    states = [State[s["State"]] for s in r.status]
+    held = [k for k, s in enumerate(states) if s == State.HOLD]
+    assert held and held[0] * PERIOD < 20.0
+    for k in held:
+        assert r.records[k].accel_request <= -CONFIG.acc.hold_brake + 0.006
+    assert all(states[k] == State.HOLD for k in range(held[0], 220))  # no drive-off by itself
+    assert all(states[k] == State.FOLLOW for k in range(221, 320))
+    assert all(s == State.STANDBY for s in states[321:])
+    assert not r.trace.collided and r.trace.ego_speed[319] > 3.0
