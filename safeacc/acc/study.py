@@ -16,7 +16,11 @@ Two parts, both printed as Markdown tables (the README's "Driving it" figures):
   EMERGENCY periods, the Switch's mode changes, RMS jerk, requests below the comfort
   deceleration.
 
-Deterministic (seeded errors, lock-step); the wall time does not enter any figure.
+The simulator's figures are deterministic.  On the bus the errors are seeded and the
+periods lock-stepped, but the MPC runs in the monitor's worker process with its
+wall-clock deadline (``monitor.mpc_budget``): on a loaded machine a proposal can miss it
+(FaultMpc, the period in SAFE mode), so the bus table counts those periods ("late
+proposals"), and a figure can differ slightly between runs.
 """
 
 from __future__ import annotations
@@ -156,12 +160,14 @@ def bus_table(config: Config) -> str:
             drive = driver(sc.initial_ego_speed, 25.0 if sc is follow else 32.0)
             trace, stats = bus_run(config, sc, acc, offset, drive)
             f = figures(trace, start=5.0)
+            late = stats.deadline_misses + stats.advanced_busy + stats.mpc_failures
             rows.append((
                 name, "ACC" if acc else "Hybrid", stats.emergency_periods, f["mode_changes"],
                 f["rms_jerk"], f["requests_below"], float(trace.accel_request[50:-1].min()),
+                late,
             ))  # fmt: skip
     header = ["run (75 s)", "monitor", "EMERGENCY periods", "mode changes", "RMS jerk [m/s^3]",
-              "requests below comfort", "lowest request [m/s^2]"]  # fmt: skip
+              "requests below comfort", "lowest request [m/s^2]", "late proposals"]  # fmt: skip
     return _markdown(header, rows)
 
 
