@@ -18,9 +18,10 @@ obligation runs the very function the simulator and the monitor run, on z3 terms
   the request is the decision's (-b or admissible, 5c): the invariant is kept in every
   ACC state.
 * D3 (engagement): :func:`safeacc.acc.layer.inside`, the condition the state machine
-  engages and resumes on, implies that full acceleration a_m passes the admissibility
-  test (with 6d/6e every request in [-b, a_m] does): the ACC engages only inside the
-  invariant.
+  engages and resumes on (the invariant check :func:`safeacc.core.hybrid.engage_check`
+  of 5m, and the measured speed below v_max), implies that full acceleration a_m passes
+  the admissibility test (with 6d/6e every request in [-b, a_m] does): the ACC engages
+  only inside the invariant, and never where it would have to brake at once.
 
 What is *not* proved here: the state machine's transitions themselves (they are Python
 control flow over the driver's buttons, tested transition by transition in

@@ -5,13 +5,17 @@ from __future__ import annotations
 from safeacc.core.config import Config
 from safeacc.proofs import (
     automaton,
+    behaviour,
     closed_loop,
+    controller,
     driving,
     functions,
     glue,
     ladder,
     monitor_glue,
+    plant,
     rounding,
+    safe_mode,
     switch,
     vmax_meaning,
 )
@@ -22,11 +26,15 @@ OBLIGATIONS: tuple[Obligation, ...] = (
     *ladder.OBLIGATIONS,
     *automaton.OBLIGATIONS,
     *switch.OBLIGATIONS,
+    *plant.OBLIGATIONS,
+    *controller.OBLIGATIONS,
     *closed_loop.OBLIGATIONS,
+    *safe_mode.OBLIGATIONS,
     *vmax_meaning.OBLIGATIONS,
     *rounding.OBLIGATIONS,
     *glue.OBLIGATIONS,
     *monitor_glue.OBLIGATIONS,
+    *behaviour.OBLIGATIONS,
     *driving.OBLIGATIONS,
 )
 

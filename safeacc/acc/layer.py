@@ -5,9 +5,9 @@ Per period (the simulator's :class:`safeacc.acc.controller.ACCController` and th
 monitor's :mod:`safeacc.monitor.driver` run the same functions):
 
 1. :func:`conditions`: what the state machine needs, among it whether the state is
-   inside the proved invariant (the measured speed below v_max, computed by the proved
-   functions :func:`safeacc.core.hybrid.state_bounds` and :func:`safeacc.core.vmax.v_max`;
-   below v_max every request in [-b, a_m] is admissible, obligation 6a);
+   inside the proved invariant (:func:`inside`: the proved check
+   :func:`safeacc.core.hybrid.engage_check`, and the measured speed below v_max, below
+   which every request in [-b, a_m] is admissible, obligation 6a);
 2. :func:`safeacc.acc.machine.step`;
 3. in an ACTIVE state, the advanced controller (the MPC) is asked with the driver's
    references (:func:`advanced_observation`) and its proposal is held inside the comfort
@@ -53,7 +53,7 @@ from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
 from safeacc.core import switch, vmax
 from safeacc.core.config import Config
-from safeacc.core.hybrid import Decision, DecisionParams, state_bounds
+from safeacc.core.hybrid import Decision, DecisionParams, engage_check, state_bounds
 from safeacc.core.model import discretise, lag_motion
 from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
 from safeacc.core.uncertainty import Bounds, Measured
@@ -144,10 +144,14 @@ def vmax_of(p: LayerParams, m: Measured, age: float = 0.0) -> tuple[Bounds, floa
 
 
 def inside(p: LayerParams, m: Measured, age: Num = 0.0, ops: Ops = FLOAT) -> Bool:
-    """True when the measured speed is below v_max (the engagement condition; obligation
-    D3 of ``proofs/driving.py``: then every request in [-b, a_m] is admissible)."""
+    """The engagement condition: the proved invariant check
+    :func:`safeacc.core.hybrid.engage_check` (obligation 5m: the controller may take over)
+    and the measured speed below v_max, so that the ACC takes over without braking at
+    once (obligation D3 of ``proofs/driving.py``: then every request in [-b, a_m] is
+    admissible)."""
     bnd = state_bounds(p.decision, m, age, ops)
-    return m.ego_speed < vmax.v_max(bnd, m.ego_speed, p.decision.vmax, ops)
+    below = m.ego_speed < vmax.v_max(bnd, m.ego_speed, p.decision.vmax, ops)
+    return ops.and_(engage_check(p.decision, m, age, ops), below)
 
 
 def active_request(decided: Num, cap: Num, brake: Num, ops: Ops = FLOAT) -> Num:
