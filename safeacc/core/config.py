@@ -52,6 +52,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     grade_min = 0.0         # the road's grade range, rise over run (+ uphill): a downhill of
     grade_max = 0.0         # x adds up to g x to the acceleration (realistic_brakes: +-0.06)
 
+    [acc]                   # the driver-facing ACC: safeacc.acc.config lists its keys
+
 :func:`validate` refuses a configuration that makes no sense (a zero or negative rate,
 non-increasing levels, NaN, a horizon below 1, an emergency braking rate above what
 the vehicle can brake or the car is declared to deliver, ...) with a :class:`ConfigError`
@@ -69,6 +71,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
+
+from safeacc.acc.config import ACCConfig, problems
 
 VMAX_MODELS = ("sampled", "ideal")
 READINGS = ("absolute", "closing", "relative")
@@ -222,6 +226,7 @@ class Config:
     safe: SafeConfig = field(default_factory=SafeConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    acc: ACCConfig = field(default_factory=ACCConfig)
 
     def replace(self, **sections: Mapping[str, Any]) -> Config:
         """A copy with some keys changed, e.g. ``cfg.replace(safe={"vmax_model": "ideal"})``.
@@ -242,6 +247,7 @@ _SECTIONS = {
     "safe": SafeConfig,
     "mpc": MPCConfig,
     "uncertainty": UncertaintyConfig,
+    "acc": ACCConfig,
 }
 
 
@@ -365,6 +371,8 @@ def validate(config: Config) -> Config:
     _positive("mpc.eps_rel", m.eps_rel)
     _integer("mpc.rho_interval", m.rho_interval, 1)
     _validate_uncertainty(config)
+    for key, message in problems(config.acc, vhi, emergency):
+        raise ConfigError(key, message)
     return config
 
 

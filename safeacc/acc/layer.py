@@ -1,0 +1,429 @@
+"""The ACC layer on top of the proved Hybrid Controller: the driver's references in, the
+request out, the proved decision unchanged in between.
+
+Per period (the simulator's :class:`safeacc.acc.controller.ACCController` and the
+monitor's :mod:`safeacc.monitor.driver` run the same functions):
+
+1. :func:`conditions`: what the state machine needs, among it whether the state is
+   inside the proved invariant (:func:`inside`: the proved check
+   :func:`safeacc.core.hybrid.engage_check`, and the measured speed below v_max, below
+   which every request in [-b, a_m] is admissible, obligation 6a);
+2. :func:`safeacc.acc.machine.step`;
+3. in an ACTIVE state, the advanced controller (the MPC) is asked with the driver's
+   references (:func:`advanced_observation`) and its proposal is held inside the comfort
+   limits (:func:`shape`); in OFF, STANDBY and OVERRIDE the proposal is the driver's own
+   demand (:func:`driver_plan`);
+4. the proved decision, :func:`safeacc.core.hybrid.decide` (unchanged: its obligations
+   hold for *any* proposal, so for the ACC's too);
+5. :func:`select`: the request sent.  ACTIVE: the decision's request (at a standstill in
+   HOLD at most -``acc.hold_brake``).  OFF, STANDBY, OVERRIDE: the driver's demand as long
+   as it is admissible (it keeps the invariant: the system never brakes against the
+   driver), else the decision's request, with a forward-collision warning.
+
+The references (:func:`advanced_observation`) reach the MPC without a change to it: its
+cost is the gap error d_k - d_c and the speed error v_k - v_lead,k, so the MPC is asked
+about a virtual target: at d_c plus the gap error to the reference where that error is
+negative (too close: the MPC backs off to the reference exactly, since the gap enters
+the cost affinely), moving at the smaller of the set speed and the *approach speed*,
+the lead's speed plus a closing speed that falls to 0 at the reference (a braking curve
+at ``acc.approach_brake`` far from it, linear near it).  Speed control (no target) is
+the virtual target at d_c moving at the set speed.  The MPC's horizon (1 s) is too
+short to see a slow car 100 m ahead; the approach speed makes it slow down in time, at
+about ``acc.approach_brake``.  Everything is continuous in the gap, so the MPC's
+reference does not jump between speed control and following.
+
+The gap reference (:func:`gap_reference`) is the larger of the driver's time gap,
+d0 + t_gap v (ISO 15622), and the *envelope gap* (:func:`envelope_gap`): the smallest gap
+at which v_max stays ``acc.vmax_margin`` above the speed, with the acceleration at the
+comfort limit, its measurement error, and the widening of the frames' alignment at
+``acc.offset_budget`` of sampling offset.  Asking for no less keeps steady following
+inside v_max with a margin: the Switch does not fall to v_max every period (the chatter
+of issue 14) and a sampling offset within the budget does not reach the emergency rule.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from safeacc.acc.config import ACCConfig
+from safeacc.acc.machine import ACTIVE, STANDSTILL_SPEED, Conditions, DriverInput, Memory, State
+from safeacc.control.interface import Observation
+from safeacc.control.mpc import MPCResult
+from safeacc.core import switch, vmax
+from safeacc.core.config import Config
+from safeacc.core.hybrid import Decision, DecisionParams, engage_check, state_bounds
+from safeacc.core.model import discretise, lag_motion
+from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
+from safeacc.core.uncertainty import Bounds, Measured
+
+STOPPED_LEAD = 0.5
+"""[m/s]: a lead slower than this is treated as stopped by :func:`approach_speed`."""
+ENVELOPE_GAP_MAX = 2000.0
+"""[m]: the largest envelope gap searched (far beyond any sensor range)."""
+ENVELOPE_TOLERANCE = 0.01
+"""[m]: the bisection's resolution of the envelope gap (rounded up)."""
+
+
+@dataclass(frozen=True)
+class LayerParams:
+    """The constants of the ACC layer (from the configuration)."""
+
+    acc: ACCConfig
+    decision: DecisionParams
+    period: float
+    """[s]."""
+    gain: float
+    """k [1/s]: control.tracking_gain."""
+    mpc_gap_target: float
+    """d_c [m]: mpc.gap_target, the MPC's own gap target."""
+    max_speed: float
+    """[m/s]: mpc.max_speed, the largest set speed."""
+    speed_gain: float
+    """[s]: how much one m/s^2 of the first input changes the MPC's predicted speed one
+    period ahead (B_d's speed entry, eq. 4-5)."""
+    comfort_rate: float
+    """[m/s^3]: the fastest change of the actuator while requests and acceleration stay
+    in the comfort limits, (a_c + b_c) / tau_min at the lowest speed."""
+    max_accel: Num
+    """a_m [m/s^2]: vehicle.max_accel (an exact rational in the proofs)."""
+    brake: Num
+    """b [m/s^2]: safe.emergency_brake (an exact rational in the proofs)."""
+    latency: float
+    """L [s]: uncertainty.latency."""
+    lag: float
+    """tau [s]: vehicle.actuator_lag, the model's lag."""
+
+    @classmethod
+    def from_config(cls, config: Config) -> LayerParams:
+        acc = config.acc
+        accel_low, brake_low, _ = acc.comfort(0.0)
+        return cls(
+            acc=acc,
+            decision=DecisionParams.from_config(config),
+            period=config.control.period,
+            gain=config.control.tracking_gain,
+            mpc_gap_target=config.mpc.gap_target,
+            max_speed=config.mpc.max_speed,
+            speed_gain=float(
+                discretise(config.vehicle.actuator_lag, config.control.period).B[1]
+            ),
+            comfort_rate=(accel_low + brake_low) / config.uncertainty.actuator_lag_min,
+            max_accel=config.vehicle.max_accel,
+            brake=config.safe.emergency_brake,
+            latency=config.uncertainty.latency,
+            lag=config.vehicle.actuator_lag,
+        )
+
+
+SPEED_BOUND_MARGIN = 2.0
+"""[m/s]: how far above mpc.max_speed (the largest set speed) the ACC's MPC puts its
+speed bound.  The set speed is the MPC's reference; a hard bound at the set speed made
+the MPC brake at its limit whenever a speed measurement read above it (the empty-road
+phantom braking of issue 14)."""
+
+
+def mpc_config(config: Config) -> Config:
+    """The configuration of the ACC's MPC: ``config`` with ``acc.mpc_weights`` as the
+    MPC's weights (the paper's weights limit-cycle in the declared world with the
+    latency compensation, :func:`predict`; measured in ``tests/acc``) and its speed bound
+    :data:`SPEED_BOUND_MARGIN` above mpc.max_speed."""
+    return config.replace(
+        mpc={
+            "weights": tuple(config.acc.mpc_weights),
+            "max_speed": config.mpc.max_speed + SPEED_BOUND_MARGIN,
+        }
+    )
+
+
+def vmax_of(p: LayerParams, m: Measured, age: float = 0.0) -> tuple[Bounds, float]:
+    """(bounds, v_max [m/s]) exactly as :func:`safeacc.core.hybrid.decide` computes them."""
+    bnd = state_bounds(p.decision, m, age)
+    return bnd, float(vmax.v_max(bnd, m.ego_speed, p.decision.vmax))
+
+
+def inside(p: LayerParams, m: Measured, age: Num = 0.0, ops: Ops = FLOAT) -> Bool:
+    """The engagement condition: the proved invariant check
+    :func:`safeacc.core.hybrid.engage_check` (obligation 5m: the controller may take over)
+    and the measured speed below v_max, so that the ACC takes over without braking at
+    once (obligation D3 of ``proofs/driving.py``: then every request in [-b, a_m] is
+    admissible)."""
+    bnd = state_bounds(p.decision, m, age, ops)
+    below = m.ego_speed < vmax.v_max(bnd, m.ego_speed, p.decision.vmax, ops)
+    return ops.and_(engage_check(p.decision, m, age, ops), below)
+
+
+def active_request(decided: Num, cap: Num, brake: Num, ops: Ops = FLOAT) -> Num:
+    """An ACTIVE state's request [m/s^2]: the decision's request ``decided`` lowered to
+    the ACC's ``cap``, never below -``brake`` (obligation D1)."""
+    return ops.max(ops.min(decided, cap), -brake)
+
+
+def driver_request(
+    p: LayerParams,
+    bounds: Bounds,
+    demand: Num,
+    pending: Sequence[Num],
+    decided: Num,
+    ops: Ops = FLOAT,
+) -> tuple[Num, Bool]:
+    """(request [m/s^2], the driver's demand kept the invariant) in OFF, STANDBY and
+    OVERRIDE: the driver's ``demand`` clipped to [-b, a_m] when it is admissible, else the
+    decision's request ``decided`` (obligation D2)."""
+    u = clip(demand, -p.brake, p.max_accel, ops)
+    ok = vmax.admissible(bounds, u, pending, p.decision.vmax, ops)
+    return ops.ite(ok, u, decided), ok
+
+
+def conditions(
+    p: LayerParams,
+    m: Measured,
+    target: bool,
+    fault: bool,
+    age: float = 0.0,
+) -> Conditions:
+    """The state machine's :class:`Conditions` for this period's measurements."""
+    return Conditions(
+        speed=float(m.ego_speed),
+        target=target,
+        target_departing=target and float(m.lead_speed) > 0.5,
+        inside=bool(inside(p, m, age)),
+        fault=fault,
+    )
+
+
+def envelope_gap(p: LayerParams, speed: float) -> float:
+    """The smallest gap [m] (to ``ENVELOPE_TOLERANCE``, rounded up) at which v_max, for
+    the acceleration at the comfort limit and the sampling offset ``acc.offset_budget``,
+    is at least ``speed + acc.vmax_margin`` [m/s] (module docstring)."""
+    acc = p.acc
+    budget = acc.offset_budget
+    accel = acc.comfort(speed)[0] + p.comfort_rate * budget
+    raised = speed + p.max_accel * budget
+    want = speed + acc.vmax_margin
+
+    def enough(gap: float) -> bool:
+        m = Measured(gap, raised, accel, 0.0)
+        return vmax_of(p, m)[1] - (raised - speed) >= want
+
+    lo, hi = 0.0, ENVELOPE_GAP_MAX
+    if enough(lo):
+        return lo
+    while hi - lo > ENVELOPE_TOLERANCE:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if enough(mid) else (mid, hi)
+    return hi
+
+
+def time_gap_target(p: LayerParams, setting: int, speed: float) -> float:
+    """The driver's gap target d0 + t_gap v [m] (ISO 15622's time gap)."""
+    return p.acc.standstill_gap + p.acc.time_gap(setting) * max(speed, 0.0)
+
+
+def gap_reference(p: LayerParams, setting: int, speed: float) -> float:
+    """The gap [m] the MPC is asked to keep: the time gap, at least the envelope gap."""
+    return max(time_gap_target(p, setting, speed), envelope_gap(p, speed))
+
+
+def approach_speed(p: LayerParams, gap_error: float, lead_speed: float) -> float:
+    """The speed [m/s] at which to approach a target ``gap_error`` [m] beyond the gap
+    reference: the lead's speed plus the closing speed from which the error is taken
+    up at ``acc.approach_brake``, sqrt(2 b_a e), and near the reference the linear
+    ``acc.approach_gain`` e (the smaller of the two; 0 at or inside the reference).
+    Behind a stopped lead (below :data:`STOPPED_LEAD`) the braking curve alone, so the
+    car comes to a stop at the reference instead of creeping towards it."""
+    e = max(gap_error, 0.0)
+    acc = p.acc
+    braking = math.sqrt(2.0 * acc.approach_brake * e)
+    if lead_speed < STOPPED_LEAD:  # stop at the reference in finite time, not creep
+        return braking
+    return lead_speed + min(braking, acc.approach_gain * e)
+
+
+ESTIMATE_GAINS = (0.3, 0.2, 0.3, 0.3, 0.2)
+"""The estimator's gains on the measured ego speed and acceleration, gap, lead speed and
+lead acceleration (:func:`estimate`)."""
+RETARGET_GAP = 3.0
+"""[m]: a gap measurement this far from the estimate is a new target (cut-in, cut-out):
+the estimate restarts from the measurement."""
+
+
+def estimate(
+    p: LayerParams, before: Observation | None, obs: Observation, previous: float
+) -> Observation:
+    """``obs`` filtered: the last estimate ``before`` moved one period (the ego by the
+    model's lag under the request ``previous`` [m/s^2], the lead at the estimated
+    acceleration), corrected towards the measurement by :data:`ESTIMATE_GAINS` (None,
+    or a gap :data:`RETARGET_GAP` off: the measurement itself).  For the advanced
+    controller only (the proved decision takes the measurements with their declared
+    errors): measurement errors that change sign each period made the MPC's requests
+    change with them, and the monitor's lead acceleration, a difference of two lead
+    speeds 0.1 s apart, moves by 10 m/s^2 when their errors flip."""
+    if before is None:
+        return obs
+    dt = p.period
+    travel, v_pred, a_pred = lag_motion(before.ego_speed, before.ego_accel, previous, dt, p.lag)
+    lead_pred = max(before.lead_speed + before.lead_accel * dt, 0.0)
+    gap_pred = before.gap + 0.5 * (before.lead_speed + lead_pred) * dt - travel
+    g_v, g_a, g_d, g_l, g_la = ESTIMATE_GAINS
+    v = max(v_pred + g_v * (obs.ego_speed - v_pred), 0.0)
+    a = a_pred + g_a * (obs.ego_accel - a_pred)
+    if abs(obs.gap - gap_pred) > RETARGET_GAP:
+        return Observation(obs.gap, v, a, obs.lead_speed, 0.0)
+    gap = gap_pred + g_d * (obs.gap - gap_pred)
+    lead = max(lead_pred + g_l * (obs.lead_speed - lead_pred), 0.0)
+    lead_accel = before.lead_accel + g_la * (obs.lead_accel - before.lead_accel)
+    return Observation(gap, v, a, lead, lead_accel)
+
+
+def predict(p: LayerParams, obs: Observation, previous: float) -> Observation:
+    """``obs`` moved forward by the latency L under the request ``previous`` [m/s^2]
+    still acting (the model's lag, the lead's measured acceleration held): the state the
+    new request will meet when it reaches the actuator (latency compensation; the MPC
+    itself plans from the instant of the measurement)."""
+    lat = p.latency
+    if lat <= 0.0:
+        return obs
+    dp, v, a = lag_motion(obs.ego_speed, obs.ego_accel, previous, lat, p.lag)
+    lead_v = max(obs.lead_speed + obs.lead_accel * lat, 0.0)
+    lead_dp = 0.5 * (obs.lead_speed + lead_v) * lat
+    return Observation(obs.gap + lead_dp - dp, max(v, 0.0), a, lead_v, obs.lead_accel)
+
+
+def advanced_observation(
+    p: LayerParams, mem: Memory, obs: Observation, target: bool
+) -> Observation:
+    """What the MPC is asked in an ACTIVE state: a virtual target at the MPC's own gap
+    target d_c plus the gap error to the reference where it is negative (too close),
+    moving at the smaller of the set speed and the approach speed (:func:`approach_speed`;
+    module docstring).  ``obs`` is the measured observation (already moved by
+    :func:`predict`), ``target`` whether a lead is detected."""
+    assert mem.set_speed is not None
+    if not target:
+        return Observation(p.mpc_gap_target, obs.ego_speed, obs.ego_accel, mem.set_speed, 0.0)
+    error = obs.gap - gap_reference(p, mem.time_gap_setting, obs.ego_speed)
+    speed = approach_speed(p, error, obs.lead_speed)
+    lead_accel = obs.lead_accel if error <= 0.0 and speed <= mem.set_speed else 0.0
+    return Observation(
+        p.mpc_gap_target + min(error, 0.0),
+        obs.ego_speed,
+        obs.ego_accel,
+        min(speed, mem.set_speed),
+        lead_accel,
+    )
+
+
+def shape(p: LayerParams, res: MPCResult, speed: float) -> MPCResult:
+    """The MPC's proposal held inside the comfort limits at ``speed`` [m/s]: its first
+    input clipped to [-b_c, a_c], the predicted speed moved with it.
+
+    The jerk limit is not enforced by clipping the change of the input: a rate limiter
+    the MPC does not know of adds phase lag, and with the lag and latency of the
+    declared world it drove steady following into a limit cycle (speed swinging by
+    +-1.8 m/s, RMS jerk 1.8 m/s^3, against 0.02 m/s^3 without it, measured on the
+    scenario of ``tests/acc/test_controller.py``); the MPC's own input weight keeps the
+    jerk low, and :mod:`safeacc.acc.comfort` checks it against ``acc.jerk_*``."""
+    if not res.ok:
+        return res
+    accel, brake, _ = p.acc.comfort(speed)
+    u = clip(res.u0, -brake, accel)
+    return MPCResult(
+        ok=True,
+        v_mpc=res.v_mpc + p.speed_gain * (u - res.u0),
+        u0=u,
+        status=res.status,
+        iterations=res.iterations,
+        solve_time_s=res.solve_time_s,
+        retried=res.retried,
+    )
+
+
+def hysteresis(p: LayerParams, res: MPCResult, mode: int, v_safe: float, v_max: float) -> MPCResult:
+    """The proposal with the ACC's hysteresis around the Switch's bounds: after a period
+    in VMAX (SAFE) mode a proposal within ``acc.hysteresis`` [m/s] below v_max (above
+    v_safe) is taken as the bound itself, so the Switch stays in that mode until the
+    proposal has left the band.  The Switch's obligations hold for any proposal, so
+    for this one (the request it leads to is the tracking law towards the bound with
+    the proposal's feedforward: continuous at the band's edge)."""
+    if not res.ok:
+        return res
+    h = p.acc.hysteresis
+    v = res.v_mpc
+    if mode == switch.VMAX and v_max - h < v < v_max:
+        v = v_max
+    elif mode == switch.SAFE and v_safe < v < v_safe + h:
+        v = v_safe
+    else:
+        return res
+    return MPCResult(
+        ok=True, v_mpc=v, u0=res.u0, status=res.status, iterations=res.iterations,
+        solve_time_s=res.solve_time_s, retried=res.retried,
+    )  # fmt: skip
+
+
+def driver_plan(p: LayerParams, inp: DriverInput, speed: float) -> MPCResult:
+    """The driver's demand as a plan for ``decide``: ``(v + u_d / k, u_d)`` with u_d the
+    pedals' demand clipped to [-b, a_m]; the tracking law then gives exactly u_d."""
+    u = clip(inp.driver_accel, -p.brake, p.max_accel)
+    return MPCResult(True, speed + u / p.gain, u, "driver", 0, 0.0)
+
+
+@dataclass(frozen=True)
+class Selection:
+    """What :func:`select` decided."""
+
+    request: float
+    """[m/s^2]: the request sent."""
+    mode: int
+    """The mode reported (:mod:`safeacc.core.switch` codes): MPC when the ACC's own
+    proposal or the driver's demand was sent, else the decision's mode."""
+    driver: bool
+    """True when the driver's demand was sent as it is."""
+    take_over: bool
+    """Take-over request: the ACC disengaged on a fault, or needs more than the comfort
+    deceleration while moving, or the emergency rule fired while engaged."""
+    fcw: bool
+    """Forward-collision warning: the emergency rule fired, or the driver's demand left
+    the invariant (was not admissible) and the system braked."""
+
+
+def select(
+    p: LayerParams,
+    mem: Memory,
+    inp: DriverInput,
+    d: Decision,
+    proposal: MPCResult,
+    pending: Sequence[float],
+    speed: float,
+) -> Selection:
+    """The request sent for state ``mem.state`` (module docstring, step 5).
+
+    ``d`` is this period's decision, ``proposal`` the plan it was given (the ACC's
+    shaped MPC proposal in an ACTIVE state), ``pending`` the requests before it (the
+    latest first), ``speed`` [m/s] the measured ego speed.
+
+    ACTIVE: the smaller of the decision's request and the ACC's proposal (at a
+    standstill in HOLD at most -``acc.hold_brake``), never below -b.  The decision's
+    request is -b or admissible (obligation 5c), and a smaller request in [-b, a_m] is
+    admissible when a larger one is (the reach bound grows with the request, 6d and
+    6e), so the ACC may lower the decision's request, never raise it (D1 of
+    ``proofs/driving.py``): the Switch's v_safe, a floor for the paper's efficiency,
+    never drives the car above the driver's set speed.  OFF, STANDBY, OVERRIDE:
+    :func:`driver_request` (D2).
+    """
+    brake_c = p.acc.comfort(speed)[1]
+    if mem.state in ACTIVE:
+        cap = proposal.u0 if proposal.ok else float(d.accel)
+        if mem.state == State.HOLD:
+            cap = min(cap, -p.acc.hold_brake)
+        request = float(active_request(float(d.accel), cap, p.brake))
+        own = cap <= float(d.accel) or bool(d.mode == switch.MPC)
+        emergency = bool(d.emergency)
+        hard = request < -brake_c - 1e-9 and speed >= STANDSTILL_SPEED
+        mode = switch.MPC if own and not emergency else int(d.mode)
+        return Selection(request, mode, False, mem.take_over or emergency or hard, emergency)
+    request, ok = driver_request(p, d.bounds, inp.driver_accel, pending, float(d.accel))
+    if ok:
+        return Selection(float(request), switch.MPC, True, mem.take_over, False)
+    return Selection(float(request), int(d.mode), False, True, True)
