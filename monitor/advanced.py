@@ -19,6 +19,15 @@ solver's modules, so a worker starts in milliseconds), and talks to the loop ove
   costs that long without proposals, never a late command.
 * :meth:`AdvancedWorker.stop` terminates the process without waiting for it.
 
+**Which clock.**  On the wall clock (deployment) every duration above is measured with
+``time.perf_counter``.  In lock-step (tests, replays) the worker runs on *virtual time*:
+the loop waits for every answer (a real solve takes milliseconds), and the answer says
+how long the solve took on the monitor's clock, its *cost*: 0 for a real solver, the
+injected duration for a fault of :mod:`safeacc.monitor.faults` (which then does not
+sleep or hold the interpreter lock for real).  Late, busy and restarting are judged on
+that cost against the tick instants, and a restart waits for its new worker, so a
+lock-step run gives the same statuses whatever the machine's load.
+
 The solver is built in the worker by a *factory*: a picklable callable without arguments
 that returns an object with ``solve(Observation) -> MPCResult`` (default
 ``functools.partial(MPCController, config)``); a factory of fault injection
@@ -28,6 +37,7 @@ that returns an object with ``solve(Observation) -> MPCResult`` (default
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing
 import threading
 import time
@@ -49,8 +59,19 @@ START_TIMEOUT = 120.0
 software emulation are slow); a timeout only."""
 
 
+ANSWER_TIMEOUT = 60.0
+"""[s] of wall time: virtual time only, how long the loop waits for an answer before it
+takes the solve as hung (a timeout only; a real solve takes milliseconds)."""
+
+
 class Solver(Protocol):
-    """What the worker runs: ``MPCController.solve``."""
+    """What the worker runs: ``MPCController.solve``.
+
+    A solver may also have ``resume(first_call)`` (the call count of the workers before
+    this one), ``use_virtual_time()`` (do not sleep, report the duration instead) and
+    ``last_cost`` ([s]: the duration of the last solve on the monitor's clock under
+    virtual time; 0 when absent): the hooks of :class:`safeacc.monitor.faults.SolverFault`.
+    """
 
     def solve(self, obs: Observation) -> MPCResult:
         """One proposal for ``obs``; failures are reported in the result."""
@@ -75,17 +96,21 @@ class Proposal:
     """[s] the solve's own wall time in the worker, None when none came in time."""
 
 
-def _serve(conn: Connection, factory: Factory, first_call: int) -> None:
+def _serve(conn: Connection, factory: Factory, first_call: int, virtual: bool) -> None:
     """The worker: build the solver, then answer (seq, observation) until told to stop.
 
     ``first_call`` is the number of observations earlier workers were sent; a solver with
     a ``resume(first_call)`` method is told it (fault injection counts calls across
-    restarts, :class:`safeacc.monitor.faults.SolverFault`)."""
+    restarts, :class:`safeacc.monitor.faults.SolverFault`).  ``virtual``: the solver is told
+    to run on virtual time (module docstring).  Each answer is (seq, result or None,
+    error text, solve wall time [s], cost [s])."""
     try:
         solver = factory()
         resume = getattr(solver, "resume", None)
         if resume is not None:
             resume(first_call)
+        if virtual and hasattr(solver, "use_virtual_time"):
+            solver.use_virtual_time()  # type: ignore[attr-defined]
     except Exception as exc:  # reported to the loop, which runs without proposals
         conn.send(("failed-start", repr(exc)))
         return
@@ -99,20 +124,24 @@ def _serve(conn: Connection, factory: Factory, first_call: int) -> None:
             return
         seq, obs = message
         start = time.perf_counter()
+        result: Any = None
+        error = ""
         try:
-            result: Any = solver.solve(obs)
+            result = solver.solve(obs)
         except Exception as exc:
-            conn.send((seq, None, repr(exc), time.perf_counter() - start))
-            continue
-        conn.send((seq, result, "", time.perf_counter() - start))
+            error = repr(exc)
+        cost = float(getattr(solver, "last_cost", 0.0)) if virtual else 0.0
+        conn.send((seq, result, error, time.perf_counter() - start, cost))
 
 
 class _Process:
     """One worker process and its end of the pipe."""
 
-    def __init__(self, ctx: Any, factory: Factory, first_call: int = 0) -> None:
+    def __init__(self, ctx: Any, factory: Factory, first_call: int, virtual: bool) -> None:
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_serve, args=(child, factory, first_call), daemon=True)
+        self.proc = ctx.Process(
+            target=_serve, args=(child, factory, first_call, virtual), daemon=True
+        )
         self.proc.start()
         child.close()
         self.ready = False
@@ -143,34 +172,62 @@ class _Process:
             self.proc.join(0.05)
 
 
+@dataclass
+class _InFlight:
+    """An observation sent to the worker whose answer the loop has not used."""
+
+    seq: int
+    sent: float
+    """[s] when it was sent, on the worker's clock (``perf_counter`` or virtual)."""
+    ready: float = math.inf
+    """[s] virtual time only: when its answer is there (sent + its cost)."""
+
+
+def _outcome(answer: tuple[Any, ...], elapsed: float) -> Proposal:
+    """The proposal of a worker's answer that came in time."""
+    _, result, error, solve_s, _ = answer
+    if error:
+        return Proposal(None, "exception", elapsed, error, solve_s)
+    if result is None or not result.ok:
+        return Proposal(None, "failed", elapsed, str(getattr(result, "status", "no result")),
+                        solve_s)  # fmt: skip
+    return Proposal(result, "ok", elapsed, "", solve_s)
+
+
 class AdvancedWorker:
     """The advanced controller in a worker process (module docstring).
 
     Args:
         factory: builds the solver in the worker (picklable).
         restart_after: [s] a worker busy this long with one observation is replaced.
+        virtual: run on virtual time (lock-step; module docstring), else the wall clock.
     """
 
-    def __init__(self, factory: Factory, restart_after: float) -> None:
+    def __init__(self, factory: Factory, restart_after: float, virtual: bool = False) -> None:
         self._factory = factory
         self._restart_after = restart_after
+        self.virtual = virtual
         self._ctx = multiprocessing.get_context("forkserver")
         self._ctx.set_forkserver_preload(PRELOAD)
         self._lock = threading.Lock()
         self._worker: _Process | None = None
-        self._pending: tuple[int, float] | None = None  # (seq, sent at) awaiting an answer
+        self._inflight: _InFlight | None = None
         self._seq = 0
         self._restarting = False
         self.restarts = 0
 
-    def start(self, timeout: float = START_TIMEOUT) -> None:
-        """Start the first worker and wait until it is ready.
+    def start(self, wait: bool = True, timeout: float = START_TIMEOUT) -> None:
+        """Start the first worker; with ``wait`` (always under virtual time) block until
+        it is ready, else return at once (the worker gets ready in the background and
+        :meth:`propose` answers "starting" until then).
 
         Raises:
-            RuntimeError: the worker did not get ready within ``timeout`` [s] (the reason
-                is in the message).
+            RuntimeError: waited, and the worker did not get ready within ``timeout`` [s]
+                (the reason is in the message).
         """
-        self._worker = _Process(self._ctx, self._factory)
+        self._worker = _Process(self._ctx, self._factory, 0, self.virtual)
+        if not (wait or self.virtual):
+            return
         if not self._worker.poll_ready(timeout):
             reason = self._worker.failed or f"not ready within {timeout} s"
             self.stop()
@@ -180,14 +237,16 @@ class AdvancedWorker:
         """Terminate the worker now (never waits for a solve)."""
         with self._lock:
             worker, self._worker = self._worker, None
+            self._restarting = False
         if worker is not None:
             worker.kill()
 
     def _restart(self) -> None:
-        """Replace a hung worker, in a background thread."""
+        """Replace a hung or dead worker: in a background thread on the wall clock; at
+        once, waiting for the new one, under virtual time."""
         with self._lock:
             old, self._worker = self._worker, None
-            self._pending = None
+            self._inflight = None
             self._restarting = True
             self.restarts += 1
             calls = self._seq
@@ -195,7 +254,7 @@ class AdvancedWorker:
         def run() -> None:
             if old is not None:
                 old.kill()
-            new = _Process(self._ctx, self._factory, calls)
+            new = _Process(self._ctx, self._factory, calls, self.virtual)
             new.poll_ready(START_TIMEOUT)
             with self._lock:
                 if self._restarting:
@@ -204,54 +263,85 @@ class AdvancedWorker:
                     return
             new.kill()  # stopped meanwhile
 
-        threading.Thread(target=run, name="safeacc-advanced-restart", daemon=True).start()
+        if self.virtual:
+            run()
+        else:
+            threading.Thread(target=run, name="safeacc-advanced-restart", daemon=True).start()
 
-    def _drain(self, worker: _Process, deadline: float) -> None:
-        """Read (and drop) the answer to an earlier observation that came after its own
-        deadline, waiting for it until ``deadline`` at most."""
-        while self._pending is not None and worker.conn.poll(
-            max(deadline - time.perf_counter(), 0.0)
-        ):
-            seq = worker.conn.recv()[0]
-            if seq == self._pending[0]:
-                self._pending = None
-
-    def propose(self, obs: Observation, deadline: float) -> Proposal:
-        """The worker's proposal for ``obs`` if it comes before ``deadline``
-        (``time.perf_counter`` instant); never blocks beyond it."""
+    def propose(self, obs: Observation, now: float, budget: float) -> Proposal:
+        """The worker's proposal for ``obs`` if it comes within ``budget`` [s] of ``now``
+        (the tick: a ``time.perf_counter`` instant on the wall clock, the tick's instant
+        under virtual time); on the wall clock it never blocks beyond ``now + budget``."""
         with self._lock:
             worker = self._worker
             if worker is None:
                 return Proposal(None, "restarting" if self._restarting else "dead", None)
         if not worker.ready and not worker.poll_ready(0.0):
-            return Proposal(None, "dead", None, worker.failed)
+            return Proposal(None, "dead" if worker.failed else "starting", None, worker.failed)
         try:
-            self._drain(worker, deadline)
-            if self._pending is not None:
-                if time.perf_counter() - self._pending[1] > self._restart_after:
-                    log.error(event("advanced_restart", busy_s=time.perf_counter() -
-                                    self._pending[1]))  # fmt: skip
-                    self._restart()
-                    return Proposal(None, "restarting", None)
-                return Proposal(None, "busy", None)
-            self._seq += 1
-            seq, sent = self._seq, time.perf_counter()
-            worker.conn.send((seq, obs))
-            self._pending = (seq, sent)
-            while worker.conn.poll(max(deadline - time.perf_counter(), 0.0)):
-                answer_seq, result, error, solve_s = worker.conn.recv()
-                if answer_seq != seq:
-                    continue
-                self._pending = None
-                elapsed = time.perf_counter() - sent
-                if error:
-                    return Proposal(None, "exception", elapsed, error, solve_s)
-                if result is None or not result.ok:
-                    status = getattr(result, "status", "no result")
-                    return Proposal(None, "failed", elapsed, str(status), solve_s)
-                return Proposal(result, "ok", elapsed, "", solve_s)
-            return Proposal(None, "late", None)
+            if self.virtual:
+                return self._propose_virtual(worker, obs, now, budget)
+            return self._propose_wall(worker, obs, now + budget)
         except (EOFError, OSError, BrokenPipeError) as exc:  # the worker died
             log.error(event("advanced_died", error=repr(exc)))
             self._restart()
             return Proposal(None, "restarting", None, repr(exc))
+
+    def _hung(self, now: float) -> Proposal | None:
+        """"restarting" (and the restart) when the observation in flight has kept the
+        worker busy for ``restart_after``, "busy" while it keeps it busy, else None."""
+        flight = self._inflight
+        if flight is None:
+            return None
+        if now - flight.sent > self._restart_after:
+            log.error(event("advanced_restart", busy_s=now - flight.sent))
+            self._restart()
+            return Proposal(None, "restarting", None)
+        return Proposal(None, "busy", None)
+
+    def _propose_wall(self, worker: _Process, obs: Observation, deadline: float) -> Proposal:
+        self._drain(worker, deadline)
+        waiting = self._hung(time.perf_counter())
+        if waiting is not None:
+            return waiting
+        self._seq += 1
+        seq, sent = self._seq, time.perf_counter()
+        worker.conn.send((seq, obs))
+        self._inflight = _InFlight(seq, sent)
+        while worker.conn.poll(max(deadline - time.perf_counter(), 0.0)):
+            answer = worker.conn.recv()
+            if answer[0] == seq:
+                self._inflight = None
+                return _outcome(answer, time.perf_counter() - sent)
+        return Proposal(None, "late", None)
+
+    def _drain(self, worker: _Process, deadline: float) -> None:
+        """Read (and drop) the answer to an earlier observation that came after its own
+        deadline, waiting for it until ``deadline`` at most."""
+        while self._inflight is not None and worker.conn.poll(
+            max(deadline - time.perf_counter(), 0.0)
+        ):
+            if worker.conn.recv()[0] == self._inflight.seq:
+                self._inflight = None
+
+    def _propose_virtual(
+        self, worker: _Process, obs: Observation, now: float, budget: float
+    ) -> Proposal:
+        if self._inflight is not None and now >= self._inflight.ready:
+            self._inflight = None  # its answer came (and was dropped) before this tick
+        waiting = self._hung(now)
+        if waiting is not None:
+            return waiting
+        self._seq += 1
+        seq, sent = self._seq, time.perf_counter()
+        worker.conn.send((seq, obs))
+        answer = None
+        while worker.conn.poll(ANSWER_TIMEOUT):
+            answer = worker.conn.recv()
+            if answer[0] == seq:
+                break
+        cost = math.inf if answer is None else answer[4]
+        if cost > budget:
+            self._inflight = _InFlight(seq, now, now + cost)
+            return Proposal(None, "late", None)
+        return _outcome(answer, time.perf_counter() - sent)  # type: ignore[arg-type]

@@ -22,10 +22,9 @@ Pacing:
 * lock-step (a :class:`safeacc.monitor.clock.LockstepClock` shared with a Monitor in the same
   process): after sending period k's frames bus-sim releases the monitor's period k at
   the simulated instant k Delta and waits (up to ``answer_timeout`` of wall time) for its
-  SpeedCommand and MonitorStatus.  Deterministic, faster than real time; with ``pace``
-  period k starts no earlier than k Delta of wall time after the first, so that what
-  takes wall time (a slow or hung advanced controller, its restart) lasts as many periods
-  as it would on the road.
+  SpeedCommand and MonitorStatus.  Deterministic, faster than real time: the monitor's
+  advanced controller runs on the same virtual time (a slow or hung solve costs its
+  injected duration in periods, :mod:`safeacc.monitor.advanced`).
 * real time (any other case, e.g. monitor and bus-sim in two processes on vcan0): the
   monitor runs on its own fixed-rate clock, so bus-sim locks onto it: it waits for the
   monitor's first SpeedCommand (the monitor sends one every period, FAULT while it has
@@ -231,7 +230,6 @@ class BusSim:
         errors: :class:`BusErrors` of the sensor signals (default none).
         answer_timeout: lock-step: longest wait [s] of wall time for the monitor's answer.
         start_timeout: real time: longest wait [s] for the monitor's first command.
-        pace: lock-step: keep the periods at least ``control.period`` of wall time apart.
 
     ``step`` raises :class:`BusSimError` (real time, no monitor) and python-can's
     ``CanError`` when a frame cannot be sent.
@@ -248,7 +246,6 @@ class BusSim:
         errors: BusErrors | None = None,
         answer_timeout: float = 5.0,
         start_timeout: float = 30.0,
-        pace: bool = False,
     ) -> None:
         self.config = validate(config or Config())
         self.options = validate_options(options or MonitorOptions(), self.config)
@@ -258,7 +255,6 @@ class BusSim:
         self._errors = errors or BusErrors()
         self._answer_timeout = answer_timeout
         self._start_timeout = start_timeout
-        self._pace = pace
         self._timeout = self.options.timeout(self.config)
         self._codec = Codec()
         self.records: list[BusPeriod] = []
@@ -389,12 +385,6 @@ class BusSim:
                 deadline = min(deadline, self._last_arrival + self._timeout)
         else:
             at = k * period
-            if self._pace:
-                if k == 0:
-                    self._t0 = time.monotonic()
-                delay = self._t0 + k * period - time.monotonic()
-                if delay > 0.0:
-                    time.sleep(delay)
             deadline = time.monotonic() + self._answer_timeout
         frames = apply_all(self._faults, k, self._sensor_frames(obs, at))
         sent_at = time.monotonic()
@@ -460,7 +450,7 @@ def run_bus_sim(
     faults: Sequence[Fault] = (),
     world: World | None = None,
     errors: BusErrors | None = None,
-    **kwargs: float | bool,
+    **kwargs: float,
 ) -> Trace:
     """Play ``scenario`` on ``bus`` against whatever monitor answers; return the Trace.
 
@@ -469,7 +459,7 @@ def run_bus_sim(
     lag, the latency of the commands, sensor error on the observation); ``errors``:
     sensor error on the bus signals (:class:`BusErrors`; :func:`bus_world` gives both at
     the declared bounds).  ``kwargs`` go to :class:`BusSim` (``answer_timeout``,
-    ``start_timeout``, ``pace``).  The trace's ``extra`` holds ``"bus"``: the :class:`BusSim` (its
+    ``start_timeout``).  The trace's ``extra`` holds ``"bus"``: the :class:`BusSim` (its
     ``records`` and ``stats``).  Raises :class:`BusSimError` (real time, no monitor) and
     ``can.CanError`` (a frame cannot be sent).
     """

@@ -44,6 +44,10 @@ class Tick:
 class PeriodClock(Protocol):
     """The schedule of the monitor's periods."""
 
+    wall: bool
+    """True for the wall clock; False for virtual time (lock-step), on which the advanced
+    controller's worker runs too (:mod:`safeacc.monitor.advanced`)."""
+
     def start(self) -> None:
         """Called once by the loop thread before the first :meth:`wait`."""
 
@@ -56,6 +60,8 @@ class PeriodClock(Protocol):
 
 class WallClock:
     """Fixed rate on ``time.monotonic``: period k at ``t0 + k period`` [s]."""
+
+    wall = True
 
     def __init__(self, period: float) -> None:
         if not period > 0.0:
@@ -87,6 +93,8 @@ class WallClock:
 
 class LockstepClock:
     """Periods released one by one by a simulator (see the module docstring)."""
+
+    wall = False
 
     def __init__(self) -> None:
         self._cond = threading.Condition()

@@ -442,11 +442,17 @@ def _gil_length(seconds: float) -> int:
 
 
 class _FaultySolver:
-    """The solver of a :class:`SolverFault`, in the worker process."""
+    """The solver of a :class:`SolverFault`, in the worker process.
+
+    Under virtual time (:mod:`safeacc.monitor.advanced`) it neither sleeps nor holds the
+    interpreter lock: it reports the injected duration as ``last_cost`` instead.
+    """
 
     def __init__(self, base: Any, fault: SolverFault) -> None:
         self.base, self.fault, self.calls = base, fault, 0
-        self._gil = _gil_length(fault.seconds) if fault.kind == "mpc-gil" else 0
+        self.virtual = False
+        self.last_cost = 0.0
+        self._gil = 0
 
     def resume(self, first_call: int) -> None:
         """Continue the call count of the workers before this one (after a restart), in
@@ -456,20 +462,37 @@ class _FaultySolver:
         if inner is not None:
             inner(first_call)
 
+    def use_virtual_time(self) -> None:
+        """Report the injected durations instead of spending them (every layer)."""
+        self.virtual = True
+        inner = getattr(self.base, "use_virtual_time", None)
+        if inner is not None:
+            inner()
+
     def solve(self, obs: Observation) -> MPCResult:
         f = self.fault
         index, self.calls = self.calls, self.calls + 1
+        self.last_cost = 0.0
         if not f.first <= index <= f.last:
-            return self.base.solve(obs)
+            return self._base(obs)
         if f.kind == "mpc-raise":
             raise RuntimeError(f"injected solver exception (call {index})")
-        result = self.base.solve(obs)
+        result = self._base(obs)
         if f.kind == "mpc-fail":
             return MPCResult(False, math.nan, math.nan, "injected failure", 0, 0.0)
-        if f.kind == "mpc-gil":
+        if self.virtual:
+            self.last_cost += f.seconds
+        elif f.kind == "mpc-gil":
+            if not self._gil:
+                self._gil = _gil_length(f.seconds)
             _BACKTRACK.match("a" * self._gil)
         else:
             time.sleep(f.seconds)
+        return result
+
+    def _base(self, obs: Observation) -> MPCResult:
+        result = self.base.solve(obs)
+        self.last_cost = float(getattr(self.base, "last_cost", 0.0))
         return result
 
 

@@ -233,6 +233,7 @@ class Monitor:
         self._lead_speed: tuple[float, float] | None = None  # (instant, speed) for lead_accel
         self._lead_accel = 0.0
         self._advanced_age: int | None = None
+        self._advanced_status = ""
         self._hold: float | None = None
         self._last_normal: float | None = None  # request of the last normal period
         self._faults: frozenset[str] = frozenset()
@@ -241,23 +242,28 @@ class Monitor:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> Monitor:
-        """Start the advanced worker (waiting until it is ready), the Notifier and the
-        loop thread; returns self.
+        """Start the Notifier and the loop thread, and the advanced worker in the
+        background (on the wall clock the loop runs the proved layer alone until the worker
+        is ready: FaultMpc, status "starting"; under virtual time the worker is waited
+        for, so lock-step runs do not depend on how fast it starts); returns self.
 
         The built-in MPC runs in a worker process (:mod:`safeacc.monitor.advanced`); as with any
         use of :mod:`multiprocessing`, a script that starts a Monitor must do so under
-        ``if __name__ == "__main__":``.
+        ``if __name__ == "__main__":`` (a worker that cannot start is logged, and the loop
+        goes on without proposals).
 
         Raises:
-            RuntimeError: already started, or the advanced worker did not start.
+            RuntimeError: already started; under virtual time, the worker did not start.
         """
         if self._thread is not None:
             raise RuntimeError("monitor already started")
         self._stop.clear()
         self._closed = False
-        if self.options.advanced == "mpc":
-            self._advanced = AdvancedWorker(self._factory, self.options.advanced_restart)
-            self._advanced.start()
+        if self.options.advanced == "mpc":  # the proved layer runs while the worker starts
+            self._advanced = AdvancedWorker(
+                self._factory, self.options.advanced_restart, virtual=not self._clock.wall
+            )
+            self._advanced.start(wait=False)
         log.info(
             event(
                 "start",
@@ -459,7 +465,7 @@ class Monitor:
             faults.add("FaultLatency")
             self._count("late_periods")
         withheld = bool(faults & WITHHOLD)
-        proposal, v_advanced = self._proposal(mpc_obs, snap, withheld, faults, start)
+        proposal, v_advanced = self._proposal(mpc_obs, snap, withheld, faults, tick, start)
         result = proposal.result if proposal is not None else None
         d = self._safe.decide(Observation(*m, self._lead_accel), result, age=age)
         request = float(d.accel)
@@ -568,7 +574,13 @@ class Monitor:
         return faults
 
     def _proposal(
-        self, obs: Observation, snap: Snapshot, withheld: bool, faults: set[str], start: float
+        self,
+        obs: Observation,
+        snap: Snapshot,
+        withheld: bool,
+        faults: set[str],
+        tick: Tick,
+        start: float,
     ) -> tuple[Proposal | None, float]:
         """Step 3: (the proposal, or None when not asked for; VAdvanced [m/s])."""
         if self.options.advanced == "can":
@@ -579,7 +591,9 @@ class Monitor:
             return Proposal(self._advanced_plan(obs, target), "ok", 0.0), target
         if withheld or self._advanced is None:
             return None, 0.0
-        proposal = self._advanced.propose(obs, start + self.options.mpc_budget)
+        now = start if tick.wall else tick.time
+        proposal = self._advanced.propose(obs, now, self.options.mpc_budget)
+        previous, self._advanced_status = self._advanced_status, proposal.status
         if proposal.status == "ok":
             assert proposal.result is not None
             return proposal, max(proposal.result.v_mpc, 0.0)
@@ -590,7 +604,8 @@ class Monitor:
             "late": "deadline_misses",
         }.get(proposal.status, "advanced_busy")
         self._count(counter)
-        if proposal.status != "busy" or log.isEnabledFor(logging.DEBUG):
+        repeated = proposal.status == previous and proposal.status in ("busy", "starting", "dead")
+        if not repeated or log.isEnabledFor(logging.DEBUG):
             log.warning(event("advanced_" + proposal.status, detail=proposal.detail or "-"))
         return proposal, 0.0
 

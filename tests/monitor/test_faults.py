@@ -6,8 +6,8 @@ the row is about them.  Each ends without a collision, with every SpeedCommand a
 its period's v_max and one per period (:func:`test_monitor_loop.check_invariants`), and,
 on a free road, without braking.  Where the row's wrong belief made the old monitor
 command more than the true gap allowed, the test checks the commanded speed against the
-true gap: never above sqrt(2 b d_true).  Timing rows (a slow or hung MPC) run paced: the
-periods are a period of wall time apart, so a 0.45 s solve lasts 4.5 periods.
+true gap: never above sqrt(2 b d_true).  Timing rows (a slow or hung MPC) run on the
+run's virtual time: a 0.45 s solve costs 4.5 periods, whatever the machine's load.
 """
 
 from __future__ import annotations
@@ -183,36 +183,34 @@ SHORT = sinusoid(12.0, 30.0, duration=10.0)
 def test_an_mpc_solve_of_0_45_s() -> None:
     """Row 10: old: 0.55 s without any SpeedCommand, the last one on the bus MPC +3.0.  Now
     the safety loop sends every period; the proposal is late, then the worker is busy for
-    the rest of the solve (paced: 0.45 s is 4-5 periods), then the MPC is back."""
-    r = run(SHORT, solver=mpc("mpc-slow=0.45:40:40"), pace=True)
+    the rest of the solve (4.5 periods of virtual time), then the MPC is back."""
+    r = run(SHORT, solver=mpc("mpc-slow=0.45:40:40"))
     check_invariants(r)
     without = [x for x in r.records if x.advanced != "ok"]
-    assert without[0].advanced == "late"
-    assert 4 <= len(without) <= 7 and all("FaultMpc" in x.faults for x in without)
-    assert r.records[-1].advanced == "ok"
+    assert [x.advanced for x in without] == ["late"] + ["busy"] * 4
+    assert [x.index for x in without] == list(range(40, 45))
+    assert all("FaultMpc" in x.faults and x.mode != "MPC" for x in without)
 
 
 def test_an_mpc_hang_of_8_s() -> None:
     """Row 11: old: 6 s of silence, stop() took 5 s and the loop thread still sent SAFE
     -2.41 after the final EMERGENCY.  Now the loop never waits: after advanced_restart
     (1 s) the hung worker is killed and a new one started; every period is commanded."""
-    r = run(sinusoid(12.0, 30.0, duration=12.0), solver=mpc("mpc-hang=8:30:30"), pace=True)
+    r = run(sinusoid(12.0, 30.0, duration=12.0), solver=mpc("mpc-hang=8:30:30"))
     check_invariants(r)
     statuses = [x.advanced for x in r.records]
-    first = statuses.index("late")
-    assert "restarting" in statuses and r.stats.advanced_restarts == 1
-    back = next(i for i in range(first, len(statuses)) if statuses[i] == "ok")
-    assert back - first <= 10 + 10  # the restart after 1 s, the new worker in < 1 s
-    assert all(s == "ok" for s in statuses[back:])
+    assert statuses[:30] == ["ok"] * 30
+    assert statuses[30:43] == ["late"] + ["busy"] * 10 + ["restarting", "ok"]
+    assert all(s == "ok" for s in statuses[42:]) and r.stats.advanced_restarts == 1
 
 
-def test_a_solver_holding_the_gil_does_not_stop_the_safety_loop() -> None:
-    """The solver's C code holds the interpreter lock for about 0.3 s: in a thread it
-    would stop the safety loop; in the worker process it costs only its proposals."""
-    r = run(SHORT, solver=mpc("mpc-gil=0.3:40:40"), pace=True)
+def test_a_solver_holding_the_gil_costs_only_its_proposals() -> None:
+    """The solver's C code holds the interpreter lock for 0.3 s: in a thread it would
+    stop the safety loop; in the worker process it costs its proposals (here on virtual
+    time: late, busy until 4.3 s); the real-time path is the vcan guest's."""
+    r = run(SHORT, solver=mpc("mpc-gil=0.3:40:40"))
     check_invariants(r)
-    assert r.records[40].advanced == "late"
-    assert max(x.send_time for x in r.records) < 0.1  # the loop kept its pace
+    assert [x.advanced for x in r.records[40:44]] == ["late", "busy", "busy", "ok"]
 
 
 # ---------------------------------------------------------------------- fault reactions

@@ -70,12 +70,13 @@ def run(
     world: World | None = None,
     errors: BusErrors | None = None,
     plant: Config | None = None,
-    pace: bool = False,
 ) -> Run:
     """``scenario`` through bus-sim and a lock-step Monitor on a fresh virtual channel.
 
     ``plant``: the configuration of bus-sim's vehicle if it differs from the monitor's
-    (e.g. a weaker brake); ``pace``: periods at least a period of wall time apart."""
+    (e.g. a weaker brake).  The advanced controller's worker runs on the run's virtual
+    time, so a slow or hung solve costs its injected duration in periods, whatever the
+    machine's load."""
     ch = channel()
     with can.Bus(interface="virtual", channel=ch) as sim_bus, \
             can.Bus(interface="virtual", channel=ch) as mon_bus:  # fmt: skip
@@ -84,7 +85,7 @@ def run(
         with monitor:
             trace = run_bus_sim(
                 sim_bus, scenario, plant or CONFIG, options, clock=clock, faults=list(faults),
-                world=world, errors=errors, pace=pace,
+                world=world, errors=errors,
             )  # fmt: skip
     return Run(trace, monitor.records, monitor.stats, trace.extra["bus"], monitor)
 
@@ -343,15 +344,15 @@ def test_mpc_failures_are_reported_and_discarded() -> None:
 
 
 def test_a_slow_mpc_costs_a_few_periods_of_proposals_never_a_command() -> None:
-    """A 0.15 s solve (paced lock-step: periods 0.1 s of wall time apart): that period
-    and the next go without a proposal (late, then busy), every period still gets its
-    SpeedCommand, and the MPC is back after it."""
-    r = run(SHORT, solver=mpc("mpc-slow=0.15:20:20"), pace=True)
+    """A 0.15 s solve (virtual time): that period and the next go without a proposal
+    (late, then busy until 2.15 s), every period still gets its SpeedCommand, and the
+    MPC is back after it."""
+    r = run(SHORT, solver=mpc("mpc-slow=0.15:20:20"))
     check_invariants(r)
     statuses = [x.advanced for x in r.records]
-    assert statuses[20] == "late" and "busy" in statuses[21:23]
-    assert all(s == "ok" for s in statuses[:20]) and all(s == "ok" for s in statuses[25:])
-    assert r.stats.deadline_misses == 1
+    assert statuses[20:22] == ["late", "busy"]
+    assert all(s == "ok" for s in statuses[:20]) and all(s == "ok" for s in statuses[22:])
+    assert r.stats.deadline_misses == 1 and r.stats.advanced_busy == 1
 
 
 # ---------------------------------------------------------------------- Monitor API
@@ -472,13 +473,15 @@ def test_stop_does_not_wait_for_a_hung_mpc(buses) -> None:
     codec, tx = Codec(), Codec()
     monitor = Monitor(mon, CONFIG, solver=mpc("mpc-hang=30:0:0"))
     monitor.start()
-    try:
-        for _ in range(5):
+    try:  # until the worker (started in the background) has taken the hanging call
+        for _ in range(600):
             at = stamp(time.time())
             peer.send(tx.encode("LeadObject", {"Valid": 1, "Distance": 30.0,
                                                "RelativeSpeed": 0.0, "SampleTime": at}))
             peer.send(tx.encode("EgoState", {"Speed": 10.0, "Accel": 0.0, "SampleTime": at}))
             time.sleep(0.1)
+            if any(r.advanced in ("late", "busy") for r in monitor.records):
+                break
     finally:
         start = time.monotonic()
         monitor.stop()

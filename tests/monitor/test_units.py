@@ -832,43 +832,93 @@ def test_worker_answers_within_the_deadline_and_stops() -> None:
     worker = AdvancedWorker(base_factory(), restart_after=1.0)
     worker.start()
     try:
-        p = worker.propose(OBS, time.perf_counter() + 5.0)
+        p = worker.propose(OBS, time.perf_counter(), 5.0)
         assert p.status == "ok" and p.result is not None and p.result.ok
         assert p.elapsed is not None and p.solve_time is not None
     finally:
         worker.stop()
-    assert worker.propose(OBS, time.perf_counter() + 0.1).status == "dead"
+    assert worker.propose(OBS, time.perf_counter(), 0.1).status == "dead"
 
 
-def test_worker_failures_are_reported_not_raised() -> None:
+@pytest.mark.parametrize("virtual", [False, True])
+def test_worker_failures_are_reported_not_raised(virtual: bool) -> None:
     factory = F.parse_solver("mpc-fail:0:0", base_factory())
     factory = F.parse_solver("mpc-raise:1:1", factory)
-    worker = AdvancedWorker(factory, restart_after=1.0)
+    worker = AdvancedWorker(factory, restart_after=1.0, virtual=virtual)
     worker.start()
+
+    def now(k: int) -> float:  # the tick: virtual instants, or the wall clock's
+        return 0.1 * k if virtual else time.perf_counter()
+
     try:
-        assert worker.propose(OBS, time.perf_counter() + 5.0).status == "failed"
-        p = worker.propose(OBS, time.perf_counter() + 5.0)
+        assert worker.propose(OBS, now(0), 5.0).status == "failed"
+        p = worker.propose(OBS, now(1), 5.0)
         assert p.status == "exception" and "injected" in p.detail
-        assert worker.propose(OBS, time.perf_counter() + 5.0).status == "ok"
+        assert worker.propose(OBS, now(2), 5.0).status == "ok"
     finally:
         worker.stop()
 
 
-def test_a_hung_worker_is_busy_then_restarted_and_stop_does_not_wait() -> None:
+def test_a_hung_worker_on_virtual_time_is_late_busy_restarted_and_back() -> None:
+    """Under virtual time an injected 30 s hang costs 30 s of the ticks' time without
+    sleeping: late at its tick, busy until restart_after has passed, restarted (the new
+    worker waited for), then answering; the same statuses whatever the machine's load."""
+    factory = F.parse_solver("mpc-hang=30:1:1", base_factory())
+    worker = AdvancedWorker(factory, restart_after=0.25, virtual=True)
+    worker.start()
+    try:
+        ticks = [0.1 * k for k in range(8)]
+        statuses = [worker.propose(OBS, t, 0.03).status for t in ticks]
+        assert statuses == ["ok", "late", "busy", "busy", "restarting", "ok", "ok", "ok"]
+        assert worker.restarts == 1  # calls 2, 3 of the new worker are fine: the count went on
+    finally:
+        worker.stop()
+
+
+def test_a_slow_solve_on_virtual_time_is_late_then_busy_until_its_cost() -> None:
+    factory = F.parse_solver("mpc-slow=0.15:0:0", base_factory())
+    worker = AdvancedWorker(factory, restart_after=1.0, virtual=True)
+    worker.start()
+    try:
+        statuses = [worker.propose(OBS, t, 0.03).status for t in (0.0, 0.1, 0.2)]
+        assert statuses == ["late", "busy", "ok"] and worker.restarts == 0
+    finally:
+        worker.stop()
+
+
+def test_a_hung_worker_on_the_wall_clock_is_restarted_and_stop_does_not_wait() -> None:
+    """The wall-clock path (deployment): the 30 s hang is certainly late at a 50 ms
+    deadline and busy after it; after restart_after the worker is replaced in the
+    background.  Only orders of magnitude are compared (30 s against 0.35 s)."""
     factory = F.parse_solver("mpc-hang=30:0:0", base_factory())
     worker = AdvancedWorker(factory, restart_after=0.3)
     worker.start()
     try:
-        assert worker.propose(OBS, time.perf_counter() + 0.05).status == "late"
-        assert worker.propose(OBS, time.perf_counter() + 0.05).status == "busy"
+        assert worker.propose(OBS, time.perf_counter(), 0.05).status == "late"
+        assert worker.propose(OBS, time.perf_counter(), 0.05).status == "busy"
         time.sleep(0.35)
-        assert worker.propose(OBS, time.perf_counter() + 0.05).status == "restarting"
+        assert worker.propose(OBS, time.perf_counter(), 0.05).status == "restarting"
         deadline = time.perf_counter() + 60.0
         status = "restarting"
         while status != "ok" and time.perf_counter() < deadline:
             time.sleep(0.05)
-            status = worker.propose(OBS, time.perf_counter() + 1.0).status
+            status = worker.propose(OBS, time.perf_counter(), 1.0).status
         assert status == "ok" and worker.restarts == 1  # call 1 of the new worker is fine
+    finally:
+        worker.stop()
+
+
+def test_a_worker_started_in_the_background_is_starting_then_answers() -> None:
+    worker = AdvancedWorker(base_factory(), restart_after=1.0)
+    worker.start(wait=False)
+    try:
+        deadline = time.perf_counter() + 60.0
+        status = worker.propose(OBS, time.perf_counter(), 0.0).status
+        assert status in ("starting", "ok", "late")
+        while status != "ok" and time.perf_counter() < deadline:
+            time.sleep(0.05)
+            status = worker.propose(OBS, time.perf_counter(), 1.0).status
+        assert status == "ok"
     finally:
         worker.stop()
 
