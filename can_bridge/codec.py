@@ -8,10 +8,22 @@ Protection (AUTOSAR E2E Profile 2, see the top comment of ``safeacc.dbc``):
   a receiver accepts an advance of 1 up to the message's MaxDeltaCounter (DBC attribute
   ``E2EMaxDeltaCounter``: frames lost in between are counted, not fatal).
 
-A :class:`Codec` holds the counter state of one end of a link: the next counter to send per
-message and the last accepted counter per received id. Scaling, ranges, ids, lengths and data
-IDs all come from the database; the codec only adds the checks cantools does not do (CRC,
-counter sequence, frame kind, range check on decode).
+* messages with a ``SampleTime`` signal (LeadObject, EgoState): the CRC also covers the
+  freshness epoch (:func:`safeacc.can_bridge.timebase.epoch`: how often SampleTime has
+  wrapped on the time base), appended after the data ID as its shortest little-endian
+  byte string (none for epoch 0: in the first 65.536 s of the time base the CRC is plain
+  Profile 2).  The frame carries only the 16-bit stamp; the receiver takes the epoch of
+  the instant with that stamp nearest to its clock, so a frame replayed a whole wrap
+  later fails its CRC (255 times in 256) instead of reading as current;
+* SecOC MAC messages (DBC attribute ``SecOCAuthenticates``, :mod:`safeacc.can_bridge.secoc`)
+  carry no E2E protection of their own: their MAC is the protection.
+
+:meth:`Codec.check` does every check that needs no state; :meth:`Codec.decode` adds the
+alive-counter supervision of one end of a link: the next counter to send per message and
+the last accepted counter per received id (the monitor's receiver,
+:class:`safeacc.can_bridge.receiver.Receiver`, has its own).  Scaling, ranges, ids,
+lengths and data IDs all come from the database; the codec only adds the checks cantools
+does not do (CRC, counter sequence, frame kind, range check on decode).
 """
 
 from __future__ import annotations
@@ -24,13 +36,21 @@ from dataclasses import dataclass
 from decimal import Decimal
 
 import can
-from cantools.autosar import apply_profile2_crc, check_profile2_crc
 from cantools.database import DecodeError
 from cantools.database.can import Database, Message, Signal
 from cantools.database.namedsignalvalue import NamedSignalValue
+from crccheck.crc import Crc8Autosar
 
-from .dbc import COUNTER_SIGNAL, CRC_SIGNAL, data_id, database, max_delta_counter
+from .dbc import (
+    COUNTER_SIGNAL,
+    CRC_SIGNAL,
+    authenticates,
+    data_id,
+    database,
+    max_delta_counter,
+)
 from .errors import FrameError, Reason
+from .timebase import SAMPLE_TIME_SIGNAL, epoch_of, instant
 
 COUNTER_MODULO = 16
 """The alive counter is 4 bits: it counts 0..15 and wraps."""
@@ -56,6 +76,32 @@ class _MessageSpec:
     max_delta: int  # E2E Profile 2 MaxDeltaCounter
     signals: tuple[_SignalSpec, ...]  # payload signals: all but CRC and Counter
     names: frozenset[str]
+    stamped: bool  # has SampleTime: the CRC covers the freshness epoch
+    mac_for: str | None  # a SecOC MAC message: the message it authenticates (no E2E)
+
+
+@dataclass(frozen=True)
+class Checked:
+    """A frame that passed every check that needs no state (:meth:`Codec.check`)."""
+
+    name: str
+    """The DBC message."""
+    counter: int | None
+    """The E2E alive counter (None for a SecOC MAC message)."""
+    signals: dict[str, Value]
+    """Decoded physical values (``Counter`` included, ``CRC`` not)."""
+    instant: float | None
+    """[s]: stamped messages, the instant of SampleTime nearest to the ``now`` the CRC
+    was checked at (:func:`safeacc.can_bridge.timebase.instant`); else None."""
+    data: bytes
+    """The 8 data bytes."""
+
+
+def crc(data: bytes, data_id: int, freshness_epoch: int = 0) -> int:
+    """The CRC byte of a frame: CRC-8/AUTOSAR over bytes 1..7, the data ID and the epoch's
+    shortest little-endian byte string (module docstring)."""
+    tail = freshness_epoch.to_bytes((freshness_epoch.bit_length() + 7) // 8, "little")
+    return int(Crc8Autosar.calc(bytes(data[1:8]) + bytes([data_id]) + tail))
 
 
 def _decimals(x: float) -> int:
@@ -107,19 +153,24 @@ def _message_spec(message: Message) -> _MessageSpec:
         raise ValueError(f"message {message.name!r} has length {message.length}, not 8")
     if message.is_multiplexed() or message.is_container:
         raise ValueError(f"message {message.name!r}: multiplexed/container frames unsupported")
-    _check_e2e_signal(message, CRC_SIGNAL, 0, 8)
-    _check_e2e_signal(message, COUNTER_SIGNAL, 8, 4)
+    mac_for = authenticates(message)
+    if mac_for is None:
+        _check_e2e_signal(message, CRC_SIGNAL, 0, 8)
+        _check_e2e_signal(message, COUNTER_SIGNAL, 8, 4)
     signals = tuple(
         _signal_spec(message, s)
         for s in message.signals
         if s.name not in (CRC_SIGNAL, COUNTER_SIGNAL)
     )
+    names = frozenset(s.signal.name for s in signals)
     return _MessageSpec(
         message,
-        data_id(message),
+        data_id(message) if mac_for is None else 0,
         max_delta_counter(message),
         signals,
-        frozenset(s.signal.name for s in signals),
+        names,
+        SAMPLE_TIME_SIGNAL in names,
+        mac_for,
     )
 
 
@@ -147,7 +198,6 @@ class Codec:
         self._by_id: dict[int, _MessageSpec] = {s.message.frame_id: s for s in specs}
         self._next_tx: dict[int, int] = {}
         self._last_rx: dict[int, int] = {}
-        self._candidate: dict[int, int] = {}  # counter of the last out-of-sequence frame
         self._lost: dict[str, int] = {}
         self._lock = threading.Lock()
 
@@ -176,12 +226,10 @@ class Codec:
             if message_name is None:
                 self._next_tx.clear()
                 self._last_rx.clear()
-                self._candidate.clear()
             else:
                 frame_id = self._spec(message_name).message.frame_id
                 self._next_tx.pop(frame_id, None)
                 self._last_rx.pop(frame_id, None)
-                self._candidate.pop(frame_id, None)
 
     def lost(self) -> dict[str, int]:
         """Frames reported lost by accepted counter advances above 1, by message (a copy)."""
@@ -190,7 +238,9 @@ class Codec:
 
     # ------------------------------------------------------------------ encode
 
-    def encode(self, message_name: str, signals: Mapping[str, Value]) -> can.Message:
+    def encode(
+        self, message_name: str, signals: Mapping[str, Value], sampled: float | None = None
+    ) -> can.Message:
         """Build the next protected frame of ``message_name`` from physical signal values.
 
         Args:
@@ -199,6 +249,9 @@ class Codec:
                 (SI: m, m/s, m/s^2). Numbers are quantised to the DBC resolution (round to
                 nearest). Choice signals also take the choice name (``Mode="SAFE"``); flags
                 take 0/1 or bool.
+            sampled: [s] messages with ``SampleTime``: the sample instant on the time base;
+                its epoch goes into the CRC (module docstring).  None: the instant with the
+                given SampleTime in the first wrap of the time base (epoch 0).
 
         Returns:
             A classic 11-bit, 8-byte ``can.Message`` with the next alive counter of this
@@ -213,6 +266,10 @@ class Codec:
                 [min, max], or not a defined choice); ``error.signal`` names the signal.
         """
         spec = self._spec(message_name)
+        if spec.mac_for is not None:
+            raise ValueError(
+                f"{message_name} is a SecOC MAC message: build it with can_bridge.secoc"
+            )
         given = set(signals)
         reserved = given & {CRC_SIGNAL, COUNTER_SIGNAL}
         if reserved:
@@ -232,8 +289,13 @@ class Codec:
         with self._lock:
             counter = self._next_tx.get(frame_id, 0)
             self._next_tx[frame_id] = (counter + 1) % COUNTER_MODULO
-        payload = spec.message.encode({CRC_SIGNAL: 0, COUNTER_SIGNAL: counter, **values})
-        data = apply_profile2_crc(payload, spec.data_id)
+        data = bytearray(
+            spec.message.encode({CRC_SIGNAL: 0, COUNTER_SIGNAL: counter, **values})
+        )
+        freshness = 0
+        if spec.stamped and sampled is not None:
+            freshness = epoch_of(float(values[SAMPLE_TIME_SIGNAL]), sampled)
+        data[0] = crc(data, spec.data_id, freshness)
         return can.Message(
             arbitration_id=frame_id,
             is_extended_id=False,
@@ -270,31 +332,15 @@ class Codec:
 
     # ------------------------------------------------------------------ decode
 
-    def decode(self, msg: can.Message) -> dict[str, Value]:
-        """Check and decode one received frame into physical values.
+    def check(self, msg: can.Message, now: float | None = None) -> Checked:
+        """Every check of one received frame that needs no receiver state.
 
-        Checks, in order: classic 11-bit data frame (else ``MALFORMED``), known id
+        In order: classic 11-bit data frame (else ``MALFORMED``), known id
         (``UNKNOWN_ID``), DLC and payload length 8 (``WRONG_LENGTH``), E2E CRC
-        (``CRC_MISMATCH``), alive counter (``COUNTER_REPEATED`` if equal to the last accepted
-        counter of this id, ``COUNTER_SKIPPED`` if it advanced by more than the message's
-        MaxDeltaCounter), then every value finite (``NOT_FINITE``) and inside the DBC [min,
-        max] / a defined choice (``OUT_OF_RANGE``).
-
-        Counter state (E2E Profile 2 with MaxDeltaCounter n, DBC attribute
-        ``E2EMaxDeltaCounter``): the first frame of an id (or after :meth:`reset`) is accepted
-        with any counter.  An advance of 1..n from the last accepted counter is accepted
-        (n - 1 lost frames at most, counted in :meth:`lost`) and becomes the reference.  A
-        larger jump is refused and does *not* move the reference, so a stray frame with a
-        wrong counter cannot make the genuine stream look out of sequence; only when the
-        next frame of the id continues the refused one's sequence (an advance of 1..n from
-        it: a sender that restarted) is that next frame accepted and the new reference.  A
-        frame refused for its values still advances the sequence (it was authentic and in
-        sequence).  Frames refused before the counter check leave the state untouched.
-
-        Returns:
-            ``{"Counter": int, <signal>: value, ...}`` without ``CRC``: floats in SI units
-            rounded to the DBC resolution, ints for counts and one-bit flags (``Valid``,
-            ``Fault*``), the choice name for multi-bit enumerations (``Mode="SAFE"``).
+        (``CRC_MISMATCH``; for messages with ``SampleTime`` it covers the epoch of the
+        stamp's instant nearest to ``now`` [s], epoch 0 when ``now`` is None), then every
+        value finite (``NOT_FINITE``) and inside the DBC [min, max] / a defined choice
+        (``OUT_OF_RANGE``).  Nothing is remembered.
 
         Raises:
             FrameError: the frame is refused; ``error.reason`` says why. Nothing else is
@@ -339,22 +385,32 @@ class Codec:
                 f"dlc {msg.dlc}, {len(data)} data bytes, expected {FRAME_LENGTH}",
                 arbitration_id=frame_id,
             )
-        if not check_profile2_crc(data, spec.data_id):
-            raise FrameError(
-                Reason.CRC_MISMATCH,
-                name,
-                f"CRC 0x{data[0]:02X} does not match bytes 1..7 with data ID 0x{spec.data_id:02X}",
-                arbitration_id=frame_id,
-            )
-        counter = data[1] & 0x0F
-        self._check_counter(spec, counter)
         try:
             decoded = spec.message.decode(
                 data, decode_choices=False, scaling=True, allow_excess=False
             )
         except DecodeError as exc:  # unreachable after the length check; kept as a guard
             raise FrameError(Reason.WRONG_LENGTH, name, str(exc), arbitration_id=frame_id) from exc
-        result: dict[str, Value] = {COUNTER_SIGNAL: counter}
+        at: float | None = None
+        counter: int | None = None
+        if spec.mac_for is None:
+            freshness = 0
+            if spec.stamped:
+                stamp = float(decoded[SAMPLE_TIME_SIGNAL])
+                if now is None:  # the first wrap of the time base
+                    at = stamp / 1000.0
+                else:
+                    at, freshness = instant(stamp, now), epoch_of(stamp, now)
+            if data[0] != crc(data, spec.data_id, freshness):
+                raise FrameError(
+                    Reason.CRC_MISMATCH,
+                    name,
+                    f"CRC 0x{data[0]:02X} does not match bytes 1..7 with data ID "
+                    f"0x{spec.data_id:02X}" + (f" and epoch {freshness}" if spec.stamped else ""),
+                    arbitration_id=frame_id,
+                )
+            counter = data[1] & 0x0F
+        result: dict[str, Value] = {} if counter is None else {COUNTER_SIGNAL: counter}
         for s in spec.signals:
             value = decoded[s.signal.name]
             if isinstance(value, float) and s.decimals is not None and math.isfinite(value):
@@ -363,45 +419,78 @@ class Codec:
             if s.as_name:
                 value = str(s.signal.choices[value])
             result[s.signal.name] = value
-        return result
+        return Checked(name, counter, result, at, data)
 
-    def _check_counter(self, spec: _MessageSpec, counter: int) -> None:
-        name, frame_id = spec.message.name, spec.message.frame_id
-        with self._lock:
-            last = self._last_rx.get(frame_id)
-            if last is None:
-                self._last_rx[frame_id] = counter
-                return
-            delta = (counter - last) % COUNTER_MODULO
-            if 1 <= delta <= spec.max_delta:
-                self._last_rx[frame_id] = counter
-                self._candidate.pop(frame_id, None)
+    def decode(self, msg: can.Message, now: float | None = None) -> dict[str, Value]:
+        """Check and decode one received frame into physical values, with the alive-counter
+        supervision of this end of the link.
+
+        First :meth:`check` (``now`` [s] as there), then the alive counter
+        (``COUNTER_REPEATED`` if equal to the last accepted counter of this id,
+        ``COUNTER_SKIPPED`` if it advanced by more than the message's MaxDeltaCounter n,
+        DBC attribute ``E2EMaxDeltaCounter``).  The first frame of an id (or after
+        :meth:`reset`, which the owner calls after a timeout: a sender that restarted)
+        is accepted with any counter; an advance of 1..n is accepted (n - 1 lost frames at
+        most, counted in :meth:`lost`).  A refused frame, for any reason, changes nothing:
+        the counter reference moves only on an accepted frame, so no stray or junk frame
+        can make the genuine stream look out of sequence.
+
+        Returns:
+            ``{"Counter": int, <signal>: value, ...}`` without ``CRC``: floats in SI units
+            rounded to the DBC resolution, ints for counts and one-bit flags (``Valid``,
+            ``Fault*``), the choice name for multi-bit enumerations (``Mode="SAFE"``).
+
+        Raises:
+            FrameError: the frame is refused; ``error.reason`` says why. Nothing else is
+                raised for any ``can.Message``.
+        """
+        checked = self.check(msg, now)
+        spec = self._by_id[msg.arbitration_id]
+        if checked.counter is not None:
+            name, frame_id = spec.message.name, spec.message.frame_id
+            with self._lock:
+                last = self._last_rx.get(frame_id)
+                delta = check_sequence(name, frame_id, spec.max_delta, last, checked.counter)
+                self._last_rx[frame_id] = checked.counter
                 if delta > 1:
                     self._lost[name] = self._lost.get(name, 0) + delta - 1
-                return
-            candidate = self._candidate.get(frame_id)
-            if candidate is not None and 1 <= (counter - candidate) % COUNTER_MODULO <= (
-                spec.max_delta
-            ):
-                self._last_rx[frame_id] = counter  # two frames of a new sequence: resync
-                self._candidate.pop(frame_id, None)
-                return
-            if delta == 0:
-                raise FrameError(
-                    Reason.COUNTER_REPEATED,
-                    name,
-                    f"alive counter {counter} repeated",
-                    arbitration_id=frame_id,
-                )
-            self._candidate[frame_id] = counter
-        expected = (last + 1) % COUNTER_MODULO
+        return checked.signals
+
+    def max_delta(self, message_name: str) -> int:
+        """E2E Profile 2 MaxDeltaCounter of a message (DBC attribute)."""
+        return self._spec(message_name).max_delta
+
+    def mac_for(self, message_name: str) -> str | None:
+        """The message a SecOC MAC message authenticates (None for any other message)."""
+        return self._spec(message_name).mac_for
+
+
+def check_sequence(
+    name: str, frame_id: int, max_delta: int, last: int | None, counter: int
+) -> int:
+    """The alive counter's advance from ``last`` (1 when there is no reference): raises
+    FrameError ``COUNTER_REPEATED`` (advance 0) or ``COUNTER_SKIPPED`` (above
+    ``max_delta``).  Changes nothing."""
+    if last is None:
+        return 1
+    delta = (counter - last) % COUNTER_MODULO
+    if 1 <= delta <= max_delta:
+        return delta
+    if delta == 0:
         raise FrameError(
-            Reason.COUNTER_SKIPPED,
+            Reason.COUNTER_REPEATED,
             name,
-            f"alive counter {counter}, expected {expected} (at most {spec.max_delta - 1} "
-            f"frame(s) may be lost); not resynchronised",
+            f"alive counter {counter} repeated",
             arbitration_id=frame_id,
         )
+    expected = (last + 1) % COUNTER_MODULO
+    raise FrameError(
+        Reason.COUNTER_SKIPPED,
+        name,
+        f"alive counter {counter}, expected {expected} (at most {max_delta - 1} "
+        "frame(s) may be lost)",
+        arbitration_id=frame_id,
+    )
 
 
 def _check_value(

@@ -19,6 +19,9 @@ COUNTER_SIGNAL = "Counter"
 """Name of the E2E Profile 2 alive-counter signal (low nibble of byte 1) in every message."""
 DATA_ID_ATTRIBUTE = "E2EDataID"
 """DBC message attribute (``BA_DEF_ BO_ "E2EDataID" INT 0 255``) holding the E2E data ID."""
+AUTHENTICATES_ATTRIBUTE = "SecOCAuthenticates"
+"""DBC message attribute (a string) of a SecOC MAC message: the message it authenticates
+(:mod:`safeacc.can_bridge.secoc`)."""
 MAX_DELTA_ATTRIBUTE = "E2EMaxDeltaCounter"
 """DBC message attribute holding E2E Profile 2's MaxDeltaCounter: the largest accepted
 advance of the alive counter (1 = no frame may be lost)."""
@@ -77,3 +80,12 @@ def max_delta_counter(message: Message) -> int:
     if not isinstance(value, int) or not 1 <= value <= 14:
         raise ValueError(f"message {message.name!r}: {MAX_DELTA_ATTRIBUTE}={value!r} not in 1..14")
     return value
+
+
+def authenticates(message: Message) -> str | None:
+    """The message a SecOC MAC message authenticates (attribute ``SecOCAuthenticates``),
+    None for a message without it (an E2E-protected one)."""
+    attribute = message.dbc.attributes.get(AUTHENTICATES_ATTRIBUTE) if message.dbc else None
+    if attribute is None or not attribute.value:
+        return None
+    return str(attribute.value)

@@ -17,7 +17,8 @@ class Reason(StrEnum):
     COUNTER_REPEATED = "COUNTER_REPEATED"
     """Same alive counter as the last accepted frame of this id (stale or replayed frame)."""
     COUNTER_SKIPPED = "COUNTER_SKIPPED"
-    """Alive counter is not last + 1 (mod 16): frames were lost; the codec resynchronises."""
+    """Alive counter advanced by more than MaxDeltaCounter: too many frames lost, or not
+    the genuine sequence; the receiver's reference does not move."""
     OUT_OF_RANGE = "OUT_OF_RANGE"
     """A physical value lies outside the DBC [min, max] (or is not a defined choice)."""
     NOT_FINITE = "NOT_FINITE"
@@ -29,6 +30,12 @@ class Reason(StrEnum):
     replayed, repeated or reordered frame (:mod:`safeacc.can_bridge.timebase`)."""
     FROM_FUTURE = "FROM_FUTURE"
     """``SampleTime`` later than the receiver's clock allows (its clock error included)."""
+    AUTH_FAILED = "AUTH_FAILED"
+    """SecOC profile: no MAC frame for the frame, or its MAC does not verify
+    (:mod:`safeacc.can_bridge.secoc`)."""
+    QUEUE_FULL = "QUEUE_FULL"
+    """More frames of one input id in a period than the receive queue keeps: the oldest
+    was dropped unread (a flood on the id itself)."""
 
 
 class FrameError(Exception):
@@ -56,6 +63,10 @@ class FrameError(Exception):
         self.arbitration_id = arbitration_id
         self.signal = signal
         self.detail = detail
+        self.foreign = False
+        """Set by :class:`safeacc.can_bridge.receiver.Receiver`: the frame passed its CRC and
+        range checks but not the sequence while the genuine stream was alive (a second
+        sender)."""
         super().__init__(str(self))
 
     def __str__(self) -> str:

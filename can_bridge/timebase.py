@@ -20,11 +20,15 @@ is judged once, when it is received (:class:`Freshness`), and its instant kept: 
 received more than 32.768 s after its sample would look like one from the future, and is
 refused as such.
 
-What no freshness value of finite length can do without a MAC (SecOC's) is to tell a
-replayed loop from the present once the wrap brings the loop's stamps round again: a
-loop of the last 16 frames is refused for 65.5 s, then its 1.6 s of stamps read as
-current once, and are left to the plausibility observers.  A longer value (more bits,
-or SecOC's trip and reset counters) moves that further away.
+The 16-bit stamp wraps every 65.536 s, so on its own it cannot tell a frame from one
+recorded a whole wrap earlier.  The full freshness value is the sample time in ms on
+the time base (:func:`epoch` and the stamp), which does not repeat; the frame carries
+only its low 16 bits and the E2E CRC covers the rest (``can_bridge.codec``), as SecOC
+does with a truncated freshness value under its MAC.  A frame replayed a whole wrap (or
+any number of wraps) later is checked against the epoch of "now" and fails its CRC, or
+its MAC under the authenticated profile (:mod:`safeacc.can_bridge.secoc`).  Without a
+MAC the CRC is 8 bits: 1 replayed frame in 256 passes it by chance, and is then left to
+the sequence checks and the plausibility observers.
 """
 
 from __future__ import annotations
@@ -70,6 +74,24 @@ def instant(sample_time: float, now: float) -> float:
     now_steps = _steps(now)
     behind = (now_steps - _raw(sample_time) + _HALF) % STEPS - _HALF
     return (now_steps - behind) / _PER_SECOND
+
+
+def epoch_of(sample_time: float, now: float) -> int:
+    """The epoch (:func:`epoch`) of the instant with stamp ``sample_time`` [ms] nearest to
+    ``now`` [s] (:func:`instant`), computed on whole steps."""
+    now_steps = _steps(now)
+    behind = (now_steps - _raw(sample_time) + _HALF) % STEPS - _HALF
+    return max((now_steps - behind) // STEPS, 0)
+
+
+def epoch(t: float) -> int:
+    """The freshness epoch of instant ``t`` [s]: how many times SampleTime has wrapped on
+    the time base by then, ``floor(t [ms] / 65536)``.  With the stamp it makes the full
+    freshness value (the sample time in ms), which never repeats on the time base; the
+    frame carries only the stamp, and its CRC (or MAC) covers the epoch (the DBC's file
+    comment), so a frame replayed a whole wrap later fails its check.  0 before the time
+    base's start (a stamp shifted before t = 0)."""
+    return max(_steps(t) // STEPS, 0)
 
 
 def newer(a: float, b: float) -> bool:

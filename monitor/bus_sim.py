@@ -61,6 +61,7 @@ from safeacc.core.config import Config, validate
 from safeacc.core.numeric import clip
 from safeacc.monitor.clock import LockstepClock
 from safeacc.monitor.faults import Fault, apply_all
+from safeacc.monitor.inputs import input_ids
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, half_step, validate_options
 from safeacc.sim.scenarios import Scenario
@@ -257,6 +258,8 @@ class BusSim:
         self._start_timeout = start_timeout
         self._timeout = self.options.timeout(self.config)
         self._codec = Codec()
+        self._auth = self.options.authenticator()
+        self._wanted = set(input_ids())
         self.records: list[BusPeriod] = []
         self.stats = BusSimStats()
         self._rejected: Counter[str] = Counter()
@@ -354,6 +357,7 @@ class BusSim:
                 ),
                 "SampleTime": sample,
             },
+            sampled=t,
         )
         speed = obs.ego_speed + e.error("Speed", t)
         accel = obs.ego_accel + e.error("Accel", t)
@@ -364,8 +368,12 @@ class BusSim:
                 "Accel": _in_range(accel, "EgoState", "Accel"),
                 "SampleTime": sample,
             },
+            sampled=t,
         )
-        return [lead, ego]
+        if self._auth is None:
+            return [lead, ego]
+        return [lead, self._auth.frame("LeadObject", lead, t),
+                ego, self._auth.frame("EgoState", ego, t)]  # fmt: skip
 
     def step(self, obs: Observation) -> Command:
         """Send the period's sensor frames and return the monitor's answer as a Command."""
@@ -386,11 +394,13 @@ class BusSim:
         else:
             at = k * period
             deadline = time.monotonic() + self._answer_timeout
-        frames = apply_all(self._faults, k, self._sensor_frames(obs, at))
+        frames = apply_all(self._faults, k, self._sensor_frames(obs, at), at)
         sent_at = time.monotonic()
         for frame in frames:
             self._bus.send(frame)
-        self._sent += len(frames)
+        # the monitor's bus passes its input ids only (monitor.inputs.can_filters)
+        self._sent += sum(f.arbitration_id in self._wanted and not f.is_extended_id
+                          for f in frames)  # fmt: skip
         if self._clock is not None:
             self._clock.tick(self._sent, at)
         command, status, arrived = self._answer(deadline)
@@ -417,6 +427,10 @@ class BusSim:
         status: dict[str, float | int | str] | None,
     ) -> Command:
         if command is None:
+            # E2E after a timeout: the next valid command is taken with any counter (a
+            # monitor that restarted starts its counters again)
+            self._codec.reset("SpeedCommand")
+            self._codec.reset("MonitorStatus")
             self.stats.missing_commands += 1
             self.stats.fallback_periods += 1
             self._fallback = True

@@ -19,7 +19,12 @@ Two families, both in periods (or solver calls) ``first..last`` (inclusive):
 Frame kinds (VALUE and its default in brackets): ``drop-lead``, ``drop-ego``,
 ``drop-lead-every`` [=2: only every 2nd LeadObject is sent], ``corrupt-crc`` (LeadObject),
 ``repeat-counter`` (LeadObject sent twice), ``lead-out-of-range`` (Distance 300 m),
-``unknown-flood`` (20 frames of unknown ids per period), ``gap-offset`` [=5 m, added to
+``unknown-flood`` [=20 frames of unknown ids per period], ``junk-next`` (before each
+LeadObject a CRC-valid one with Distance 300 m and the genuine counter), ``masquerade``
+[=0.05 m: a second LeadObject sender on the genuine counter sequence, its gap shrinking
+that much per period], ``replay-old`` [=65.536 s: the LeadObjects of that long ago
+instead of the genuine ones, bit for bit], ``ego-frozen`` (EgoState Speed and Accel keep
+their values of period FIRST), ``gap-offset`` [=5 m, added to
 Distance], ``gap-drift`` [=0.12 m more each period], ``gap-frozen`` (Distance and
 RelativeSpeed keep their values of period FIRST), ``rel-bias`` [=-0.6 m/s added to
 RelativeSpeed], ``replay-lead`` [=16: the last 16 LeadObjects before FIRST, replayed in a
@@ -46,10 +51,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
-from cantools.autosar import apply_profile2_crc
 
 from safeacc.can_bridge import Codec, data_id, database
-from safeacc.can_bridge.timebase import STEPS
+from safeacc.can_bridge.codec import crc
+from safeacc.can_bridge.timebase import STEPS, epoch_of
 from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
 
@@ -67,20 +72,26 @@ def values(msg: can.Message) -> dict[str, float]:
     return dict(message.decode(bytes(msg.data), decode_choices=False, scaling=True))
 
 
-def rewrite(msg: can.Message, **physical: float) -> can.Message:
+def rewrite(msg: can.Message, at: float = 0.0, **physical: float) -> can.Message:
     """``msg`` with some signals set to physical values, same counter, a valid CRC.
 
-    Values outside the DBC range are written as long as they fit the signal's bits
-    (that is what an out-of-range fault is).  Raises KeyError for an unknown message or
-    signal, cantools EncodeError for a value that does not fit the bits.
+    ``at`` [s]: an instant near the frame's sample instant on the time base (the period's):
+    the CRC of a stamped message covers the epoch of its SampleTime nearest to it
+    (:mod:`safeacc.can_bridge.codec`).  Values outside the DBC range are written as long as
+    they fit the signal's bits (that is what an out-of-range fault is).  Raises KeyError
+    for an unknown message or signal, cantools EncodeError for a value that does not fit
+    the bits.
     """
     message = database().get_message_by_frame_id(msg.arbitration_id)
     decoded = values(msg)
     for name in physical:
         message.get_signal_by_name(name)
     decoded.update(physical)
-    payload = message.encode(decoded, scaling=True, strict=False)
-    data = apply_profile2_crc(payload, data_id(message))
+    data = bytearray(message.encode(decoded, scaling=True, strict=False))
+    freshness = 0
+    if "SampleTime" in decoded:
+        freshness = epoch_of(float(decoded["SampleTime"]), at)
+    data[0] = crc(data, data_id(message), freshness)
     return can.Message(
         arbitration_id=msg.arbitration_id, is_extended_id=False, dlc=8, data=bytes(data)
     )
@@ -98,12 +109,15 @@ class Fault:
 
     first: int = 0
     last: float = math.inf
+    at: float = field(default=0.0, init=False, repr=False)
+    """[s]: the instant of the period being applied (for the CRC's epoch, :func:`rewrite`)."""
 
     def reset(self) -> None:
         """Forget what earlier runs recorded (bus-sim calls it before a run)."""
 
-    def apply(self, period: int, frames: list[can.Message]) -> list[can.Message]:
-        """The frames to send instead of ``frames`` in ``period``."""
+    def apply(self, period: int, frames: list[can.Message], at: float = 0.0) -> list[can.Message]:
+        """The frames to send instead of ``frames`` in ``period`` (at instant ``at`` [s])."""
+        self.at = at
         inside = self.first <= period <= self.last
         out = self.apply_in_window(period, frames) if inside else frames
         self.observe(period, frames)
@@ -191,7 +205,7 @@ class SetSignal(Fault):
                 current = values(f)[self.signal]
                 base = self.value if self.value is not None else current
                 new = base + self.delta + self.drift * (period - self.first + 1)
-                f = rewrite(f, **{self.signal: new})
+                f = rewrite(f, self.at, **{self.signal: new})
             out.append(f)
         return out
 
@@ -214,7 +228,7 @@ class Frozen(Fault):
                 if self.held is None:
                     v = values(f)
                     self.held = {"Distance": v["Distance"], "RelativeSpeed": v["RelativeSpeed"]}
-                f = rewrite(f, **self.held)
+                f = rewrite(f, self.at, **self.held)
             out.append(f)
         return out
 
@@ -257,7 +271,102 @@ class Stray(Fault):
             out.append(f)
             if _frame_name(f) == "LeadObject":
                 counter = (int(values(f)["Counter"]) + self.ahead) % 16
-                out.append(rewrite(f, Counter=counter))
+                out.append(rewrite(f, self.at, Counter=counter))
+        return out
+
+
+@dataclass
+class JunkNext(Fault):
+    """Before each LeadObject, a CRC-valid copy with ``Distance`` out of range (300 m) and
+    the genuine frame's own counter: the poisoning of issue 15 (the receiver once took its
+    counter, and the genuine frames read as repeated)."""
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        out = []
+        for f in frames:
+            if _frame_name(f) == "LeadObject":
+                out.append(rewrite(f, self.at, Distance=300.0))
+            out.append(f)
+        return out
+
+
+@dataclass
+class Masquerade(Fault):
+    """A second sender on the LeadObject id that follows the genuine counter sequence:
+    before each genuine frame, one with the same counter and SampleTime whose gap starts
+    at the genuine gap of period ``first`` and shrinks by ``shrink`` [m] per period, with
+    a RelativeSpeed that agrees with it.  The genuine frame then repeats its counter with
+    other data."""
+
+    shrink: float = 0.05
+    period_s: float = 0.1
+    start: float | None = field(default=None, repr=False)
+
+    def reset(self) -> None:
+        self.start = None
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        out = []
+        for f in frames:
+            if _frame_name(f) == "LeadObject":
+                if self.start is None:
+                    self.start = values(f)["Distance"]
+                gap = max(self.start - self.shrink * (period - self.first), 1.0)
+                out.append(rewrite(f, self.at, Distance=gap, Valid=1,
+                                   RelativeSpeed=-self.shrink / self.period_s))  # fmt: skip
+            out.append(f)
+        return out
+
+
+@dataclass
+class ReplayOld(Fault):
+    """From ``first`` on, the LeadObjects sent ``seconds`` earlier are sent again, bit for
+    bit, instead of the genuine ones (a recorded stretch replayed: with 65.536 s their
+    SampleTime is that of the present, the freshness value of old wrapped round)."""
+
+    seconds: float = 65.536
+    period_s: float = 0.1
+    history: dict[int, can.Message] = field(default_factory=dict, repr=False)
+
+    def reset(self) -> None:
+        self.history = {}
+
+    @property
+    def _lag(self) -> int:
+        return round(self.seconds / self.period_s)
+
+    def observe(self, period: int, frames: list[can.Message]) -> None:
+        for f in frames:
+            if _frame_name(f) == "LeadObject":
+                self.history[period] = f
+        self.history.pop(period - self._lag - 1, None)
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        old = self.history.get(period - self._lag)
+        if old is None:
+            return frames
+        return [old if _frame_name(f) == "LeadObject" else f for f in frames]
+
+
+@dataclass
+class FrozenEgo(Fault):
+    """From ``first`` to ``last``, EgoState's Speed and Accel keep the values of period
+    ``first`` (counter, SampleTime and CRC go on): a frozen wheel-speed/IMU reading."""
+
+    held: dict[str, float] | None = field(default=None, repr=False)
+
+    def reset(self) -> None:
+        self.held = None
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        out = []
+        for f in frames:
+            if _frame_name(f) == "EgoState":
+                if self.held is None:
+                    v = values(f)
+                    self.held = {"Speed": v["Speed"], "Accel": v["Accel"]}
+                f = rewrite(f, self.at, **self.held)
+            out.append(f)
         return out
 
 
@@ -298,7 +407,7 @@ class Delay(Fault):
                 for name in ("Distance", "RelativeSpeed"):
                     signals[name] = v0[name] + w * (v1[name] - v0[name])
                 signals["Valid"] = v0["Valid"] if w < 0.5 else v1["Valid"]
-                f = rewrite(f, **signals)
+                f = rewrite(f, self.at - self.seconds, **signals)
             out.append(f)
         return out
 
@@ -315,21 +424,25 @@ class Queued(Fault):
         out = []
         for f in frames:
             if _frame_name(f) == "LeadObject":
-                f = rewrite(f, SampleTime=_shift_stamp(values(f)["SampleTime"], self.seconds))
+                f = rewrite(
+                    f, self.at - self.seconds,
+                    SampleTime=_shift_stamp(values(f)["SampleTime"], self.seconds),
+                )  # fmt: skip
             out.append(f)
         return out
 
 
 @dataclass
 class Flood(Fault):
-    """``count`` extra frames per period with ids unknown to the DBC (UNKNOWN_ID)."""
+    """``count`` extra frames per period with ids unknown to the DBC (0x700..0x7FF)."""
 
     count: int = 20
     base_id: int = 0x700
 
     def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
         junk = [
-            can.Message(arbitration_id=self.base_id + i, is_extended_id=False, dlc=8, data=bytes(8))
+            can.Message(arbitration_id=self.base_id + i % 0x100, is_extended_id=False, dlc=8,
+                        data=bytes(8))
             for i in range(self.count)
         ]
         return junk + frames
@@ -353,7 +466,11 @@ _KINDS: dict[str, tuple[float | None, Callable[[int, float, float | None], Fault
     "corrupt-crc": (None, lambda a, b, v: CorruptCrc(a, b, "LeadObject")),
     "repeat-counter": (None, lambda a, b, v: Repeat(a, b, "LeadObject")),
     "lead-out-of-range": (None, lambda a, b, v: SetSignal(a, b, value=300.0)),
-    "unknown-flood": (None, lambda a, b, v: Flood(a, b)),
+    "unknown-flood": (20, lambda a, b, v: Flood(a, b, int(v or 20))),
+    "junk-next": (None, lambda a, b, v: JunkNext(a, b)),
+    "masquerade": (0.05, lambda a, b, v: Masquerade(a, b, v or 0.0)),
+    "replay-old": (65.536, lambda a, b, v: ReplayOld(a, b, v or 65.536)),
+    "ego-frozen": (None, lambda a, b, v: FrozenEgo(a, b)),
     "gap-offset": (5.0, lambda a, b, v: SetSignal(a, b, delta=v or 0.0)),
     "gap-drift": (0.12, lambda a, b, v: SetSignal(a, b, drift=v or 0.0)),
     "gap-frozen": (None, lambda a, b, v: Frozen(a, b)),
@@ -410,15 +527,17 @@ def parse(spec: str, period: float = 0.1) -> Fault:
     if value is not None and default is None:
         raise ValueError(f"fault {spec!r}: {kind} takes no VALUE")
     fault = build(first, last, default if value is None else value)
-    if isinstance(fault, Delay):
+    if isinstance(fault, Delay | Masquerade | ReplayOld):
         fault.period_s = period
     return fault
 
 
-def apply_all(faults: Sequence[Fault], period: int, frames: list[can.Message]) -> list[can.Message]:
-    """``frames`` after every fault of ``faults`` in turn."""
+def apply_all(
+    faults: Sequence[Fault], period: int, frames: list[can.Message], at: float = 0.0
+) -> list[can.Message]:
+    """``frames`` after every fault of ``faults`` in turn (period ``period`` at ``at`` [s])."""
     for fault in faults:
-        frames = fault.apply(period, frames)
+        frames = fault.apply(period, frames, at)
     return frames
 
 

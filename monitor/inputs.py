@@ -1,16 +1,19 @@
-"""The latest valid input frames, fed by a ``can.Notifier``: :class:`InputStore`.
+"""The frames received since the last period, fed by a ``can.Notifier``: :class:`InputStore`.
 
-One :class:`can_bridge.Codec` checks every received frame (CRC, alive counter with the
-DBC's MaxDeltaCounter, length, range).  A refused frame is counted by
-:class:`can_bridge.Reason` and dropped; an accepted ``LeadObject``, ``EgoState`` or
-``AdvancedCommand`` is kept, with a sequence number per message, among the last
-:data:`KEEP` of its kind, so the control loop takes every frame that is new since its
-last period, in order (its freshness against the monitor's clock is judged there, where
-"now" is known: :class:`can_bridge.Freshness`).  Nothing here ever raises into the
-Notifier thread.
+The Notifier thread does only what needs neither state nor a clock, so that it stays
+cheap under a flood: a frame that is not a classic 11-bit data frame (``MALFORMED``) or
+whose id the DBC does not know (``UNKNOWN_ID``) is counted and dropped; a frame of a DBC
+message the monitor does not consume is counted (``ignored``); a frame of an input id
+(:data:`INPUTS`, with their SecOC MAC messages) is queued, at most :data:`KEEP` per id
+(more in one period is a flood on the id itself: the oldest is dropped and counted,
+``QUEUE_FULL``).  The control loop takes the queues at the start of each period
+(:meth:`InputStore.take`), so it reads a bounded number of frames per period, and judges
+them there, where "now" is known (:class:`safeacc.can_bridge.receiver.Receiver`: CRC,
+counter, freshness, MAC).  Nothing here ever raises into the Notifier thread.
 
-A ``LeadObject`` with ``Valid = 0`` says there is no object within the sensor range; it is
-kept like any other (and counted in ``lead_invalid``).
+The bus itself is told to pass only the input ids (:func:`can_filters`, python-can's
+``can_filters``: the kernel drops every other id on SocketCAN), so a flood on other ids
+costs the monitor nothing but the kernel's filter.
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ from dataclasses import dataclass
 
 import can
 
-from safeacc.can_bridge import Codec, FrameError, Reason
+from safeacc.can_bridge import Reason, database
+from safeacc.can_bridge.dbc import authenticates
 from safeacc.monitor.logfmt import event
 
 log = logging.getLogger("monitor.inputs")
@@ -32,7 +36,23 @@ log = logging.getLogger("monitor.inputs")
 INPUTS = ("LeadObject", "EgoState", "AdvancedCommand")
 """The messages the monitor consumes; every other DBC message is ignored (counted)."""
 KEEP = 16
-"""Accepted frames kept per message (more than arrive in a period)."""
+"""Frames queued per input id between two periods (a period brings one)."""
+
+
+def input_ids() -> dict[int, str]:
+    """The ids the monitor reads: :data:`INPUTS` and their SecOC MAC messages, by id."""
+    ids = {}
+    for m in database().messages:
+        if m.name in INPUTS or authenticates(m) in INPUTS:
+            ids[m.frame_id] = m.name
+    return ids
+
+
+def can_filters() -> list[dict[str, int | bool]]:
+    """python-can ``can_filters`` that pass exactly the input ids (standard frames)."""
+    return [
+        {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(input_ids())
+    ]
 
 
 @dataclass(frozen=True)
@@ -49,95 +69,91 @@ class Frame:
 
 
 @dataclass(frozen=True)
-class Snapshot:
-    """The store at one instant, taken by the control loop at the start of a period."""
+class Received:
+    """A queued frame of an input id: the message name, the frame, its arrival [s]."""
 
-    frames: dict[str, tuple[Frame, ...]]
-    """The kept frames of each input message, oldest first."""
+    name: str
+    msg: can.Message
+    arrival: float
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The store's counters at one instant."""
+
     rejected: dict[Reason, int]
-    """Refused frames since start, by reason."""
+    """Refused frames since start, by reason (the store's and the loop's)."""
     rejected_total: int
     """Sum of ``rejected``."""
-    lead_invalid: int
-    """LeadObject frames with Valid = 0 since start."""
     ignored: int
-    """Accepted frames of non-input messages (e.g. someone else's SpeedCommand)."""
+    """Frames of DBC messages the monitor does not consume (e.g. someone's SpeedCommand)."""
     frames_seen: int
-    """Every frame handed to the store since start, accepted or not."""
-    lost: dict[str, int]
-    """Frames the alive counters say were lost (accepted advances above 1), by message."""
-
-    def latest(self, name: str) -> Frame | None:
-        """The newest kept frame of ``name`` (None before the first)."""
-        kept = self.frames.get(name, ())
-        return kept[-1] if kept else None
-
-    def since(self, name: str, seq: int) -> tuple[Frame, ...]:
-        """The kept frames of ``name`` with a sequence number above ``seq``, oldest first."""
-        return tuple(f for f in self.frames.get(name, ()) if f.seq > seq)
+    """Every frame handed to the store since start."""
 
 
 class InputStore(can.Listener):
-    """Thread-safe latest-frame store; a ``can.Listener`` for a ``can.Notifier``.
+    """Thread-safe queues of the input ids; a ``can.Listener`` for a ``can.Notifier``.
 
-    ``on_message_received`` decodes with its own :class:`can_bridge.Codec` and never
-    raises; ``on_error`` (an exception in the bus's ``recv``) is logged and counted and
-    keeps the Notifier thread alive.
+    ``on_message_received`` never raises; ``on_error`` (an exception in the bus's
+    ``recv``) is logged and counted and keeps the Notifier thread alive.
     """
 
-    def __init__(self, codec: Codec | None = None) -> None:
-        self._codec = codec or Codec()
-        self._names = {m.frame_id: m.name for m in self._codec.database.messages}
+    def __init__(self) -> None:
+        self._known = {m.frame_id: m.name for m in database().messages}
+        self._inputs = input_ids()
         self._cond = threading.Condition()
-        self._kept: dict[str, deque[Frame]] = {name: deque(maxlen=KEEP) for name in INPUTS}
-        self._seq: Counter[str] = Counter()
+        # MAC messages first, so that a frame's MAC is known when the frame is judged
+        self._take_order = sorted(self._inputs, key=lambda i: (self._inputs[i] in INPUTS, i))
+        self._queues: dict[int, deque[Received]] = {i: deque() for i in self._inputs}
         self._rejected: Counter[Reason] = Counter()
-        self._lead_invalid = 0
         self._ignored = 0
         self._frames_seen = 0
         self.bus_errors = 0
         """Exceptions raised by the bus inside the Notifier (counted, logged)."""
 
     def on_message_received(self, msg: can.Message) -> None:
-        """Decode ``msg`` and keep it if it is a valid input; count it otherwise."""
+        """Queue ``msg`` if it is of an input id; count it otherwise."""
         try:
-            arrival = _arrival(msg)
-            signals = self._codec.decode(msg)
-        except FrameError as exc:
-            self._reject(exc.reason)
-            if log.isEnabledFor(logging.DEBUG):  # a flood of bad frames must stay cheap
-                log.debug(event("frame_rejected", reason=exc.reason.value, detail=str(exc)))
-            return
-        except Exception as exc:  # the codec promises FrameError only; never kill the thread
-            self._reject(Reason.MALFORMED)
-            log.error(event("frame_decode_crash", error=repr(exc)))
-            return
-        name = self._names[msg.arbitration_id]
-        with self._cond:
-            self._frames_seen += 1
-            if name not in INPUTS:
-                self._ignored += 1
-            else:
-                if name == "LeadObject" and int(signals["Valid"]) != 1:
-                    self._lead_invalid += 1
-                self._seq[name] += 1
-                self._kept[name].append(Frame(dict(signals), self._seq[name], arrival))
-            self._cond.notify_all()
+            frame_id = msg.arbitration_id
+            plain = not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
+                         or msg.is_fd)  # fmt: skip
+            name = self._inputs.get(frame_id) if plain else None
+            with self._cond:
+                self._frames_seen += 1
+                if name is not None:
+                    queue = self._queues[frame_id]
+                    if len(queue) >= KEEP:
+                        queue.popleft()
+                        self._rejected[Reason.QUEUE_FULL] += 1
+                    queue.append(Received(name, msg, _arrival(msg)))
+                elif not plain:
+                    self._rejected[Reason.MALFORMED] += 1
+                elif frame_id in self._known:
+                    self._ignored += 1
+                else:
+                    self._rejected[Reason.UNKNOWN_ID] += 1
+                self._cond.notify_all()
+        except Exception as exc:  # never kill the Notifier thread
+            log.error(event("frame_store_crash", error=repr(exc)))
 
-    def _reject(self, reason: Reason) -> None:
+    def take(self) -> list[Received]:
+        """The queued frames (at most :data:`KEEP` per input id), oldest first by arrival
+        within each id, MAC messages first; the queues are emptied."""
         with self._cond:
-            self._rejected[reason] += 1
-            self._frames_seen += 1
-            self._cond.notify_all()
+            taken = []
+            for frame_id in self._take_order:
+                taken.extend(self._queues[frame_id])
+                self._queues[frame_id].clear()
+            return taken
 
     def refuse(self, reason: Reason) -> None:
-        """Count a frame the control loop refused after the store kept it (not fresh)."""
+        """Count a frame the control loop refused."""
         with self._cond:
             self._rejected[reason] += 1
 
     @property
     def rejected_total(self) -> int:
-        """Refused frames since start (the codec's and the loop's)."""
+        """Refused frames since start (the store's and the loop's)."""
         with self._cond:
             return sum(self._rejected.values())
 
@@ -148,16 +164,13 @@ class InputStore(can.Listener):
         log.error(event("bus_receive_error", error=repr(exc)))
 
     def snapshot(self) -> Snapshot:
-        """The current state of the store (a consistent copy)."""
+        """The current counters (a consistent copy)."""
         with self._cond:
             return Snapshot(
-                frames={name: tuple(kept) for name, kept in self._kept.items()},
                 rejected=dict(self._rejected),
                 rejected_total=sum(self._rejected.values()),
-                lead_invalid=self._lead_invalid,
                 ignored=self._ignored,
                 frames_seen=self._frames_seen,
-                lost=self._codec.lost(),
             )
 
     def wait_frames(self, count: int, timeout: float) -> bool:

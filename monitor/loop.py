@@ -61,7 +61,8 @@ from dataclasses import dataclass, field
 
 import can
 
-from safeacc.can_bridge import Codec, FrameError, Freshness, Reason
+from safeacc.can_bridge import Codec, FrameError, Reason
+from safeacc.can_bridge.receiver import Receiver
 from safeacc.control.controllers import MPCController, SafeController
 from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
@@ -70,7 +71,7 @@ from safeacc.core.tracking import track
 from safeacc.monitor import glue
 from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
-from safeacc.monitor.inputs import Frame, InputStore, Snapshot
+from safeacc.monitor.inputs import INPUTS, Frame, InputStore, Received, can_filters
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, validate_options
 from safeacc.monitor.outputs import MODES, Output
@@ -79,7 +80,8 @@ from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, 
 log = logging.getLogger("monitor")
 
 WITHHOLD = frozenset(
-    {"FaultLeadStale", "FaultEgoStale", "FaultLead", "FaultModel", "FaultLag", "FaultBrake"}
+    {"FaultLeadStale", "FaultEgoStale", "FaultLead", "FaultModel", "FaultLag", "FaultBrake",
+     "FaultSender"}
 )
 """Fault bits under which the advanced controller's proposal is not asked for."""
 NOTIFIER_TIMEOUT = 0.02
@@ -143,6 +145,12 @@ class MonitorStats:
     """Frames the alive counters say were lost (within MaxDeltaCounter), by message."""
     lead_invalid: int = 0
     """LeadObject frames with Valid = 0 (no object within the sensor range)."""
+    foreign_frames: dict[str, int] = field(default_factory=dict)
+    """Frames of a second sender (:mod:`safeacc.can_bridge.receiver`), by message."""
+    sender_faults: int = 0
+    """Times FaultSender was set (it clears after ``monitor.recovery``)."""
+    unused_frames: int = 0
+    """Accepted frames not used because FaultSender held for their id."""
     ignored_frames: int = 0
     """Valid frames of messages the monitor does not consume."""
     deadline_misses: int = 0
@@ -214,8 +222,18 @@ class Monitor:
         self._glue = glue.GlueParams.from_config(self.config, self.options)
         self._safe = SafeController(self.config)
         self._codec = Codec()
-        self._store = InputStore(self._codec)
-        self._fresh = Freshness(self.options.clock_error)
+        self._store = InputStore()
+        self._receiver = Receiver(
+            self._codec,
+            self.options.clock_error,
+            self.options.stale_periods * self._period_s,
+            self.options.authenticator(),
+        )
+        self._foreign: dict[str, deque[float]] = {name: deque() for name in INPUTS}
+        self._sender_until: dict[str, float] = {}  # FaultSender holds until this instant
+        self._seq: dict[str, int] = dict.fromkeys(INPUTS, 0)
+        self._advanced_frame: Frame | None = None
+        self._advanced_fresh = False
         self._ego = EgoObserver(self.config, self.options)
         self._gap = GapObserver(self.config, self.options, self._ego)
         self._records: deque[PeriodRecord] = deque(maxlen=self.options.history)
@@ -226,7 +244,6 @@ class Monitor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._notifier: can.Notifier | None = None
-        self._seen: dict[str, int] = {"LeadObject": 0, "EgoState": 0, "AdvancedCommand": 0}
         self._lead: tuple[Frame, float, LeadVerdict] | None = None
         self._new_lead: Frame | None = None  # the LeadObject taken this period, if any
         self._ego_frame: tuple[Frame, float] | None = None
@@ -276,6 +293,10 @@ class Monitor:
                 clock=type(self._clock).__name__,
             )
         )
+        try:  # only the input ids pass (the kernel drops the rest on SocketCAN)
+            self._bus.set_filters(can_filters())
+        except (can.CanError, OSError, NotImplementedError) as exc:
+            log.warning(event("filters_not_set", error=repr(exc)))
         self._notifier = can.Notifier(self._bus, [self._store], timeout=NOTIFIER_TIMEOUT)
         self._thread = threading.Thread(target=self._run, name="safeacc-monitor", daemon=True)
         self._thread.start()
@@ -342,8 +363,8 @@ class Monitor:
             s.violations_by_check = dict(self._stats.violations_by_check)
         s.rejected = {reason.value: n for reason, n in snap.rejected.items()}
         s.rejected_total = snap.rejected_total
-        s.lost = dict(snap.lost)
-        s.lead_invalid = snap.lead_invalid
+        s.lost = dict(self._receiver.lost)
+        s.foreign_frames = dict(self._stats.foreign_frames)
         s.ignored_frames = snap.ignored
         s.bus_errors = self._store.bus_errors
         s.cut_ins = self._gap.cut_ins
@@ -384,38 +405,74 @@ class Monitor:
         with self._lock:
             setattr(self._stats, name, getattr(self._stats, name) + n)
 
-    def _accept(self, name: str, frame: Frame, now: float, faults: set[str]) -> float | None:
-        """The frame's sample instant [s] if it is fresh (else counted as refused)."""
-        try:
-            return self._fresh.check(name, float(frame.signals["SampleTime"]), now)
-        except FrameError as exc:
-            self._store.refuse(exc.reason)
-            faults.add("FaultRejected")
-            if exc.reason is Reason.FROM_FUTURE:
-                faults.add("FaultLatency")
-            if log.isEnabledFor(logging.DEBUG):
-                log.debug(event("frame_refused", reason=exc.reason.value, detail=str(exc)))
-            return None
+    def _receive(self, frames: list[Received], now: float, faults: set[str]) -> dict[str, list]:
+        """Step 1a: the period's frames through the receiver; the accepted ones by message
+        (without those of an id under FaultSender)."""
+        accepted: dict[str, list[tuple[Frame, float | None]]] = {n: [] for n in INPUTS}
+        for r in frames:
+            try:
+                a = self._receiver.accept(r.msg, now)
+            except FrameError as exc:
+                self._store.refuse(exc.reason)
+                faults.add("FaultRejected")
+                if exc.reason is Reason.FROM_FUTURE:
+                    faults.add("FaultLatency")
+                if exc.foreign:
+                    self._note_foreign(r.name, now)
+                if log.isEnabledFor(logging.DEBUG):
+                    log.debug(event("frame_refused", reason=exc.reason.value, detail=str(exc)))
+                continue
+            if a.name in accepted:
+                self._seq[a.name] += 1
+                frame = Frame(a.signals, self._seq[a.name], r.arrival)
+                accepted[a.name].append((frame, a.instant))
+        for name in INPUTS:
+            until = self._sender_until.get(name)
+            if until is None:
+                continue
+            if now > until:
+                del self._sender_until[name]
+                log.info(event("sender_fault_cleared", message=name))
+                continue
+            faults.add("FaultSender")
+            if accepted[name]:
+                self._count("unused_frames", len(accepted[name]))
+                accepted[name] = []
+        return accepted
 
-    def _inputs(self, snap: Snapshot, now: float, faults: set[str]) -> list[Violation]:
+    def _note_foreign(self, name: str, now: float) -> None:
+        """A frame of a second sender on ``name``'s id: two within ``sender_window`` set
+        FaultSender until ``recovery`` after the last one."""
+        with self._lock:
+            counts = self._stats.foreign_frames
+            counts[name] = counts.get(name, 0) + 1
+        seen = self._foreign[name]
+        seen.append(now)
+        while seen and seen[0] < now - self.options.sender_window:
+            seen.popleft()
+        if name in self._sender_until:
+            self._sender_until[name] = now + self.options.recovery
+        elif len(seen) >= 2:
+            self._sender_until[name] = now + self.options.recovery
+            self._count("sender_faults")
+            log.warning(event("sender_fault", message=name, detail="a second sender on the id"))
+
+    def _inputs(self, frames: list[Received], now: float, faults: set[str]) -> list[Violation]:
         """Step 1: judge and observe the new frames; the violations found."""
+        accepted = self._receive(frames, now, faults)
         found: list[Violation] = []
         self._new_lead = None
-        for frame in snap.since("EgoState", self._seen["EgoState"]):
-            self._seen["EgoState"] = frame.seq
-            t = self._accept("EgoState", frame, now, faults)
-            if t is None:
-                continue
+        for frame, t in accepted["EgoState"]:
+            assert t is not None
             s = frame.signals
             found += self._ego.update(t, float(s["Speed"]), float(s["Accel"]))
             self._ego_frame = (frame, t)
-        for frame in snap.since("LeadObject", self._seen["LeadObject"]):
-            self._seen["LeadObject"] = frame.seq
-            t = self._accept("LeadObject", frame, now, faults)
-            if t is None:
-                continue
+        for frame, t in accepted["LeadObject"]:
+            assert t is not None
             s = frame.signals
             valid = int(s["Valid"]) == 1
+            if not valid:
+                self._count("lead_invalid")
             verdict, more = self._gap.update(
                 t, valid, float(s["Distance"]), float(s["RelativeSpeed"])
             )
@@ -423,6 +480,10 @@ class Monitor:
             self._track_lead_accel(t, frame, valid)
             self._lead = (frame, t, verdict)
             self._new_lead = frame
+        commands = accepted["AdvancedCommand"]
+        self._advanced_fresh = bool(commands)
+        if commands:
+            self._advanced_frame = commands[-1][0]
         return found
 
     def _track_lead_accel(self, t: float, frame: Frame, valid: bool) -> None:
@@ -439,17 +500,16 @@ class Monitor:
 
     def _period(self, tick: Tick, start: float) -> None:
         now = tick.time
-        snap = self._store.snapshot()
+        frames = self._store.take()
         periods = 1 + tick.skipped
         if tick.skipped:
             self._count("skipped_periods", tick.skipped)
             log.warning(event("periods_skipped", period=tick.index, skipped=tick.skipped))
         faults: set[str] = set()
-        violations = self._inputs(snap, now, faults)
+        violations = self._inputs(frames, now, faults)
         self._note_violations(tick.index, violations)
-        faults |= self._input_faults(snap, now, periods)
         rejected = self._store.rejected_total
-        self._rejected_seen = rejected
+        faults |= self._input_faults(rejected, now, periods)
         if self._lead is None or self._ego_frame is None:
             output = self._fault_output(frozenset(faults), rejected)
             self._send_output(output, tick, start, None, violations=violations)
@@ -465,7 +525,7 @@ class Monitor:
             faults.add("FaultLatency")
             self._count("late_periods")
         withheld = bool(faults & WITHHOLD)
-        proposal, v_advanced = self._proposal(mpc_obs, snap, withheld, faults, tick, start)
+        proposal, v_advanced = self._proposal(mpc_obs, withheld, faults, tick, start)
         result = proposal.result if proposal is not None else None
         d = self._safe.decide(Observation(*m, self._lead_accel), result, age=age)
         request = float(d.accel)
@@ -547,7 +607,7 @@ class Monitor:
         for v in violations:
             log.warning(event("plausibility", period=period, check=v.check, detail=v.detail))
 
-    def _input_faults(self, snap: Snapshot, now: float, periods: int) -> set[str]:
+    def _input_faults(self, rejected: int, now: float, periods: int) -> set[str]:
         """Stale and rejected-frame bits (the advanced controller's are added later)."""
         limit = self.options.stale_periods * self._period_s
         faults: set[str] = set()
@@ -557,14 +617,11 @@ class Monitor:
         if self._ego_frame is None or now - self._ego_frame[1] > limit + 1e-9:
             faults.add("FaultEgoStale")
             self._count("ego_stale_periods")
-        if snap.rejected_total > self._rejected_seen:
+        if rejected > self._rejected_seen:
             faults.add("FaultRejected")
+        self._rejected_seen = rejected
         if self.options.advanced == "can":
-            fresh = bool(snap.since("AdvancedCommand", self._seen["AdvancedCommand"]))
-            latest = snap.latest("AdvancedCommand")
-            if latest is not None:
-                self._seen["AdvancedCommand"] = latest.seq
-            if fresh:
+            if self._advanced_fresh:
                 self._advanced_age = 0
             elif self._advanced_age is not None:
                 self._advanced_age += periods
@@ -576,7 +633,6 @@ class Monitor:
     def _proposal(
         self,
         obs: Observation,
-        snap: Snapshot,
         withheld: bool,
         faults: set[str],
         tick: Tick,
@@ -584,7 +640,7 @@ class Monitor:
     ) -> tuple[Proposal | None, float]:
         """Step 3: (the proposal, or None when not asked for; VAdvanced [m/s])."""
         if self.options.advanced == "can":
-            latest = snap.latest("AdvancedCommand")
+            latest = self._advanced_frame
             target = float(latest.signals["TargetSpeed"]) if latest is not None else 0.0
             if withheld or "FaultAdvancedStale" in faults:
                 return None, target

@@ -19,6 +19,10 @@ Every key, its unit and its default::
     advanced_restart = 1.0      # s, an MPC worker busy this long is restarted
     barrier_timeout = 5.0       # s, lock-step only: longest wait for the period's frames
     history = 100000            # periods of PeriodRecord kept in memory
+    profile = "e2e"             # "e2e", or "secoc": LeadObject/EgoState need a SecOC MAC frame
+    key_file = "key.hex"        # secoc: the AES key, one line of hex digits (never logged)
+    sender_window = 1.0         # s, two frames of a second sender within it: FaultSender
+    recovery = 2.0              # s, FaultSender clears after this long without evidence
 
 **The latency budget.**  The decision (``safeacc.core.hybrid.decide``) assumes every
 measurement reaches the actuator, as a request computed from it, within
@@ -57,12 +61,18 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from safeacc.can_bridge import signal
 from safeacc.core.config import Config, ConfigError, config_from_dict, read_toml
 
+if TYPE_CHECKING:
+    from safeacc.can_bridge.secoc import Authenticator
+
 ADVANCED = ("mpc", "can")
+PROFILES = ("e2e", "secoc")
+"""Input protection: E2E Profile 2 with the freshness epoch under the CRC, or that and a
+SecOC MAC (:mod:`safeacc.can_bridge.secoc`)."""
 COMMAND_JITTER = 0.01
 """[s]: the default command timeout is one control period plus this."""
 SENSOR_RANGE_MAX = float(signal("LeadObject", "Distance").maximum)
@@ -113,6 +123,31 @@ class MonitorOptions:
     """[s]: lock-step only; longest wait for the frames of a period before running it."""
     history: int = 100_000
     """Number of :class:`safeacc.monitor.loop.PeriodRecord` kept (oldest dropped first)."""
+    profile: str = "e2e"
+    """"e2e" or "secoc" (:data:`PROFILES`): under "secoc" every LeadObject and EgoState
+    needs a MAC frame that verifies with the key of ``key_file``."""
+    key_file: str | None = None
+    """The SecOC key file (one line of 32, 48 or 64 hex digits); required by "secoc"."""
+    sender_window: float = 1.0
+    """[s]: two frames of a second sender on one id within this long set FaultSender."""
+    recovery: float = 2.0
+    """[s]: FaultSender (and the other faults that hold) clear after this long without
+    new evidence (hysteresis)."""
+
+    def authenticator(self) -> Authenticator | None:
+        """The SecOC profile's authenticator (the key read from ``key_file``), or None.
+
+        Raises:
+            ConfigError: the key file cannot be used (``monitor.key_file``).
+        """
+        if self.profile != "secoc":
+            return None
+        from safeacc.can_bridge.secoc import Authenticator, KeyFileError, load_key
+
+        try:
+            return Authenticator(load_key(self.key_file or ""))
+        except KeyFileError as exc:
+            raise ConfigError("monitor.key_file", str(exc)) from None
 
     def rel_error(self, config: Config) -> float:
         """[m/s]: the RelativeSpeed error bound for ``config``."""
@@ -146,6 +181,8 @@ _POSITIVE = (
     "lead_max_brake",
     "advanced_restart",
     "barrier_timeout",
+    "sender_window",
+    "recovery",
 )
 _NON_NEGATIVE = ("actuation_delay", "clock_error")
 
@@ -160,6 +197,14 @@ def validate_options(options: MonitorOptions, config: Config) -> MonitorOptions:
         raise ConfigError(
             "monitor.advanced", f"must be one of {', '.join(ADVANCED)}; got {options.advanced!r}"
         )
+    if options.profile not in PROFILES:
+        raise ConfigError(
+            "monitor.profile", f"must be one of {', '.join(PROFILES)}; got {options.profile!r}"
+        )
+    if options.profile == "secoc" and not options.key_file:
+        raise ConfigError("monitor.key_file", "the secoc profile needs a key file")
+    if options.key_file is not None and not isinstance(options.key_file, str):
+        raise ConfigError("monitor.key_file", f"must be a path, got {options.key_file!r}")
     for name in ("stale_periods", "history"):
         value = getattr(options, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -288,4 +333,7 @@ def load(path: str | Path | None) -> tuple[Config, MonitorOptions]:
     if not isinstance(section, Mapping):
         raise ConfigError("monitor", "must be a table of keys")
     config = config_from_dict(data)
+    key = section.get("key_file")
+    if isinstance(key, str) and key and not Path(key).is_absolute():
+        section = {**section, "key_file": str(Path(path).parent / key)}  # beside the file
     return config, options_from_dict(section, config)

@@ -39,6 +39,7 @@ FAULT_BITS = (
     "FaultLatency",
     "FaultLag",
     "FaultBrake",
+    "FaultSender",
 )
 """MonitorStatus fault flags (their meaning: the DBC's signal comments)."""
 

@@ -35,6 +35,11 @@ envelope (it never goes below 0).  The frame says ``Accel`` within ``ego_accel_e
     (``safe.emergency_brake``): the vehicle decelerates less than b under full braking;
 ``ego_speed`` (FaultModel)
     Speed outside what the accelerations allow.
+``ego_frozen`` (FaultModel)
+    any of the above by a frame whose Speed and Accel are bit-identical to the previous
+    frame's: a frozen reading.  It is not evidence of a slow lag or a weak brake, so it
+    latches nothing; the set takes the hull as for any violation, and the fault clears
+    with the first consistent frame.
 
 After a violation the set becomes the hull of the prediction and the frame (both are
 possible: the sensor or the model is wrong), so the decision takes the larger speed and
@@ -116,6 +121,7 @@ _EPS = 1e-9
 FAULT_OF = {
     "ego_accel": "FaultModel",
     "ego_speed": "FaultModel",
+    "ego_frozen": "FaultModel",
     "lag_slow": "FaultLag",
     "brake_weak": "FaultBrake",
     "gap_drift": "FaultLead",
@@ -251,6 +257,7 @@ class EgoObserver:
         self.brake_estimate: float | None = None
         """Latched braking rate [m/s^2] of ``brake_weak`` (None: b holds)."""
         self._episode_brake = 0.0  # largest deceleration seen in this full-braking episode
+        self._raw: tuple[float, float] | None = None  # (Speed, Accel) of the last frame
         self.faults: set[str] = set()
         """Fault bits the ego side holds after the last update."""
 
@@ -291,8 +298,13 @@ class EgoObserver:
             else:
                 band.lo, band.hi = max(lo, a_lo), min(hi, a_hi)
         numbers = f"Accel {accel:.2f} m/s^2 (+-{self._e_a}) vs [{p_lo:.3f}, {p_hi:.3f}]"
-        self._track_brake(full_braking, accel, speed)
-        if above and full_braking:
+        same = (speed, accel) == self._raw
+        self._raw = (speed, accel)
+        if not same:
+            self._track_brake(full_braking, accel, speed)
+        if same and (above or below):  # a frozen reading says nothing of lag or brake
+            out.append(Violation("ego_frozen", f"{numbers}; Speed and Accel unchanged"))
+        elif above and full_braking:
             out.append(Violation("brake_weak", f"{numbers} under full braking at -{self._b}"))
             self.brake_estimate = max(self._episode_brake, BRAKE_FLOOR)
         elif above:
@@ -316,7 +328,7 @@ class EgoObserver:
         if v_lo > s_hi + _EPS or v_hi < s_lo - _EPS:
             out.append(
                 Violation(
-                    "ego_speed",
+                    "ego_frozen" if same else "ego_speed",
                     f"Speed {speed:.2f} m/s (+-{self._e_v}) vs [{s_lo:.3f}, {s_hi:.3f}]",
                 )
             )

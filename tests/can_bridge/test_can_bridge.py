@@ -54,7 +54,8 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "FaultLatency": ("-", 0, 1, 1),
         "FaultLag": ("-", 0, 1, 1),
         "FaultBrake": ("-", 0, 1, 1),
-        "RejectedFrames": ("frames", 0, 4095, 1),
+        "FaultSender": ("-", 0, 1, 1),
+        "RejectedFrames": ("frames", 0, 255, 1),
     },
 }
 MODES = {0: "MPC", 1: "SAFE", 2: "VMAX", 3: "EMERGENCY", 4: "FAULT"}
@@ -80,6 +81,7 @@ SAMPLES: dict[str, dict[str, float | int | str]] = {
         "FaultLatency": 0,
         "FaultLag": 1,
         "FaultBrake": 0,
+        "FaultSender": 1,
         "RejectedFrames": 3,
     },
 }
@@ -118,8 +120,23 @@ def test_database_is_cached_and_matches_dbc_path():
     assert [m.name for m in from_file.messages] == [m.name for m in db.messages]
 
 
+MAC_MESSAGES = {"LeadObjectMac": "LeadObject", "EgoStateMac": "EgoState"}
+"""The SecOC MAC messages and the message each authenticates (no E2E of their own)."""
+
+
+def e2e_messages() -> list[cantools.database.can.Message]:
+    return [m for m in database().messages if m.name not in MAC_MESSAGES]
+
+
 def test_dbc_has_exactly_the_required_messages():
-    assert {m.name for m in database().messages} == set(REQUIRED)
+    assert {m.name for m in e2e_messages()} == set(REQUIRED)
+    for mac, target in MAC_MESSAGES.items():
+        m = msg_of(mac)
+        assert can_bridge.dbc.authenticates(m) == target
+        assert m.frame_id == msg_of(target).frame_id + 1 and m.length == 8
+        assert [(s.name, s.start, s.length) for s in m.signals] == [
+            ("Link", 0, 16), ("Mac", 16, 48),
+        ]  # fmt: skip
 
 
 @pytest.mark.parametrize("name", sorted(REQUIRED))
@@ -146,8 +163,8 @@ def test_dbc_message_contract(name):
 
 
 def test_dbc_ids_and_data_ids_are_unique():
-    messages = database().messages
-    assert len({m.frame_id for m in messages}) == len(messages)
+    messages = e2e_messages()
+    assert len({m.frame_id for m in database().messages}) == len(database().messages)
     assert len({can_bridge.data_id(m) for m in messages}) == len(messages)
 
 
@@ -349,7 +366,7 @@ def reason_of(codec: Codec, frame: can.Message) -> Reason:
 
 def test_unknown_id():
     frame = good_frame()
-    frame.arbitration_id = 0x121
+    frame.arbitration_id = 0x123
     with pytest.raises(FrameError) as info:
         Codec().decode(frame)
     assert info.value.reason is Reason.UNKNOWN_ID and info.value.message_name is None
@@ -408,7 +425,10 @@ def test_lost_frames_up_to_max_delta_are_accepted():
     assert rx.decode(frames[5])["Counter"] == 5  # 2 lost
     assert rx.lost() == {"EgoState": 3}
     assert reason_of(rx, frames[9]) is Reason.COUNTER_SKIPPED  # 3 lost: too many
-    assert rx.decode(frames[10])["Counter"] == 10  # ... but 9, 10 are a sequence: resync
+    assert reason_of(rx, frames[10]) is Reason.COUNTER_SKIPPED  # refused frames move nothing
+    assert rx.decode(frames[7])["Counter"] == 7  # the reference is still 5
+    rx.reset("EgoState")  # the owner's timeout: any counter again
+    assert rx.decode(frames[11])["Counter"] == 11
 
 
 def test_a_stray_frame_does_not_poison_the_genuine_stream():
@@ -422,12 +442,25 @@ def test_a_stray_frame_does_not_poison_the_genuine_stream():
         assert reason_of(rx, stray) is Reason.COUNTER_SKIPPED
 
 
-def test_a_long_loss_resynchronises_after_two_frames_even_on_a_wrapped_counter():
+def test_two_stray_frames_in_sequence_do_not_resynchronise_the_receiver():
+    """Junk that continues its own sequence (the old rule took two such frames as a sender
+    restart) never moves the reference: the genuine stream goes on being accepted."""
     tx, rx = Codec(), Codec()
-    frames = [tx.encode("EgoState", SAMPLES["EgoState"]) for _ in range(40)]
-    rx.decode(frames[0])
-    assert reason_of(rx, frames[31]) is Reason.COUNTER_SKIPPED  # 30 lost: counter 15
-    assert rx.decode(frames[32])["Counter"] == 0  # equal to the old reference, but new
+    for i in range(20):
+        assert rx.decode(tx.encode("EgoState", SAMPLES["EgoState"]))["Counter"] == i % 16
+        for k in (8, 9):
+            stray = raw_frame("EgoState", (i + k) % 16, Speed=1.0)
+            assert reason_of(rx, stray) is Reason.COUNTER_SKIPPED
+
+
+def test_a_value_refused_frame_with_the_next_counter_does_not_move_the_reference():
+    """The collision of issue 15: CRC-valid junk with out-of-range values carrying the
+    genuine sender's next counter; the genuine frame with that counter is still accepted."""
+    tx, rx = Codec(), Codec()
+    for i in range(40):
+        junk = raw_frame("LeadObject", i % 16, Valid=1, Distance=300.0)
+        assert reason_of(rx, junk) is Reason.OUT_OF_RANGE
+        assert rx.decode(tx.encode("LeadObject", SAMPLES["LeadObject"]))["Counter"] == i % 16
 
 
 def test_first_frame_accepted_with_any_counter():
@@ -561,9 +594,9 @@ def test_codec_refuses_databases_off_the_layout(edit, needle):
 
 # --------------------------------------------------------------------------------- hypothesis
 
-KNOWN_IDS = [m.frame_id for m in database().messages]
-DATA_IDS = {m.frame_id: can_bridge.data_id(m) for m in database().messages}
-NAMES = {m.frame_id: m.name for m in database().messages}
+KNOWN_IDS = [m.frame_id for m in e2e_messages()]
+DATA_IDS = {m.frame_id: can_bridge.data_id(m) for m in e2e_messages()}
+NAMES = {m.frame_id: m.name for m in e2e_messages()}
 
 
 def signal_values(name: str) -> st.SearchStrategy[dict[str, float | int | str]]:
@@ -665,23 +698,20 @@ def test_encode_of_random_in_range_values_round_trips(case):
 @SETTINGS
 @given(st.lists(st.integers(0, 15), min_size=1, max_size=40))
 def test_counter_supervision_matches_the_model(counters):
-    """The model: accept an advance of 1..3 from the reference, or of 1..3 from the last
-    refused frame (a new sequence); refuse 0 as repeated, anything else as skipped; a
-    refused frame never becomes the reference."""
+    """The model: accept an advance of 1..3 from the reference; refuse 0 as repeated,
+    anything else as skipped; a refused frame never becomes the reference."""
     rx = Codec()
-    last = candidate = None
+    last = None
     for counter in counters:
         frame = raw_frame("EgoState", counter, Speed=10.0)
         delta = None if last is None else (counter - last) % 16
-        new_sequence = candidate is not None and 1 <= (counter - candidate) % 16 <= 3
-        if last is None or 1 <= delta <= 3 or new_sequence:
+        if last is None or 1 <= delta <= 3:
             expected = None
-            last, candidate = counter, None
+            last = counter
         elif delta == 0:
             expected = Reason.COUNTER_REPEATED
         else:
             expected = Reason.COUNTER_SKIPPED
-            candidate = counter
         try:
             rx.decode(frame)
             outcome = None

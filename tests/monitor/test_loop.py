@@ -216,9 +216,9 @@ def test_dropped_frames_lead_to_emergency_and_recover() -> None:
     r = run(SUDDEN_BRAKE, drops)
     check_invariants(r)
     stale_then_recovers(r, {"FaultLeadStale", "FaultEgoStale"})
-    # the counters jumped by 31 (15 mod 16, beyond MaxDeltaCounter): one frame refused
-    # per message, then the next continues its sequence and resynchronises
-    assert r.stats.rejected == {"COUNTER_SKIPPED": 2}
+    # the counters jumped by 31 (15 mod 16, beyond MaxDeltaCounter), after 3 s without a
+    # frame: longer than the receiver's resync time, so the first new frame is taken
+    assert r.stats.rejected == {}
     # the gap bound while blind: the last gap moved forward by the age (7a): the most
     # the ego can cover at a_m from the speed bound
     last = r.records[FIRST - 1]
@@ -255,14 +255,13 @@ def test_stale_ego_only() -> None:
         ("corrupt-crc", "CRC_MISMATCH", True),
         ("lead-out-of-range", "OUT_OF_RANGE", True),
         ("repeat-counter", "COUNTER_REPEATED", False),
-        ("unknown-flood", "UNKNOWN_ID", False),
     ],
 )
 def test_rejected_frames(kind: str, reason: str, stale: bool, nominal: Run) -> None:
     r = run(SUDDEN_BRAKE, [F.parse(f"{kind}:{FIRST}:{LAST}")])
     check_invariants(r)
     periods = LAST - FIRST + 1
-    per_period = 20 if kind == "unknown-flood" else 1
+    per_period = 1
     assert r.stats.rejected[reason] == periods * per_period
     assert set(r.stats.rejected) <= {reason, "COUNTER_SKIPPED"}
     assert r.stats.rejected_total == sum(r.stats.rejected.values())
@@ -280,6 +279,17 @@ def test_rejected_frames(kind: str, reason: str, stale: bool, nominal: Run) -> N
         assert all("FaultLeadStale" not in x.faults for x in r.records)
         assert [x.target_speed for x in r.records] == [x.target_speed for x in nominal.records]
         assert r.metrics["min_gap"] == nominal.metrics["min_gap"]
+
+
+def test_frames_of_other_ids_never_reach_the_monitor(nominal: Run) -> None:
+    """20 frames of unknown ids per period: the bus's filters (python-can can_filters; the
+    kernel's on SocketCAN) pass the input ids only, so nothing is even counted and the drive
+    is the nominal one."""
+    r = run(SUDDEN_BRAKE, [F.parse(f"unknown-flood:{FIRST}:{LAST}")])
+    check_invariants(r)
+    assert r.stats.rejected == {} and r.stats.ignored_frames == 0
+    assert all("FaultRejected" not in x.faults for x in r.records)
+    assert [x.accel_request for x in r.records] == [x.accel_request for x in nominal.records]
 
 
 # ---------------------------------------------------------------------- the advanced controller
@@ -475,10 +485,13 @@ def test_stop_does_not_wait_for_a_hung_mpc(buses) -> None:
     monitor.start()
     try:  # until the worker (started in the background) has taken the hanging call
         for _ in range(600):
-            at = stamp(time.time())
+            now = time.time()
+            at = stamp(now)
             peer.send(tx.encode("LeadObject", {"Valid": 1, "Distance": 30.0,
-                                               "RelativeSpeed": 0.0, "SampleTime": at}))
-            peer.send(tx.encode("EgoState", {"Speed": 10.0, "Accel": 0.0, "SampleTime": at}))
+                                               "RelativeSpeed": 0.0, "SampleTime": at},
+                                sampled=now))  # fmt: skip
+            peer.send(tx.encode("EgoState", {"Speed": 10.0, "Accel": 0.0, "SampleTime": at},
+                                sampled=now))  # fmt: skip
             time.sleep(0.1)
             if any(r.advanced in ("late", "busy") for r in monitor.records):
                 break

@@ -38,8 +38,8 @@ from safeacc.monitor import faults as F
 from safeacc.monitor import glue
 from safeacc.monitor.advanced import AdvancedWorker
 from safeacc.monitor.bus_sim import BusErrors, bus_world
-from safeacc.monitor.faults import rewrite, values
-from safeacc.monitor.inputs import InputStore
+from safeacc.monitor.faults import values
+from safeacc.monitor.inputs import KEEP, InputStore, can_filters
 from safeacc.monitor.options import MonitorOptions, load, options_from_dict, validate_options
 from safeacc.monitor.outputs import FAULT_BITS, Output, floor_to
 from safeacc.monitor.plausibility import EgoObserver, GapObserver
@@ -550,7 +550,7 @@ def test_status_saturates_and_carries_the_fault_bits() -> None:
     _, status = sent(output(50.0, 0.0, 500.0, v_advanced=150.0, rejected_frames=70000,
                             faults=faults))  # fmt: skip
     assert status["VMax"] == 102.3 and status["VAdvanced"] == 102.3  # the DBC maximum
-    assert status["RejectedFrames"] == 4095
+    assert status["RejectedFrames"] == 255
     assert {b for b in FAULT_BITS if status[b]} == faults
     assert set(FAULT_BITS) == {s.name for s in database().get_message_by_name(
         "MonitorStatus").signals if s.name.startswith("Fault")}  # fmt: skip
@@ -587,61 +587,54 @@ LEAD = {"Valid": 1, "Distance": 20.0, "RelativeSpeed": -1.0, "SampleTime": 0.0}
 EGO = {"Speed": 10.0, "Accel": 0.5, "SampleTime": 0.0}
 
 
-def test_input_store_keeps_inputs_and_counts_the_rest() -> None:
+def test_input_store_queues_inputs_and_counts_the_rest() -> None:
     tx, store = Codec(), InputStore()
-    assert store.snapshot().latest("LeadObject") is None
-    assert store.snapshot().frames_seen == 0
-    store.on_message_received(tx.encode("LeadObject", LEAD))
+    assert store.take() == [] and store.snapshot().frames_seen == 0
+    lead = tx.encode("LeadObject", LEAD)
+    store.on_message_received(lead)
     store.on_message_received(tx.encode("EgoState", EGO))
     store.on_message_received(tx.encode("AdvancedCommand", {"TargetSpeed": 60.0}))
     store.on_message_received(tx.encode("SpeedCommand", {"Mode": "SAFE", "TargetSpeed": 3.0,
                                                          "AccelRequest": 0.0}))  # fmt: skip
-    store.on_message_received(tx.encode("LeadObject", {**LEAD, "Valid": 0, "Distance": 99.0}))
-    snap = store.snapshot()
-    lead = snap.latest("LeadObject")
-    assert lead is not None and lead.signals["Valid"] == 0 and lead.seq == 2  # kept
-    assert [f.signals["Distance"] for f in snap.since("LeadObject", 0)] == [20.0, 99.0]
-    assert snap.since("LeadObject", 2) == ()
-    assert snap.latest("EgoState").signals["Speed"] == 10.0  # type: ignore[union-attr]
-    assert snap.latest("AdvancedCommand").signals["TargetSpeed"] == 60.0  # type: ignore[union-attr]
-    assert snap.ignored == 1 and snap.lead_invalid == 1 and snap.rejected_total == 0
-    assert snap.frames_seen == 5 and "CRC" not in lead.signals and lead.arrival > 0.0
-    store.refuse(Reason.NOT_FRESH)
-    assert store.snapshot().rejected == {Reason.NOT_FRESH: 1}
-
-
-def test_input_store_counts_rejections_by_reason() -> None:
-    tx, store = Codec(), InputStore()
-    good = tx.encode("LeadObject", LEAD)
-    store.on_message_received(good)
-    store.on_message_received(good)  # COUNTER_REPEATED
-    bad_crc = bytearray(tx.encode("LeadObject", LEAD).data)
-    bad_crc[0] ^= 0x55
-    store.on_message_received(can.Message(arbitration_id=0x120, is_extended_id=False,
-                                          data=bytes(bad_crc)))  # fmt: skip
     store.on_message_received(can.Message(arbitration_id=0x7FF, is_extended_id=False,
                                           data=bytes(8)))  # fmt: skip
-    store.on_message_received(can.Message(arbitration_id=0x130, is_extended_id=False,
-                                          data=bytes(4)))  # fmt: skip
     store.on_message_received(can.Message(arbitration_id=0x130, is_extended_id=True,
                                           data=bytes(8)))  # fmt: skip
-    # the first EgoState, out of range (the counter of a first frame is not checked)
-    store.on_message_received(rewrite(tx.encode("EgoState", EGO), Speed=90.0))
-    for _ in range(3):  # 3 LeadObjects lost: beyond MaxDeltaCounter
-        tx.encode("LeadObject", LEAD)
-    store.on_message_received(tx.encode("LeadObject", LEAD))
+    bad_crc = bytearray(lead.data)
+    bad_crc[0] ^= 0x55  # judged by the loop's receiver, not here: queued
+    store.on_message_received(can.Message(arbitration_id=0x120, is_extended_id=False,
+                                          data=bytes(bad_crc)))  # fmt: skip
+    taken = store.take()
+    assert [r.name for r in taken] == ["LeadObject", "LeadObject", "EgoState", "AdvancedCommand"]
+    assert taken[0].msg is lead and taken[0].arrival > 0.0
     snap = store.snapshot()
-    assert snap.rejected == {
-        Reason.COUNTER_REPEATED: 1,
-        Reason.CRC_MISMATCH: 1,
-        Reason.UNKNOWN_ID: 1,
-        Reason.WRONG_LENGTH: 1,
-        Reason.MALFORMED: 1,
-        Reason.OUT_OF_RANGE: 1,
-        Reason.COUNTER_SKIPPED: 1,
-    }
-    assert snap.rejected_total == 7 and snap.frames_seen == 8
-    assert snap.latest("LeadObject").seq == 1  # type: ignore[union-attr]
+    assert snap.ignored == 1 and snap.frames_seen == 7
+    assert snap.rejected == {Reason.UNKNOWN_ID: 1, Reason.MALFORMED: 1}
+    assert store.take() == []  # taken once
+    store.refuse(Reason.NOT_FRESH)
+    assert store.rejected_total == 3
+
+
+def test_input_store_reads_a_bounded_number_of_frames_per_period() -> None:
+    """A flood on an input id itself: at most KEEP frames of it per period, the newest;
+    the dropped ones are counted (QUEUE_FULL)."""
+    tx, store = Codec(), InputStore()
+    frames = [tx.encode("EgoState", EGO) for _ in range(KEEP + 5)]
+    for msg in frames:
+        store.on_message_received(msg)
+    store.on_message_received(tx.encode("LeadObject", LEAD))
+    taken = store.take()
+    assert [r.msg for r in taken if r.name == "EgoState"] == frames[5:]
+    assert [r.name for r in taken].count("LeadObject") == 1
+    assert store.snapshot().rejected == {Reason.QUEUE_FULL: 5}
+
+
+def test_input_store_passes_only_input_ids_to_the_bus_filters() -> None:
+    names = {m.frame_id: m.name for m in database().messages}
+    passed = {names[f["can_id"]] for f in can_filters()}
+    assert passed == {"LeadObject", "LeadObjectMac", "EgoState", "EgoStateMac",
+                      "AdvancedCommand"}  # fmt: skip
+    assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in can_filters())
 
 
 def test_input_store_survives_bus_errors_and_odd_timestamps() -> None:
@@ -655,10 +648,9 @@ def test_input_store_survives_bus_errors_and_odd_timestamps() -> None:
     msg = tx.encode("EgoState", EGO)
     msg.timestamp = None  # type: ignore[assignment]
     store.on_message_received(msg)
-    snap = store.snapshot()
-    ego = snap.latest("EgoState")
-    assert snap.frames_seen == 5 and ego is not None and ego.seq == 5
-    assert math.isfinite(ego.arrival) and ego.arrival > 0.0
+    taken = store.take()
+    assert store.snapshot().frames_seen == 5 and len(taken) == 5
+    assert all(math.isfinite(r.arrival) and r.arrival > 0.0 for r in taken)
 
 
 KNOWN_IDS = [m.frame_id for m in database().messages]
@@ -691,11 +683,10 @@ def test_input_store_never_raises_on_garbage(messages: list[can.Message]) -> Non
     store = InputStore()
     for msg in messages:
         store.on_message_received(msg)
+    taken = len(store.take())
     snap = store.snapshot()
     assert snap.frames_seen == len(messages)
-    accepted = sum(len(kept) for kept in snap.frames.values())
-    total = snap.rejected_total + accepted + snap.ignored
-    assert total == len(messages)
+    assert snap.rejected_total + taken + snap.ignored == len(messages)
     assert snap.rejected_total == sum(snap.rejected.values())
 
 
@@ -718,9 +709,9 @@ def test_input_store_behind_a_notifier(messages: list[can.Message]) -> None:
             assert store.wait_frames(len(sendable) + 1, timeout=10.0)
         finally:
             notifier.stop()
-    snap = store.snapshot()
-    assert snap.frames_seen == len(sendable) + 1
-    assert snap.latest("EgoState").signals["Speed"] == 3.0  # type: ignore[union-attr]
+    assert store.snapshot().frames_seen == len(sendable) + 1
+    last = store.take()[-1]
+    assert last.name == "EgoState" and Codec().check(last.msg).signals["Speed"] == 3.0
     assert store.bus_errors == 0
 
 

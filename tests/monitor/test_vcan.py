@@ -54,6 +54,7 @@ from pathlib import Path
 
 import pytest
 
+from safeacc import can_bridge
 from safeacc.can_bridge import Codec, FrameError, Reason, database
 from tests.conftest import REPO_ROOT
 
@@ -134,7 +135,7 @@ SAMPLES = {
         "FaultLeadStale": 1, "FaultEgoStale": 0, "FaultAdvancedStale": 1, "FaultMpc": 0,
         "VMax": 31.4, "VSafe": 20.1, "VAdvanced": 102.3, "FaultModel": 1,
         "FaultRejected": 0, "FaultLead": 1, "FaultLatency": 0, "FaultLag": 1, "FaultBrake": 0,
-        "RejectedFrames": 4095,
+        "FaultSender": 1, "RejectedFrames": 255,
     },
 }  # fmt: skip
 
@@ -143,7 +144,8 @@ def test_codec_frames_round_trip_over_vcan0(bus_pair) -> None:
     """Codec.encode -> send on vcan0 -> receive on another socket -> Codec.decode gives the
     same values, every message of the DBC, 20 frames each (the alive counter wraps)."""
     tx, rx = bus_pair
-    assert set(SAMPLES) == {m.name for m in database().messages}
+    e2e = {m.name for m in database().messages if can_bridge.dbc.authenticates(m) is None}
+    assert set(SAMPLES) == e2e  # the SecOC MAC messages are built by can_bridge.secoc
     enc, dec = Codec(), Codec()
     for name, values in SAMPLES.items():
         for i in range(20):

@@ -1,0 +1,173 @@
+"""The monitor's receiver: every check of an input frame, and state that moves only on
+accepted frames.
+
+:meth:`Receiver.accept` takes one frame and the receiver's clock "now" (the tick instant
+on the frames' time base) and either returns it accepted or raises :class:`FrameError`;
+it never changes its state for a refused frame, whatever its counter, stamp or payload,
+so no junk, stray or replayed frame can make the genuine stream look stale.  In order:
+
+1. :meth:`Codec.check`: frame kind, id, length, the E2E CRC (over the freshness epoch
+   too, so a frame replayed a whole wrap of SampleTime later fails it), finite values
+   inside the DBC ranges;
+2. ``FROM_FUTURE``: a SampleTime later than ``now + clock_error``;
+3. the alive counter against the last *accepted* frame of the id: an advance of
+   1..MaxDeltaCounter (``COUNTER_REPEATED``, ``COUNTER_SKIPPED``).  When no frame of the
+   id has been accepted for ``resync`` seconds (a sender that restarted, or a stream
+   that was lost) any counter is taken: time, never a refused frame, resynchronises;
+4. ``NOT_FRESH``: a SampleTime instant not later than that of the last accepted frame of
+   the message (even after a resync: the freshness value never repeats);
+5. under the SecOC profile (an :class:`safeacc.can_bridge.secoc.Authenticator`), a MAC
+   frame of this period that verifies (``AUTH_FAILED``); MAC frames themselves are
+   taken by :meth:`Receiver.accept` too and kept until their frame comes (at most
+   :data:`MACS_KEPT` per message).
+
+Then, and only then, the counter, the freshness reference and the time of acceptance
+move.  A frame refused at step 3, 4 or 5 that is not a bit-identical repeat of the last
+accepted one, while the stream is alive (within ``resync`` of its last accepted frame),
+is marked ``foreign`` on the error: a second sender on the id (the caller counts it).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import can
+
+from .codec import Codec, check_sequence
+from .errors import FrameError, Reason
+from .secoc import Authenticator
+from .timebase import SAMPLE_TIME_SIGNAL
+
+MACS_KEPT = 16
+"""MAC frames kept per authenticated message until their frame comes."""
+
+
+@dataclass(frozen=True)
+class Accepted:
+    """An accepted frame."""
+
+    name: str
+    """The DBC message."""
+    signals: dict[str, float | int | str]
+    """Decoded physical values (SI units), ``Counter`` included."""
+    instant: float | None
+    """[s]: the sample instant (start of its millisecond) of a stamped message, else None."""
+    lost: int
+    """Frames the alive counter says were lost just before this one."""
+
+
+@dataclass(frozen=True)
+class _State:
+    counter: int
+    at: float  # [s] receiver clock at acceptance
+    data: bytes
+
+
+class Receiver:
+    """Per-message acceptance state of the monitor's inputs (module docstring).
+
+    Args:
+        codec: the codec whose database and checks are used (its own counter state is not).
+        clock_error: [s] how far ahead of the receiver's clock a sender's may be.
+        resync: [s] after this long without an accepted frame of an id, any counter is
+            taken again.
+        authenticator: the SecOC profile's, or None (E2E only).
+
+    Not thread-safe: one thread (the monitor's loop) calls it.
+    """
+
+    def __init__(
+        self,
+        codec: Codec,
+        clock_error: float,
+        resync: float,
+        authenticator: Authenticator | None = None,
+    ) -> None:
+        self._codec = codec
+        self.clock_error = clock_error
+        self.resync = resync
+        self._auth = authenticator
+        self._state: dict[str, _State] = {}
+        self._fresh: dict[str, float] = {}
+        self._macs: dict[str, deque[bytes]] = {}
+        self.lost: dict[str, int] = {}
+        """Frames reported lost by accepted counter advances above 1, by message."""
+
+    @property
+    def authenticated(self) -> frozenset[str]:
+        """The messages that must carry a MAC (empty without the SecOC profile)."""
+        return self._auth.messages if self._auth is not None else frozenset()
+
+    def accept(self, msg: can.Message, now: float) -> Accepted:
+        """Accept ``msg`` at the receiver's clock ``now`` [s], or raise FrameError (and
+        change nothing)."""
+        checked = self._codec.check(msg, now)
+        name = checked.name
+        target = self._codec.mac_for(name)
+        if target is not None:
+            if target in self.authenticated:
+                self._macs.setdefault(target, deque(maxlen=MACS_KEPT)).append(checked.data)
+            return Accepted(name, checked.signals, None, 0)
+        at = checked.instant
+        if at is not None and at > now + self.clock_error:
+            raise FrameError(
+                Reason.FROM_FUTURE,
+                name,
+                f"SampleTime {checked.signals[SAMPLE_TIME_SIGNAL]} ms is "
+                f"{1000.0 * (at - now):.1f} ms ahead of the receiver's clock (clock error "
+                f"allowed: {1000.0 * self.clock_error:.1f} ms)",
+                signal=SAMPLE_TIME_SIGNAL,
+                arbitration_id=msg.arbitration_id,
+            )
+        state = self._state.get(name)
+        alive = state is not None and now - state.at <= self.resync
+        try:
+            assert checked.counter is not None
+            delta = check_sequence(
+                name,
+                msg.arbitration_id,
+                self._codec.max_delta(name),
+                state.counter if alive and state is not None else None,
+                checked.counter,
+            )
+            last = self._fresh.get(name)
+            if at is not None and last is not None and at <= last:
+                raise FrameError(
+                    Reason.NOT_FRESH,
+                    name,
+                    f"SampleTime {checked.signals[SAMPLE_TIME_SIGNAL]} ms "
+                    f"({at - last:+.4f} s from the last accepted frame) is not newer "
+                    "(replayed, repeated or reordered)",
+                    signal=SAMPLE_TIME_SIGNAL,
+                    arbitration_id=msg.arbitration_id,
+                )
+            mac = None
+            if name in self.authenticated:
+                assert self._auth is not None
+                kept = self._macs.get(name, deque())
+                mac = self._auth.verify(
+                    name, checked.data, float(checked.signals[SAMPLE_TIME_SIGNAL]), now,
+                    list(kept),
+                )  # fmt: skip
+        except FrameError as exc:
+            exc.foreign = alive and state is not None and checked.data != state.data
+            raise
+        # accepted: now, and only now, the state moves
+        if mac is not None:
+            self._macs[name].remove(mac)
+        self._state[name] = _State(checked.counter, now, checked.data)
+        if at is not None:
+            self._fresh[name] = at
+        lost = delta - 1 if alive else 0
+        if lost:
+            self.lost[name] = self.lost.get(name, 0) + lost
+        return Accepted(name, checked.signals, at, lost)
+
+    def reference(self, name: str) -> tuple[int, float, float | None] | None:
+        """(last accepted counter, receiver time of its acceptance [s], its sample instant
+        [s] or None) of ``name``; None before the first accepted frame."""
+        state = self._state.get(name)
+        if state is None:
+            return None
+        return state.counter, state.at, self._fresh.get(name)

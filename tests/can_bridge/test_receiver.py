@@ -1,0 +1,289 @@
+"""The monitor's receiver (can_bridge.receiver): state moves only on accepted frames; the
+freshness epoch under the CRC; two senders on one id; the SecOC profile (issue 15)."""
+
+from __future__ import annotations
+
+import logging
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from safeacc.can_bridge import Codec, FrameError, Reason, database, stamp
+from safeacc.can_bridge.codec import crc
+from safeacc.can_bridge.receiver import Receiver
+from safeacc.can_bridge.secoc import Authenticator, KeyFileError, load_key
+from safeacc.can_bridge.timebase import epoch
+
+SETTINGS = settings(derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PERIOD = 0.1
+CLOCK_ERROR = 0.0005
+RESYNC = 0.3
+KEY = bytes(range(16))
+LEAD = {"Valid": 1, "Distance": 40.0, "RelativeSpeed": -1.0}
+LEAD_ID = database().get_message_by_name("LeadObject").frame_id
+
+
+def lead(tx: Codec, t: float, **signals: float) -> can.Message:
+    """The LeadObject sampled at ``t`` [s] (the period's instant)."""
+    return tx.encode("LeadObject", {**LEAD, **signals, "SampleTime": stamp(t)}, sampled=t)
+
+
+def raw(t: float, counter: int, sample_time: float | None = None, **signals: float) -> can.Message:
+    """A LeadObject with any counter and stamp and a CRC valid for the epoch of ``t``
+    (cantools directly: values outside the DBC ranges are written too)."""
+    m = database().get_message_by_name("LeadObject")
+    stamp_ms = stamp(t) if sample_time is None else sample_time
+    values = {**LEAD, **signals, "SampleTime": stamp_ms, "CRC": 0, "Counter": counter}
+    data = bytearray(m.encode(values, scaling=True, strict=False))
+    data[0] = crc(data, 0x12, epoch(t))
+    return can.Message(arbitration_id=m.frame_id, is_extended_id=False, data=bytes(data))
+
+
+def reason(rx: Receiver, msg: can.Message, now: float) -> FrameError:
+    with pytest.raises(FrameError) as info:
+        rx.accept(msg, now)
+    return info.value
+
+
+def receiver(auth: Authenticator | None = None) -> Receiver:
+    return Receiver(Codec(), CLOCK_ERROR, RESYNC, auth)
+
+
+# ---------------------------------------------------------------------- no rejected frame moves it
+
+
+def bad_frames(tx: Codec, t: float, last_counter: int) -> dict[Reason, can.Message]:
+    """One frame per rejection reason the receiver can give a LeadObject, each with the
+    genuine sender's *next* counter where it has one (the poisoning of issue 15)."""
+    nxt = (last_counter + 1) % 16
+    good = raw(t, nxt)
+    flipped = bytearray(good.data)
+    flipped[3] ^= 0x01
+    return {
+        Reason.CRC_MISMATCH: can.Message(arbitration_id=LEAD_ID, is_extended_id=False,
+                                         data=bytes(flipped)),
+        Reason.OUT_OF_RANGE: raw(t, nxt, Distance=300.0),
+        Reason.WRONG_LENGTH: can.Message(arbitration_id=LEAD_ID, is_extended_id=False,
+                                         data=good.data[:6]),
+        Reason.MALFORMED: can.Message(arbitration_id=LEAD_ID, is_extended_id=True,
+                                      data=good.data),
+        Reason.UNKNOWN_ID: can.Message(arbitration_id=0x123, is_extended_id=False,
+                                       data=good.data),
+        Reason.COUNTER_REPEATED: raw(t, last_counter, Distance=12.0),
+        Reason.COUNTER_SKIPPED: raw(t, (last_counter + 8) % 16, Distance=12.0),
+        Reason.NOT_FRESH: raw(t, nxt, sample_time=stamp(t - 0.2), Distance=12.0),
+        Reason.FROM_FUTURE: raw(t, nxt, sample_time=stamp(t + 0.05), Distance=12.0),
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("why", [r for r in Reason if r not in (
+    Reason.NOT_FINITE,  # no float signal in the DBC: no frame can carry a NaN
+    Reason.AUTH_FAILED,  # the SecOC profile: test_secoc_refusals_change_nothing
+    Reason.QUEUE_FULL,  # the monitor's queue, before the receiver (tests/monitor)
+)])  # fmt: skip
+def test_a_rejected_frame_changes_nothing(why: Reason) -> None:
+    """For every reason: the refused frame (the genuine next counter, or a repeated or
+    skipped one, any stamp) leaves the counter, the freshness reference and the time of
+    the last acceptance alone, and the genuine stream goes on as if it had not come."""
+    tx, rx, twin = Codec(), receiver(), receiver()
+    for k in range(40):
+        t = 30.0 + k * PERIOD
+        genuine = lead(tx, t)
+        now = t + 0.03
+        before = rx.reference("LeadObject")
+        if before is not None:
+            bad = bad_frames(tx, t, before[0])[why]
+            assert reason(rx, bad, now).reason is why
+            assert rx.reference("LeadObject") == before
+        a, b = rx.accept(genuine, now), twin.accept(genuine, now)
+        assert a == b and rx.reference("LeadObject") == twin.reference("LeadObject")
+
+
+junk = st.builds(
+    lambda counter, stamp_ms, distance, flip, length: (counter, stamp_ms, distance, flip, length),
+    st.integers(0, 15),
+    st.integers(0, 65535),
+    st.sampled_from([5.0, 40.0, 300.0, 600.0]),
+    st.one_of(st.none(), st.integers(0, 63)),
+    st.sampled_from([8, 8, 8, 7]),
+)
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.booleans(), junk), min_size=1, max_size=60))
+def test_no_junk_frame_that_is_refused_changes_what_the_genuine_stream_gets(script) -> None:
+    """Any counter, any stamp, any value, bit flips: every refused junk frame leaves the
+    receiver exactly as a twin that never saw it, until a junk frame is *accepted* (then it
+    was indistinguishable from a genuine one: a second sender, test_two_senders_...)."""
+    tx, rx, twin = Codec(), receiver(), receiver()
+    for k, (send_junk, (counter, stamp_ms, distance, flip, length)) in enumerate(script):
+        t = 100.0 + k * PERIOD
+        if send_junk:
+            frame = raw(t, counter, sample_time=stamp_ms, Distance=distance)
+            data = bytearray(frame.data)
+            if flip is not None:
+                data[flip // 8] ^= 1 << (flip % 8)
+            frame = can.Message(arbitration_id=LEAD_ID, is_extended_id=False,
+                                data=bytes(data[:length]))  # fmt: skip
+            before = rx.reference("LeadObject")
+            try:
+                rx.accept(frame, t + 0.01)
+            except FrameError:
+                assert rx.reference("LeadObject") == before
+            else:
+                return
+        genuine = lead(tx, t)
+        outcomes = []
+        for r in (rx, twin):
+            try:
+                outcomes.append(r.accept(genuine, t + 0.03))
+            except FrameError as exc:
+                outcomes.append(exc.reason)  # type: ignore[arg-type]
+        assert outcomes[0] == outcomes[1]
+        assert rx.reference("LeadObject") == twin.reference("LeadObject")
+
+
+def test_only_time_resynchronises_the_counter() -> None:
+    """A sender that restarted (a new counter sequence) is taken once its old stream has
+    been silent for ``resync``; refused frames before that never resynchronise."""
+    tx, rx = Codec(), receiver()
+    for k in range(11):  # counters 0..10
+        rx.accept(lead(tx, 9.0 + 0.1 * k), 9.0 + 0.1 * k + 0.01)
+    restarted = Codec()
+    for j in range(3):  # counters 0, 1, 2 at 10.1, 10.2, 10.3: within RESYNC of 10.01
+        t = 10.1 + 0.1 * j
+        assert reason(rx, lead(restarted, t), t + 0.01).reason is Reason.COUNTER_SKIPPED
+        assert rx.reference("LeadObject")[:2] == (10, 10.01)  # type: ignore[index]
+    late = lead(restarted, 10.4)  # counter 3 of the new sequence, 0.39 s after: resync
+    assert rx.accept(late, 10.41).signals["Counter"] == 3
+    assert rx.reference("LeadObject")[0] == 3  # type: ignore[index]
+
+
+# ---------------------------------------------------------------------- freshness, no wrap
+
+
+def test_a_stretch_replayed_a_whole_wrap_later_fails_the_crc() -> None:
+    """SampleTime repeats after 65.536 s; the CRC covers the epoch, so frames recorded one
+    wrap earlier are refused (CRC_MISMATCH 255 times in 256; the rest by counter or
+    freshness), while the genuine frames around them are taken."""
+    tx, rx = Codec(), receiver()
+    recorded = [lead(tx, 5.0 + 0.1 * k) for k in range(160)]  # 16 s recorded
+    for k, msg in enumerate(recorded):
+        rx.accept(msg, 5.0 + 0.1 * k + 0.01)
+    reasons: dict[Reason, int] = {}
+    for k, old in enumerate(recorded):
+        t = 5.0 + 65.536 + 0.1 * k
+        rx.accept(lead(tx, t), t + 0.01)  # the genuine frame of that period ...
+        exc = reason(rx, old, t + 0.02)  # ... and the replayed one, same stamp
+        reasons[exc.reason] = reasons.get(exc.reason, 0) + 1
+    assert sum(reasons.values()) == 160
+    assert reasons.get(Reason.CRC_MISMATCH, 0) >= 150
+    assert epoch(5.0) == 0 and epoch(70.6) == 1
+
+
+def test_the_epoch_is_plain_profile_2_in_the_first_wrap() -> None:
+    from cantools.autosar import check_profile2_crc
+
+    msg = lead(Codec(), 12.3)
+    assert check_profile2_crc(bytes(msg.data), 0x12)
+    later = lead(Codec(), 12.3 + 65.536)
+    assert later.data[1:] == msg.data[1:] and later.data[0] != msg.data[0]
+
+
+# ---------------------------------------------------------------------- two senders
+
+
+def test_frames_of_a_second_sender_are_marked_foreign_repeats_are_not() -> None:
+    tx, rx = Codec(), receiver()
+    t = 20.0
+    first = lead(tx, t)
+    rx.accept(first, t + 0.01)
+    assert not reason(rx, first, t + 0.02).foreign  # a bit-identical repeat (a gateway)
+    fake = raw(t, first.data[1] & 0x0F, Distance=80.0)  # same counter, other data
+    exc = reason(rx, fake, t + 0.02)
+    assert exc.reason is Reason.COUNTER_REPEATED and exc.foreign
+    ahead = raw(t, ((first.data[1] & 0x0F) + 8) % 16)
+    assert reason(rx, ahead, t + 0.02).foreign
+    junk = raw(t, (first.data[1] & 0x0F) + 1, Distance=300.0)
+    assert not reason(rx, junk, t + 0.02).foreign  # a value error: not a sequence
+    quiet = receiver()  # no stream alive yet: nothing to be foreign to
+    quiet.accept(first, t + 0.01)
+    assert not reason(quiet, fake, t + 0.01 + RESYNC + 0.1).foreign
+
+
+# ---------------------------------------------------------------------- SecOC
+
+
+def secoc_pair() -> tuple[Codec, Authenticator, Receiver]:
+    auth = Authenticator(KEY)
+    return Codec(), auth, receiver(auth)
+
+
+def test_secoc_frames_with_their_mac_are_accepted() -> None:
+    tx, auth, rx = secoc_pair()
+    for k in range(20):
+        t = 50.0 + 0.1 * k
+        msg = lead(tx, t)
+        mac = auth.frame("LeadObject", msg, t)
+        assert mac.arbitration_id == msg.arbitration_id + 1 and mac.data[:2] == msg.data[6:8]
+        assert rx.accept(mac, t + 0.01).name == "LeadObjectMac"
+        assert rx.accept(msg, t + 0.01).signals["Distance"] == 40.0
+
+
+def test_secoc_refusals_change_nothing() -> None:
+    """Without a MAC, with a forged payload under a genuine MAC, with another key, and a
+    frame and its MAC replayed a whole wrap later: AUTH_FAILED (or the CRC), nothing moves."""
+    tx, auth, rx = secoc_pair()
+    other = Authenticator(bytes(16))
+    t = 3.0
+    first = lead(tx, t)
+    rx.accept(auth.frame("LeadObject", first, t), t + 0.01)
+    rx.accept(first, t + 0.01)
+    for k in range(1, 10):
+        t = 3.0 + 0.1 * k
+        msg = lead(tx, t)
+        before = rx.reference("LeadObject")
+        assert reason(rx, msg, t + 0.01).reason is Reason.AUTH_FAILED  # no MAC yet
+        rx.accept(other.frame("LeadObject", msg, t), t + 0.01)
+        assert reason(rx, msg, t + 0.01).reason is Reason.AUTH_FAILED  # the wrong key
+        forged = raw(t, msg.data[1] & 0x0F, Distance=90.0)
+        rx.accept(auth.frame("LeadObject", msg, t), t + 0.01)  # genuine MAC ...
+        assert reason(rx, forged, t + 0.01).reason is Reason.AUTH_FAILED  # ... other data
+        assert rx.reference("LeadObject") == before
+        assert rx.accept(msg, t + 0.01).signals["Distance"] == 40.0
+    # a recorded frame and its MAC, replayed one wrap later with a CRC valid for that epoch
+    t_old, t_new = 3.5, 3.5 + 65.536
+    old = lead(Codec(), t_old)
+    mac = auth.frame("LeadObject", old, t_old)
+    replay = raw(t_new, (rx.reference("LeadObject")[0] + 1) % 16)  # type: ignore[index]
+    assert replay.data[6:8] == old.data[6:8]
+    rx.accept(mac, t_new)
+    assert reason(rx, replay, t_new + 0.01).reason is Reason.AUTH_FAILED
+
+
+def test_key_files_are_checked_and_the_key_never_shown(tmp_path, caplog) -> None:
+    good = tmp_path / "key.hex"
+    good.write_text("# the test key\n" + KEY.hex() + "\n")
+    assert load_key(good) == KEY
+    assert KEY.hex() not in repr(Authenticator(KEY))
+    for text, needle in (
+        ("zz" * 16, ":1: not a hex string"),
+        ("00" * 15, ":1: a key of 15 bytes"),
+        ("", "expected exactly one key line, found 0"),
+        ("00" * 16 + "\n" + "11" * 16, "found 2"),
+    ):
+        bad = tmp_path / "bad.hex"
+        bad.write_text(text)
+        with pytest.raises(KeyFileError, match=needle) as info:
+            load_key(bad)
+        assert str(bad) in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(KeyFileError, match="cannot read"):
+        load_key(tmp_path / "missing.hex")
+    with caplog.at_level(logging.DEBUG):
+        tx, auth, rx = secoc_pair()
+        msg = lead(tx, 1.0)
+        rx.accept(auth.frame("LeadObject", msg, 1.0), 1.01)
+        rx.accept(msg, 1.01)
+    assert KEY.hex() not in caplog.text

@@ -1,0 +1,112 @@
+"""Issue 15's faults on the virtual bus: junk that once poisoned the receiver, a second
+sender, a replay after the freshness wrapped, a frozen EgoState, a flood of other ids.
+
+Each runs in lock-step (bus-sim and the plant as ground truth, the real Monitor, the
+schedule on virtual time) and ends without a collision, with every SpeedCommand at or
+below its period's v_max and one per period (:func:`test_loop.check_invariants`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from safeacc.monitor import MonitorOptions
+from safeacc.monitor import faults as F
+from tests.monitor.test_faults import ONSET, never_above_the_true_gap
+from tests.monitor.test_loop import CONFIG, SUDDEN_BRAKE, Run, check_invariants, run
+
+RECOVERY = MonitorOptions().recovery
+PERIOD = CONFIG.control.period
+
+
+@pytest.fixture(scope="module")
+def nominal() -> Run:
+    return run(SUDDEN_BRAKE)
+
+
+def test_junk_with_the_genuine_next_counter_changes_nothing(nominal: Run) -> None:
+    """Before every LeadObject a CRC-valid one with Distance 300 m and the genuine frame's
+    own counter (old: the genuine frames read as repeated for 371 of 372 periods, and the
+    car braked to a standstill).  Now the junk is refused and moves nothing: the drive is
+    the nominal one, request by request."""
+    r = run(SUDDEN_BRAKE, [F.parse("junk-next:1")])
+    check_invariants(r)
+    assert r.stats.rejected == {"OUT_OF_RANGE": len(r.records) - 1}
+    assert all("FaultLeadStale" not in x.faults for x in r.records[1:])
+    assert all("FaultRejected" in x.faults for x in r.records[1:])
+    assert [x.accel_request for x in r.records] == [x.accel_request for x in nominal.records]
+    assert [x.mode for x in r.records] == [x.mode for x in nominal.records]
+
+
+def test_a_second_sender_on_the_lead_id_is_a_fault_with_the_safe_fallback() -> None:
+    """A masquerade: a second sender on the LeadObject id that follows the genuine counter
+    sequence with a slowly shrinking fake gap while the real lead brakes hard (old: the
+    genuine frames were refused as duplicates, and the car collided).  Now the genuine
+    frames repeat a counter with other data: two of them set FaultSender, the id's frames
+    are not used while it holds, the lead ages and the car brakes: no collision."""
+    first = ONSET - 20
+    r = run(SUDDEN_BRAKE, [F.parse(f"masquerade:{first}")])
+    check_invariants(r)
+    never_above_the_true_gap(r)
+    assert r.stats.sender_faults == 1
+    assert r.stats.foreign_frames == {"LeadObject": len(r.records) - first}
+    assert r.stats.unused_frames > 0
+    held = [x for x in r.records if x.index > first]
+    assert all("FaultSender" in x.faults and x.mode != "MPC" for x in held)
+    assert all("FaultSender" not in x.faults for x in r.records[:first])
+    assert r.bus.records[-1].status["FaultSender"] == 1
+
+
+def test_a_second_sender_that_stops_is_forgotten_after_the_recovery_time() -> None:
+    first, last = 200, 230
+    r = run(SUDDEN_BRAKE, [F.parse(f"masquerade:{first}:{last}")])
+    check_invariants(r)
+    clear = last + math.ceil(RECOVERY / PERIOD) + 1
+    assert all("FaultSender" in x.faults for x in r.records[first + 1 : last + 1])
+    assert all("FaultSender" not in x.faults for x in r.records[clear:])
+    assert all(x.mode != "EMERGENCY" for x in r.records[clear + 5 :])
+    assert r.stats.sender_faults == 1
+
+
+def test_a_stretch_replayed_a_whole_wrap_later_is_refused() -> None:
+    """The LeadObjects of 65.6 s earlier, bit for bit, instead of the genuine ones: their
+    16-bit SampleTime reads 64 ms old (old: accepted as fresh, and a collision while the
+    real lead braked).  The CRC covers the freshness epoch: refused, the lead goes stale,
+    the car brakes."""
+    first = 656
+    r = run(SUDDEN_BRAKE, [F.parse(f"replay-old=65.6:{first}")])
+    check_invariants(r)
+    refused = sum(r.stats.rejected.values())
+    assert refused == len(r.records) - first
+    assert r.stats.rejected.get("CRC_MISMATCH", 0) >= refused - 1
+    stale = MonitorOptions().stale_periods
+    assert all("FaultLeadStale" in x.faults for x in r.records[first + stale :])
+
+
+def test_a_frozen_egostate_does_not_latch() -> None:
+    """EgoState's Speed and Accel frozen for 12 s while the lead brakes hard and the car
+    brakes at the emergency rate: the lag model refutes the frames (ego_frozen, FaultModel),
+    but a frozen reading is no evidence of a slow lag or a weak brake (old: both latched,
+    EMERGENCY until the end of the drive).  Once the frames move again every fault clears."""
+    first, last = ONSET + 10, ONSET + 130
+    r = run(SUDDEN_BRAKE, [F.parse(f"ego-frozen:{first}:{last}")])
+    check_invariants(r)
+    assert "ego_frozen" in r.stats.violations_by_check
+    assert not {"lag_slow", "brake_weak"} & set(r.stats.violations_by_check)
+    assert any("FaultModel" in x.faults for x in r.records[first:last])
+    assert all(not x.faults & {"FaultLag", "FaultBrake"} for x in r.records)
+    clear = last + 10
+    assert all(not x.faults and x.mode != "EMERGENCY" for x in r.records[clear:])
+
+
+def test_a_flood_of_other_ids_costs_no_period(nominal: Run) -> None:
+    """800 frames of other ids per period (8,000 frames/s) from the start: the bus filters
+    drop them before the monitor's queue; on the virtual schedule every period has its
+    command, and the drive is the nominal one."""
+    r = run(SUDDEN_BRAKE, [F.parse("unknown-flood=800")])
+    check_invariants(r)
+    assert r.stats.rejected == {} and r.stats.barrier_timeouts == 0
+    assert [x.index for x in r.records] == list(range(len(r.records)))
+    assert [x.accel_request for x in r.records] == [x.accel_request for x in nominal.records]
