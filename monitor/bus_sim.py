@@ -231,6 +231,9 @@ class BusSim:
         errors: :class:`BusErrors` of the sensor signals (default none).
         answer_timeout: lock-step: longest wait [s] of wall time for the monitor's answer.
         start_timeout: real time: longest wait [s] for the monitor's first command.
+        record: a python-can ``Listener`` (e.g. ``can.Logger(path)``) handed every frame
+            sent and received, stamped on the run's time base (lock-step: the simulated
+            instant, so :mod:`safeacc.monitor.shadow` replays the log on its own clock).
 
     ``step`` raises :class:`BusSimError` (real time, no monitor) and python-can's
     ``CanError`` when a frame cannot be sent.
@@ -247,6 +250,7 @@ class BusSim:
         errors: BusErrors | None = None,
         answer_timeout: float = 5.0,
         start_timeout: float = 30.0,
+        record: can.Listener | None = None,
     ) -> None:
         self.config = validate(config or Config())
         self.options = validate_options(options or MonitorOptions(), self.config)
@@ -258,6 +262,7 @@ class BusSim:
         self._start_timeout = start_timeout
         self._timeout = self.options.timeout(self.config)
         self._codec = Codec()
+        self._record = record
         self._auth = self.options.authenticator()
         self._wanted = set(input_ids())
         self.records: list[BusPeriod] = []
@@ -282,7 +287,9 @@ class BusSim:
 
     # ------------------------------------------------------------------ receiving
 
-    def _recv(self, deadline: float) -> tuple[str, dict[str, float | int | str], float] | None:
+    def _recv(
+        self, deadline: float, now: float | None = None
+    ) -> tuple[str, dict[str, float | int | str], float] | None:
         """(message name, signals, ``time.monotonic`` of its arrival) of the next decodable
         frame before ``deadline`` (monotonic), or None.  The arrival is the bus's receive
         timestamp (kernel for socketcan, send time for virtual) where it has one."""
@@ -291,9 +298,11 @@ class BusSim:
             msg = self._bus.recv(timeout=max(remaining, 0.0))
             if msg is None:
                 return None
-            now = time.monotonic()
+            mono = time.monotonic()
             age = time.time() - msg.timestamp if msg.timestamp > 0.0 else 0.0
-            arrived = now - min(max(age, 0.0), 1.0)
+            arrived = mono - min(max(age, 0.0), 1.0)
+            if now is not None:  # the monitor's answer: just after the period's instant
+                self._log(msg, now + 1e-4)
             try:
                 signals = self._codec.decode(msg)
             except FrameError as exc:
@@ -324,12 +333,22 @@ class BusSim:
             late += frame[0] == "SpeedCommand"
         return late
 
+    def _log(self, msg: can.Message, at: float) -> None:
+        """Hand ``msg`` to the recorder, stamped ``at`` [s] on the run's time base."""
+        if self._record is not None:
+            copy = can.Message(
+                timestamp=at, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                dlc=msg.dlc, data=bytes(msg.data), channel=msg.channel,
+            )  # fmt: skip
+            self._record.on_message_received(copy)
+
     def _answer(
-        self, deadline: float
+        self, deadline: float, now: float
     ) -> tuple[dict[str, float | int | str] | None, dict[str, float | int | str] | None, float]:
-        """(SpeedCommand, the MonitorStatus after it, arrival of the command) by deadline."""
+        """(SpeedCommand, the MonitorStatus after it, arrival of the command) by deadline;
+        ``now`` [s]: the period's instant on the run's time base (for the recorder)."""
         command, arrived = None, math.nan
-        while (frame := self._recv(deadline)) is not None:
+        while (frame := self._recv(deadline, now)) is not None:
             name, signals, at = frame
             if name == "SpeedCommand" and command is None:
                 command, arrived = signals, at
@@ -398,12 +417,13 @@ class BusSim:
         sent_at = time.monotonic()
         for frame in frames:
             self._bus.send(frame)
+            self._log(frame, at)
         # the monitor's bus passes its input ids only (monitor.inputs.can_filters)
         self._sent += sum(f.arbitration_id in self._wanted and not f.is_extended_id
                           for f in frames)  # fmt: skip
         if self._clock is not None:
             self._clock.tick(self._sent, at)
-        command, status, arrived = self._answer(deadline)
+        command, status, arrived = self._answer(deadline, at)
         if command is not None:
             self._last_arrival = arrived
         self.records.append(
@@ -464,6 +484,7 @@ def run_bus_sim(
     faults: Sequence[Fault] = (),
     world: World | None = None,
     errors: BusErrors | None = None,
+    record: can.Listener | None = None,
     **kwargs: float,
 ) -> Trace:
     """Play ``scenario`` on ``bus`` against whatever monitor answers; return the Trace.
@@ -472,12 +493,15 @@ def run_bus_sim(
     ``world``: what differs from the model (:class:`safeacc.sim.world.World`: the plant's true
     lag, the latency of the commands, sensor error on the observation); ``errors``:
     sensor error on the bus signals (:class:`BusErrors`; :func:`bus_world` gives both at
-    the declared bounds).  ``kwargs`` go to :class:`BusSim` (``answer_timeout``,
-    ``start_timeout``).  The trace's ``extra`` holds ``"bus"``: the :class:`BusSim` (its
-    ``records`` and ``stats``).  Raises :class:`BusSimError` (real time, no monitor) and
-    ``can.CanError`` (a frame cannot be sent).
+    the declared bounds).  ``record``: a recorder of every frame (:class:`BusSim`).
+    ``kwargs`` go to :class:`BusSim` (``answer_timeout``, ``start_timeout``).  The trace's
+    ``extra`` holds ``"bus"``: the :class:`BusSim` (its ``records`` and ``stats``).
+    Raises :class:`BusSimError` (real time, no monitor) and ``can.CanError`` (a frame
+    cannot be sent).
     """
-    sim = BusSim(bus, config, options, clock=clock, faults=faults, errors=errors, **kwargs)
+    sim = BusSim(
+        bus, config, options, clock=clock, faults=faults, errors=errors, record=record, **kwargs
+    )
     trace = simulate(sim, scenario, sim.config, world)
     extra = {**trace.extra, "bus": sim}
     return dataclasses.replace(trace, controller="bus-sim", extra=extra)

@@ -1,25 +1,25 @@
-"""``safeacc monitor``: the runtime monitor on a CAN bus until SIGINT/SIGTERM.
+"""``safeacc monitor``: the runtime monitor on a CAN bus until SIGINT/SIGTERM, or on a
+recorded log (``--shadow LOG``).
 
 Heavy imports (python-can, the MPC) happen inside the handler, so other ``safeacc``
-commands do not pay for them.  Exit status: 0 on success, 1 when the bus cannot be
-opened, 2 for a bad configuration (reported by :func:`safeacc.cli.main.main`).
+commands do not pay for them; the MPC's modules are imported only in the advanced
+controller's worker process, so the proved layer sends its first command without them.
+Exit status: 0 on success, 1 when the bus cannot be opened, 2 for a bad configuration or
+a bad log (one line on stderr).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import signal
 import sys
 import threading
+from pathlib import Path
+from typing import Any
 
-from safeacc.cli.common import (
-    bus_flags,
-    mpc_fault_flag,
-    open_bus_or_none,
-    setup_logging,
-    solver_factory,
-)
+from safeacc.cli.common import bus_flags, mpc_fault_flag, open_bus_or_none, setup_logging
 
 
 def add_subcommand(sub: argparse._SubParsersAction) -> None:
@@ -41,12 +41,25 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
         "(default: [monitor] advanced of the config, else mpc)",
     )
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument(
+        "--shadow", type=Path, metavar="LOG", default=None,
+        help="shadow mode: run on a recorded bus log (.asc, .blf, .log, .csv, .mf4) on its own "
+        "clock, never send; write what it would have commanded into --out",
+    )  # fmt: skip
+    p.add_argument(
+        "--out", type=Path, metavar="DIR", default=None,
+        help="shadow mode: the folder for commands.<suffix of LOG> and report.json "
+        "(default: LOG without its suffix, plus -shadow)",
+    )  # fmt: skip
     mpc_fault_flag(p)
     p.set_defaults(handler=cmd_monitor)
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    """Run the monitor until SIGINT/SIGTERM or ``--duration``; 1 if the bus cannot open."""
+    """Run the monitor until SIGINT/SIGTERM or ``--duration``; 1 if the bus cannot open.
+    With ``--shadow``, on the log instead (:func:`_shadow`)."""
+    if args.shadow is not None:
+        return _shadow(args)
     # Handlers first: a signal during the start-up below then stops the monitor as soon
     # as it runs (it still sends its final EMERGENCY) instead of killing the process.
     stop = threading.Event()
@@ -69,7 +82,7 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     if args.advanced is not None:
         options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
     try:
-        solver = solver_factory(args, config)
+        solver = _solver(args, config)
     except ValueError as exc:
         print(f"safeacc monitor: error: {exc}", file=sys.stderr)
         return 2
@@ -81,4 +94,59 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
             stop.wait(args.duration)
     finally:
         bus.shutdown()
+    return 0
+
+
+def _solver(args: argparse.Namespace, config: Any) -> Any:
+    """The worker's solver factory (the MPC, imported in the worker only), wrapped by the
+    ``--mpc-fault`` faults (ValueError if one is bad)."""
+    from safeacc.monitor.advanced import default_factory
+
+    factory: Any = default_factory(config)
+    if args.mpc_fault:
+        from safeacc.monitor.faults import parse_solver
+
+        for spec in args.mpc_fault:
+            factory = parse_solver(spec, factory)
+    return factory
+
+
+def _shadow(args: argparse.Namespace) -> int:
+    """``--shadow LOG``: the monitor on the log; commands.<suffix> and report.json into
+    ``--out``.  2 with one line on stderr for a bad log (nothing is written then)."""
+    import can
+
+    from safeacc.can_bridge import database
+    from safeacc.monitor.options import load, validate_options
+    from safeacc.monitor.shadow import ShadowError, shadow
+
+    setup_logging(args.log_level if args.log_level != "INFO" else "WARNING")
+    config, options = load(args.config)
+    if args.advanced is not None:
+        options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
+    log: Path = args.shadow
+    out: Path = args.out or log.with_name(log.stem + "-shadow")
+    try:
+        solver = _solver(args, config)
+        commands: list[can.Message] = []
+        ours = {database().get_message_by_name(n).frame_id
+                for n in ("SpeedCommand", "MonitorStatus")}  # fmt: skip
+
+        class _Keep(can.Listener):
+            def on_message_received(self, msg: can.Message) -> None:
+                if msg.arbitration_id in ours:
+                    commands.append(msg)
+
+        result = shadow(log, config, options, solver=solver, record=_Keep())
+    except (ShadowError, ValueError) as exc:
+        print(f"safeacc monitor: error: {exc}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    suffix = log.suffix if log.suffix.lower() in (".asc", ".blf", ".log", ".csv") else ".asc"
+    with can.Logger(str(out / f"commands{suffix}")) as writer:
+        for msg in commands:
+            writer.on_message_received(msg)
+    report = result.report()
+    (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+    print(json.dumps({"out": str(out), **report}, sort_keys=True))
     return 0

@@ -370,7 +370,7 @@ def test_unknown_id():
     with pytest.raises(FrameError) as info:
         Codec().decode(frame)
     assert info.value.reason is Reason.UNKNOWN_ID and info.value.message_name is None
-    assert "0x121" in str(info.value) and "UNKNOWN_ID" in str(info.value)
+    assert "0x123" in str(info.value) and "UNKNOWN_ID" in str(info.value)
 
 
 @pytest.mark.parametrize("length", [0, 1, 7, 9, 64])

@@ -162,12 +162,20 @@ def test_every_second_leadobject_lost(nominal: Run) -> None:
 
 def test_a_stray_frame_every_period(nominal: Run) -> None:
     """Row 9: one extra CRC-valid LeadObject per period with a stray counter.  Old: all 200
-    genuine frames refused.  Now only the strays are refused; the drive is the nominal
-    one, period by period."""
+    genuine frames refused.  The strays are refused and move nothing, but a CRC-valid
+    frame out of the sequence while the genuine stream is alive is a second sender on the
+    id (issue 15): from the second stray FaultSender holds, the lead frames are not used,
+    and the car brakes (the safe fallback); before it the drive is the nominal one."""
     r = run(SUDDEN_BRAKE, [F.parse(f"stray-lead:{ONSET}")])
     check_invariants(r)
+    never_above_the_true_gap(r)
     assert r.stats.rejected == {"COUNTER_SKIPPED": len(r.records) - ONSET}
-    assert [x.target_speed for x in r.records] == [x.target_speed for x in nominal.records]
+    assert r.stats.foreign_frames == {"LeadObject": len(r.records) - ONSET}
+    assert all("FaultSender" in x.faults for x in r.records[ONSET + 1 :])
+    upto = ONSET + 1
+    assert [x.target_speed for x in r.records[:upto]] == [
+        x.target_speed for x in nominal.records[:upto]
+    ]
 
 
 # ---------------------------------------------------------------------- the MPC

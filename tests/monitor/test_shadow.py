@@ -1,0 +1,82 @@
+"""Shadow mode (monitor.shadow): a drive recorded from the virtual bus in lock-step, replayed
+on the log's own clock, gives the same commands bit for bit; bad logs give one line."""
+
+from __future__ import annotations
+
+import json
+
+import can
+import pytest
+
+from safeacc.cli.main import main
+from safeacc.monitor import faults as F
+from safeacc.monitor.shadow import ShadowError, shadow
+from safeacc.sim.scenarios import sudden_brake
+from tests.monitor.test_loop import CONFIG, channel, check_invariants
+from tests.monitor.test_loop import Run as LoopRun
+
+DRIVE = sudden_brake(12.0, 8.0, 12.0, duration=12.0)
+"""A short drive with a hard braking of the lead (8 s period), so every mode shows."""
+
+
+def recorded(path, faults=()) -> LoopRun:
+    """The drive in lock-step with bus-sim recording every frame into ``path``."""
+    from safeacc.monitor import LockstepClock, Monitor, run_bus_sim
+
+    ch = channel()
+    with can.Bus(interface="virtual", channel=ch) as sim_bus, \
+            can.Bus(interface="virtual", channel=ch) as mon_bus:  # fmt: skip
+        clock = LockstepClock()
+        monitor = Monitor(mon_bus, CONFIG, clock=clock)
+        with can.Logger(str(path)) as logger, monitor:
+            trace = run_bus_sim(sim_bus, DRIVE, CONFIG, clock=clock, faults=list(faults),
+                                record=logger)  # fmt: skip
+    return LoopRun(trace, monitor.records, monitor.stats, trace.extra["bus"], monitor)
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log"])
+def test_a_recorded_drive_replays_to_the_same_commands(tmp_path, suffix: str) -> None:
+    path = tmp_path / f"drive{suffix}"
+    live = recorded(path, [F.parse("stray-lead:60:70"), F.parse("corrupt-crc:90:92")])
+    check_invariants(live)
+    replay = shadow(path, CONFIG)
+    key = [(r.mode, r.target_speed, r.accel_request, r.faults) for r in live.records]
+    assert [(r.mode, r.target_speed, r.accel_request, r.faults) for r in replay.records] == key
+    assert replay.stats.rejected == live.stats.rejected
+    assert replay.stats.foreign_frames == live.stats.foreign_frames == {"LeadObject": 11}
+    assert replay.periods == len(live.records)
+    report = replay.report()
+    assert report["modes"] == dict(live.modes())
+    assert report["rejected"] == {"COUNTER_SKIPPED": 11, "CRC_MISMATCH": 3}
+
+
+def test_the_cli_writes_the_commands_and_a_report(tmp_path) -> None:
+    path = tmp_path / "drive.asc"
+    live = recorded(path)
+    out = tmp_path / "shadow"
+    assert main(["monitor", "--shadow", str(path), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["periods"] == len(live.records)
+    assert report["modes"] == dict(live.modes())
+    commands = [m for m in can.LogReader(out / "commands.asc") if m.arbitration_id == 0x200]
+    assert len(commands) == len(live.records)
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "needle"),
+    [
+        ("drive.xyz", "x", "unknown log format '.xyz'"),
+        ("empty.asc", "", "holds no frame"),
+        ("broken.log", "(0.0) vcan0 12#zz\n", "damaged or truncated"),
+    ],
+)
+def test_bad_logs_give_one_line(tmp_path, capsys, name: str, text: str, needle: str) -> None:
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(ShadowError, match=needle) as info:
+        shadow(path, CONFIG)
+    assert "\n" not in str(info.value)
+    assert main(["monitor", "--shadow", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+    assert not (tmp_path / "o").exists()
