@@ -37,6 +37,18 @@ figures can be quoted as ratios (the ``x baseline`` column) independent of the m
 The ratios are monitor / echo for the two bus measures, and in-monitor / bare for the
 MPC solve and its round trip through the worker's pipe.
 
+Two wall-clock figures (real time on the machine as it is; never asserted by a test):
+
+* ``--start N``: N fresh Python processes, each imports the monitor, starts it on the
+  wall clock on a virtual bus with a sender of LeadObject and EgoState every 50 ms, and
+  reports the time from the process's spawn to its first SpeedCommand and to its first
+  decided one (not FAULT), and the import time;
+* ``--flood RATE``: the monitor on the wall clock for ``--seconds`` with the sensor frames
+  every period and RATE frames/s of other ids on the same virtual bus (sent from a thread
+  of the same process, so the flood's own cost competes for the interpreter too): the
+  intervals between SpeedCommands (p50, p99, p99.9, max), the CPU time of the process per
+  second of run, and the load average.
+
 Not included: the wait of a wall-clock loop for its next tick.  With the monitor on its
 fixed-rate clock that wait is set by when the sensor frames are scheduled relative to
 the tick (bus-sim in real time sends them half a period ahead), not by the monitor.
@@ -231,6 +243,126 @@ def format_table(result: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
+START_CHILD = """
+import sys, time
+spawn = float(sys.argv[1])
+import can
+from safeacc.can_bridge import Codec, stamp
+from safeacc.monitor.loop import Monitor
+imported = time.time()
+import threading, uuid, json
+ch = uuid.uuid4().hex
+mon, peer = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+stop = threading.Event()
+def send():
+    tx = Codec()
+    while not stop.is_set():
+        now = time.time()
+        peer.send(tx.encode("LeadObject", {"Valid": 1, "Distance": 49.0, "RelativeSpeed": 0.0,
+                                           "SampleTime": stamp(now)}, sampled=now))
+        peer.send(tx.encode("EgoState", {"Speed": 20.0, "Accel": 0.0,
+                                         "SampleTime": stamp(now)}, sampled=now))
+        stop.wait(0.05)
+if __name__ == "__main__":
+    monitor = Monitor(mon).start()
+    started = time.time()
+    threading.Thread(target=send, daemon=True).start()
+    rx, first, decided = Codec(), None, None
+    while decided is None:
+        msg = peer.recv(10.0)
+        if msg is None:
+            break
+        if msg.arbitration_id != 0x200:
+            continue
+        mode = rx.decode(msg)["Mode"]
+        first = first or time.time()
+        decided = time.time() if mode != "FAULT" else None
+    stop.set()
+    monitor.stop()
+    print(json.dumps({"import_s": imported - spawn, "start_s": started - spawn,
+                      "first_command_s": first - spawn if first else None,
+                      "first_decided_s": decided - spawn if decided else None}))
+"""
+
+
+def start_times(runs: int) -> dict[str, object]:
+    """``--start``: spawn -> first command of ``runs`` fresh processes (module docstring)."""
+    import os
+    import subprocess
+
+    rows = []
+    for _ in range(runs):
+        spawn = time.time()
+        out = subprocess.run(
+            [sys.executable, "-c", START_CHILD, repr(spawn)], capture_output=True, text=True,
+            check=True, timeout=120,
+        )  # fmt: skip
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    keys = ("import_s", "start_s", "first_command_s", "first_decided_s")
+    return {
+        "runs": runs,
+        "load_average": os.getloadavg(),
+        **{k: {"median": float(np.median([r[k] for r in rows])),
+               "max": float(max(r[k] for r in rows))} for k in keys},
+    }  # fmt: skip
+
+
+def flood(rate: float, seconds: float) -> dict[str, object]:
+    """``--flood``: SpeedCommand intervals under ``rate`` frames/s of other ids."""
+    import os
+    import threading
+
+    ch = uuid.uuid4().hex
+    mon_bus = can.Bus(interface="virtual", channel=ch)
+    peer = can.Bus(interface="virtual", channel=ch)
+    flood_bus = can.Bus(interface="virtual", channel=ch)
+    stop = threading.Event()
+    junk = [can.Message(arbitration_id=0x700 + i % 0x100, is_extended_id=False, data=bytes(8))
+            for i in range(256)]  # fmt: skip
+
+    def flooder() -> None:
+        sent, begin = 0, time.perf_counter()
+        while not stop.is_set():
+            due = begin + sent / rate
+            delay = due - time.perf_counter()
+            if delay > 0.0:
+                time.sleep(delay)
+            flood_bus.send(junk[sent % len(junk)])
+            sent += 1
+
+    def sensors() -> None:
+        tx = Codec()
+        while not stop.is_set():
+            now = time.time()
+            peer.send(tx.encode("LeadObject", {"Valid": 1, "Distance": 49.0,
+                                               "RelativeSpeed": 0.0, "SampleTime": stamp(now)},
+                                sampled=now))  # fmt: skip
+            peer.send(tx.encode("EgoState", {"Speed": 20.0, "Accel": 0.0,
+                                             "SampleTime": stamp(now)}, sampled=now))
+            stop.wait(0.1)
+
+    arrivals: list[float] = []
+    with Monitor(mon_bus, Config()):
+        for target in (sensors, flooder):
+            threading.Thread(target=target, daemon=True).start()
+        cpu0, end = time.process_time(), time.monotonic() + seconds
+        while time.monotonic() < end:
+            msg = peer.recv(0.5)
+            if msg is not None and msg.arbitration_id == 0x200:
+                arrivals.append(time.monotonic())
+        cpu = time.process_time() - cpu0
+        stop.set()
+    for bus in (mon_bus, peer, flood_bus):
+        bus.shutdown()
+    gaps = np.diff(np.asarray(arrivals[10:])) * 1e3  # after the start-up
+    return {
+        "rate_per_s": rate, "seconds": seconds, "commands": len(arrivals),
+        "interval_ms": {q: float(np.percentile(gaps, p)) for q, p in
+                        (("p50", 50), ("p99", 99), ("p99.9", 99.9), ("max", 100))},
+        "cpu_s_per_s": cpu / seconds, "load_average": os.getloadavg(),
+    }  # fmt: skip
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The command line (see the module docstring); 1 when the bus cannot be opened."""
     p = argparse.ArgumentParser(
@@ -240,7 +372,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--channel", default=None, help="default: a fresh virtual channel / vcan0")
     p.add_argument("--periods", type=int, default=6000)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--start", type=int, default=None, metavar="N",
+                   help="measure spawn -> first command of N fresh processes instead")
+    p.add_argument("--flood", type=float, default=None, metavar="RATE",
+                   help="measure the command intervals under RATE frames/s of other ids")
+    p.add_argument("--seconds", type=float, default=30.0, help="--flood: how long [s]")
     args = p.parse_args(argv)
+    if args.start is not None:
+        print(json.dumps(start_times(args.start)))
+        return 0
+    if args.flood is not None:
+        print(json.dumps(flood(args.flood, args.seconds)))
+        return 0
     channel = args.channel or ("vcan0" if args.interface == "socketcan" else uuid.uuid4().hex)
     try:
         result = run(args.interface, channel, args.periods)

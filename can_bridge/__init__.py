@@ -11,8 +11,10 @@ Public API:
 * :class:`Codec` - ``encode(name, signals) -> can.Message`` and ``decode(msg) -> dict``
   with CRC and alive-counter handling; ``reset()``.
 * :class:`FrameError` with a :class:`Reason` - why a frame or value was refused.
-* :func:`stamp`, :func:`instant`, :class:`Freshness` - the ``SampleTime`` signal
-  (:mod:`safeacc.can_bridge.timebase`): freshness value and sample time.
+* :func:`stamp`, :func:`instant`, :func:`epoch` - the ``SampleTime`` signal
+  (:mod:`safeacc.can_bridge.timebase`): freshness value and sample time;
+  :class:`safeacc.can_bridge.receiver.Receiver` - the monitor's receiver (state moves only
+  on accepted frames); :mod:`safeacc.can_bridge.secoc` - the optional SecOC profile.
 * :func:`open_bus` - ``can.Bus`` with python-can's configuration; :class:`BusError`.
 
 Example::
@@ -36,7 +38,7 @@ from .dbc import (
     signal,
 )
 from .errors import FrameError, Reason
-from .timebase import SAMPLE_TIME_SIGNAL, Freshness, instant, newer, stamp
+from .timebase import SAMPLE_TIME_SIGNAL, epoch, instant, newer, stamp
 
 __all__ = [
     "COUNTER_MODULO",
@@ -50,11 +52,11 @@ __all__ = [
     "BusError",
     "Codec",
     "FrameError",
-    "Freshness",
     "Reason",
     "Value",
     "data_id",
     "database",
+    "epoch",
     "instant",
     "max_delta_counter",
     "newer",

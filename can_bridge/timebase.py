@@ -7,18 +7,17 @@ DBC's file comment):
 
 * a *freshness value*: E2E Profile 2's 4-bit alive counter repeats after 16 frames, so a
   stream that replays the last 16 genuine frames continues the counter seamlessly; its
-  stamps, however, go back in time.  :class:`Freshness` refuses a frame whose stamp is
-  not newer than the last accepted one (``NOT_FRESH``) or lies in the future
-  (``FROM_FUTURE``).  This is the time-based freshness value of AUTOSAR SecOC, without
-  its MAC: the threat here is a faulty node, not an attacker;
+  stamps, however, go back in time.  The monitor's receiver
+  (:class:`safeacc.can_bridge.receiver.Receiver`) refuses a frame whose stamp is not
+  newer than the last accepted one (``NOT_FRESH``) or lies in the future
+  (``FROM_FUTURE``): the time-based freshness value of AUTOSAR SecOC;
 * the *sample time*: the monitor counts the age of every input from it against the
   declared latency, and aligns two frames sampled at different instants.
 
 A stamp is turned back into an instant on the receiver's clock by :func:`instant`: the
 instant with that stamp nearest to "now", so within half the wrap (32.768 s).  A frame
-is judged once, when it is received (:class:`Freshness`), and its instant kept: a frame
-received more than 32.768 s after its sample would look like one from the future, and is
-refused as such.
+is judged once, when it is received, and its instant kept: a frame received more than
+32.768 s after its sample would look like one from the future, and is refused.
 
 The 16-bit stamp wraps every 65.536 s, so on its own it cannot tell a frame from one
 recorded a whole wrap earlier.  The full freshness value is the sample time in ms on
@@ -34,9 +33,6 @@ the sequence checks and the plausibility observers.
 from __future__ import annotations
 
 import math
-import threading
-
-from .errors import FrameError, Reason
 
 SAMPLE_TIME_SIGNAL = "SampleTime"
 """Name of the sample-time signal [ms, 16 bits]."""
@@ -97,46 +93,3 @@ def epoch(t: float) -> int:
 def newer(a: float, b: float) -> bool:
     """True when stamp ``a`` [ms] is later than stamp ``b`` (by less than half the wrap)."""
     return 0 < (_raw(a) - _raw(b)) % STEPS < _HALF
-
-
-class Freshness:
-    """Freshness check of received sample times, per message (thread-safe).
-
-    ``check`` turns the stamp into an instant near ``now`` (:func:`instant`) and accepts
-    the frame when that instant is later than the last accepted one of its message and
-    not later than ``now + clock_error`` (the sender's clock may be ahead by that much);
-    it raises :class:`FrameError` otherwise and then leaves the state alone.  Instants,
-    not stamps, are compared, so any silence between two frames is fine; only a frame
-    older than half the wrap when it is checked is misread (as one from the future).
-    """
-
-    def __init__(self, clock_error: float) -> None:
-        if not (math.isfinite(clock_error) and clock_error >= 0.0):
-            raise ValueError(f"clock_error must be >= 0, got {clock_error!r}")
-        self.clock_error = clock_error
-        self._last: dict[str, float] = {}
-        self._lock = threading.Lock()
-
-    def check(self, message: str, sample_time: float, now: float) -> float:
-        """The stamped instant [s] of an accepted frame; FrameError if it is not fresh."""
-        at = instant(sample_time, now)
-        if at > now + self.clock_error:
-            raise FrameError(
-                Reason.FROM_FUTURE,
-                message,
-                f"SampleTime {sample_time} ms is {1000.0 * (at - now):.1f} ms ahead of the "
-                f"receiver's clock (clock error allowed: {1000.0 * self.clock_error:.1f} ms)",
-                signal=SAMPLE_TIME_SIGNAL,
-            )
-        with self._lock:
-            last = self._last.get(message)
-            if last is not None and at <= last:
-                raise FrameError(
-                    Reason.NOT_FRESH,
-                    message,
-                    f"SampleTime {sample_time} ms ({at - last:+.4f} s from the last accepted "
-                    "frame) is not newer (replayed, repeated or reordered)",
-                    signal=SAMPLE_TIME_SIGNAL,
-                )
-            self._last[message] = at
-        return at

@@ -36,6 +36,7 @@ that returns an object with ``solve(Observation) -> MPCResult`` (default
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import multiprocessing
@@ -44,16 +45,40 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
 from safeacc.monitor.logfmt import event
+
+if TYPE_CHECKING:
+    from safeacc.control.interface import Observation
+    from safeacc.core.config import Config
 
 log = logging.getLogger("monitor.advanced")
 
 PRELOAD = ["safeacc.monitor.advanced", "safeacc.control.controllers"]
-"""Modules the forkserver imports once, before it forks any worker."""
+"""Modules the forkserver imports once, before it forks any worker (the monitor's own
+process never imports the MPC: its first command does not wait for it)."""
+
+
+class Plan(Protocol):
+    """What ``decide`` takes from a proposal: ``MPCResult``'s ``ok``, ``v_mpc`` [m/s] and
+    ``u0`` [m/s^2] (``safeacc.control.mpc.MPCResult`` is one)."""
+
+    ok: bool
+    v_mpc: float
+    u0: float
+
+
+def _build_mpc(config: Config) -> Solver:
+    from safeacc.control.controllers import MPCController
+
+    return MPCController(config)
+
+
+def default_factory(config: Config) -> Factory:
+    """The default solver factory: ``MPCController(config)``, imported where it is built
+    (in the worker), so the monitor's process does not load the MPC (picklable)."""
+    return functools.partial(_build_mpc, config)
 START_TIMEOUT = 120.0
 """[s]: how long :meth:`AdvancedWorker.start` waits for the first worker (imports under
 software emulation are slow); a timeout only."""
@@ -73,7 +98,7 @@ class Solver(Protocol):
     virtual time; 0 when absent): the hooks of :class:`safeacc.monitor.faults.SolverFault`.
     """
 
-    def solve(self, obs: Observation) -> MPCResult:
+    def solve(self, obs: Observation) -> Plan:
         """One proposal for ``obs``; failures are reported in the result."""
 
 
@@ -84,7 +109,7 @@ Factory = Callable[[], Solver]
 class Proposal:
     """What :meth:`AdvancedWorker.propose` returns."""
 
-    result: MPCResult | None
+    result: Plan | None
     """The solver's result when ``status`` is "ok" (its ``ok`` is then True)."""
     status: str
     """"ok", "failed" (the solver reported a failure), "exception", "late", "busy",
@@ -214,20 +239,34 @@ class AdvancedWorker:
         self._inflight: _InFlight | None = None
         self._seq = 0
         self._restarting = False
+        self._starting = False
         self.restarts = 0
 
     def start(self, wait: bool = True, timeout: float = START_TIMEOUT) -> None:
         """Start the first worker; with ``wait`` (always under virtual time) block until
-        it is ready, else return at once (the worker gets ready in the background and
-        :meth:`propose` answers "starting" until then).
+        it is ready, else return at once: the process is started in a background thread
+        (starting the forkserver, which imports the MPC, takes seconds) and
+        :meth:`propose` answers "starting" until it is ready.
 
         Raises:
             RuntimeError: waited, and the worker did not get ready within ``timeout`` [s]
                 (the reason is in the message).
         """
-        self._worker = _Process(self._ctx, self._factory, 0, self.virtual)
         if not (wait or self.virtual):
+            with self._lock:
+                self._starting = True
+
+            def run() -> None:
+                worker = _Process(self._ctx, self._factory, 0, self.virtual)
+                with self._lock:
+                    if self._starting:
+                        self._worker, self._starting = worker, False
+                        return
+                worker.kill()  # stopped meanwhile
+
+            threading.Thread(target=run, name="safeacc-advanced-start", daemon=True).start()
             return
+        self._worker = _Process(self._ctx, self._factory, 0, self.virtual)
         if not self._worker.poll_ready(timeout):
             reason = self._worker.failed or f"not ready within {timeout} s"
             self.stop()
@@ -237,7 +276,7 @@ class AdvancedWorker:
         """Terminate the worker now (never waits for a solve)."""
         with self._lock:
             worker, self._worker = self._worker, None
-            self._restarting = False
+            self._restarting = self._starting = False
         if worker is not None:
             worker.kill()
 
@@ -275,7 +314,8 @@ class AdvancedWorker:
         with self._lock:
             worker = self._worker
             if worker is None:
-                return Proposal(None, "restarting" if self._restarting else "dead", None)
+                status = "starting" if self._starting else "dead"
+                return Proposal(None, "restarting" if self._restarting else status, None)
         if not worker.ready and not worker.poll_ready(0.0):
             return Proposal(None, "dead" if worker.failed else "starting", None, worker.failed)
         try:

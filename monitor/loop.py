@@ -3,11 +3,15 @@
 Each period (``control.period``; :mod:`safeacc.monitor.clock` says when periods run), at the
 tick instant "now" on the frames' time base:
 
-1. **Inputs.**  Every LeadObject and EgoState accepted by the codec since the last period
-   (CRC, alive counter within the DBC's MaxDeltaCounter, ranges) is judged against now
-   by its ``SampleTime`` (:class:`can_bridge.Freshness`: not newer than the last one, or
-   from the future, is refused and counted) and fed, in order, to the plausibility
-   observers (:mod:`safeacc.monitor.plausibility`).  The newest of each is the input.
+1. **Inputs.**  Every frame of an input id queued since the last period (at most 16 per
+   id, :mod:`safeacc.monitor.inputs`) goes through the receiver
+   (:class:`safeacc.can_bridge.receiver.Receiver`: CRC over the freshness epoch, ranges,
+   from the future, alive counter within the DBC's MaxDeltaCounter, SampleTime newer than
+   the last accepted, the MAC under SecOC); a refused frame is counted and changes
+   nothing, and one of a second sender counts towards FaultSender, under which the id's
+   frames are not used.  The accepted LeadObjects and EgoStates are fed, in order, to the
+   plausibility observers (:mod:`safeacc.monitor.plausibility`).  The newest of each is
+   the input.
 2. **Measurements.**  The two frames are combined at the lead frame's instant
    (:func:`safeacc.monitor.glue.align`, obligation 9a), moved to the safe side by the observers'
    reactions (the smaller gap, the larger speed and acceleration, the smaller lead speed),
@@ -25,8 +29,9 @@ tick instant "now" on the frames' time base:
    v, 0, k, -mpc.min_accel, mpc.max_accel)`` and handed to ``decide`` as the plan ``(v +
    u_c / k, u_c)`` (then ``decide``'s tracking is exactly ``k (target - v)``, and a request
    of 60 m/s means "accelerate at the limit").
-4. **The decision**: ``SafeController.decide(obs, proposal, age)``, the function the
-   simulator runs and the proofs verify; with no proposal the Switch takes v_safe.
+4. **The decision**: :func:`safeacc.core.hybrid.decide` (:class:`SafeLayer`, the memory
+   of ``SafeController`` without the MPC's modules), the function the simulator runs and
+   the proofs verify; with no proposal the Switch takes v_safe.
 5. **Fault reactions never erode the margin** (the fallback rule): in a period in which a
    fault withholds the advanced controller (:data:`WITHHOLD`, or it gave no proposal),
    while the gap may be closing (the decision's lead-speed bound below its ego-speed
@@ -36,7 +41,7 @@ tick instant "now" on the frames' time base:
 6. **Outputs**: ``SpeedCommand`` (Mode MPC / SAFE / VMAX, EMERGENCY when the emergency rule
    fires; values rounded to the safe side, :mod:`safeacc.monitor.outputs`), then
    ``MonitorStatus``.  The request sent is what the decision's memory of pending requests
-   holds (``SafeController.pending``) and what the ego observer's lag model is driven by.
+   holds (``SafeLayer.pending``) and what the ego observer's lag model is driven by.
    On the wall clock the time from the tick to the SpeedCommand is measured against
    ``send_budget`` (FaultLatency when exceeded).
 
@@ -50,7 +55,6 @@ period whatever the advanced controller does.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import math
 import threading
@@ -63,13 +67,12 @@ import can
 
 from safeacc.can_bridge import Codec, FrameError, Reason
 from safeacc.can_bridge.receiver import Receiver
-from safeacc.control.controllers import MPCController, SafeController
 from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.core import hybrid, uncertainty
 from safeacc.core.config import Config, validate
 from safeacc.core.tracking import track
 from safeacc.monitor import glue
-from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal
+from safeacc.monitor.advanced import AdvancedWorker, Factory, Plan, Proposal, default_factory
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
 from safeacc.monitor.inputs import INPUTS, Frame, InputStore, Received, can_filters
 from safeacc.monitor.logfmt import event
@@ -86,6 +89,45 @@ WITHHOLD = frozenset(
 """Fault bits under which the advanced controller's proposal is not asked for."""
 NOTIFIER_TIMEOUT = 0.02
 """[s]: the Notifier's receive timeout, so that :meth:`Monitor.stop` stops it at once."""
+
+
+@dataclass(frozen=True)
+class CommandPlan:
+    """An ``AdvancedCommand`` as a plan for ``decide`` (:class:`safeacc.monitor.advanced.Plan`)."""
+
+    ok: bool
+    v_mpc: float
+    """[m/s]."""
+    u0: float
+    """[m/s^2]."""
+
+
+class SafeLayer:
+    """The proved layer's memory and decision: ``safeacc.control.controllers.SafeController``
+    without the MPC's modules (so the first command does not wait for them): the automaton
+    level and the last ``pending_count`` requests, and :func:`safeacc.core.hybrid.decide`."""
+
+    def __init__(self, config: Config) -> None:
+        self.params = hybrid.DecisionParams.from_config(config)
+        self.level = 0
+        self.pending: tuple[float, ...] = self.params.initial_pending()
+
+    def decide(self, obs: Observation, plan: Plan | None, age: float = 0.0) -> hybrid.Decision:
+        """``decide`` on ``obs`` with the plan (None: no proposal); keeps the new level and
+        remembers the request."""
+        ok = plan is not None and plan.ok
+        d = hybrid.decide(
+            self.params, self.level, self.pending, uncertainty.measured(obs),
+            plan.v_mpc if ok and plan else 0.0, plan.u0 if ok and plan else 0.0, ok, age=age,
+        )  # fmt: skip
+        self.level = int(d.level)
+        self.remember(float(d.accel))
+        return d
+
+    def remember(self, request: float) -> None:
+        """Record a request [m/s^2] sent to the actuator."""
+        if self.pending:
+            self.pending = (request, *self.pending[:-1])
 
 
 @dataclass(frozen=True)
@@ -151,6 +193,9 @@ class MonitorStats:
     """Times FaultSender was set (it clears after ``monitor.recovery``)."""
     unused_frames: int = 0
     """Accepted frames not used because FaultSender held for their id."""
+    engaged_inside: bool | None = None
+    """At the first decision: was the measured speed within v_max (the invariant), so
+    that no request was an emergency (obligation 6a)?  None before it."""
     ignored_frames: int = 0
     """Valid frames of messages the monitor does not consume."""
     deadline_misses: int = 0
@@ -197,7 +242,10 @@ class Monitor:
         clock: when periods run; default a :class:`safeacc.monitor.clock.WallClock` at
             ``control.period``; a :class:`safeacc.monitor.clock.LockstepClock` for simulation.
         solver: for ``advanced = "mpc"``, a picklable factory of the solver run in the
-            worker process (default ``functools.partial(MPCController, config)``).
+            worker process (default :func:`safeacc.monitor.advanced.default_factory`:
+            ``MPCController(config)``, imported in the worker only).
+        record: a python-can ``Listener`` (e.g. ``can.Logger(path)``) handed every frame
+            received (of the input ids the bus passes) and every frame sent.
 
     Raises:
         safeacc.ConfigError: invalid configuration or options.
@@ -211,16 +259,18 @@ class Monitor:
         *,
         clock: PeriodClock | None = None,
         solver: Factory | None = None,
+        record: can.Listener | None = None,
     ) -> None:
         self.config = validate(config or Config())
         self.options = validate_options(options or MonitorOptions(), self.config)
         self._bus = bus
+        self._record = record
         self._period_s = self.config.control.period
         self._clock: PeriodClock = clock or WallClock(self._period_s)
-        self._factory: Factory = solver or functools.partial(MPCController, self.config)
+        self._factory: Factory = solver or default_factory(self.config)
         self._advanced: AdvancedWorker | None = None
         self._glue = glue.GlueParams.from_config(self.config, self.options)
-        self._safe = SafeController(self.config)
+        self._safe = SafeLayer(self.config)
         self._codec = Codec()
         self._store = InputStore()
         self._receiver = Receiver(
@@ -297,7 +347,10 @@ class Monitor:
             self._bus.set_filters(can_filters())
         except (can.CanError, OSError, NotImplementedError) as exc:
             log.warning(event("filters_not_set", error=repr(exc)))
-        self._notifier = can.Notifier(self._bus, [self._store], timeout=NOTIFIER_TIMEOUT)
+        listeners: list[can.Listener] = [self._store]
+        if self._record is not None:
+            listeners.append(self._record)
+        self._notifier = can.Notifier(self._bus, listeners, timeout=NOTIFIER_TIMEOUT)
         self._thread = threading.Thread(target=self._run, name="safeacc-monitor", daemon=True)
         self._thread.start()
         return self
@@ -529,6 +582,8 @@ class Monitor:
         result = proposal.result if proposal is not None else None
         d = self._safe.decide(Observation(*m, self._lead_accel), result, age=age)
         request = float(d.accel)
+        if self._stats.engaged_inside is None:
+            self._engage(tick.index, m[1], d)
         fallback = withheld or (proposal is not None and result is None)
         held = False
         closing = float(d.bounds.lead_speed) < float(d.bounds.speed)
@@ -559,6 +614,16 @@ class Monitor:
         self._last_normal = None if fallback else sent
         if held:
             self._count("held_periods")
+
+    def _engage(self, period: int, speed: float, d: hybrid.Decision) -> None:
+        """The first decision after start: with no history the decision takes v_max from
+        the first consistent measurements, and inside the invariant (speed <= v_max) no
+        request is an emergency (6a); logged and kept in ``stats.engaged_inside``."""
+        inside = speed <= float(d.v_max)
+        with self._lock:
+            self._stats.engaged_inside = inside
+        log.info(event("engage", period=period, inside=inside, speed=speed,
+                       v_max=float(d.v_max), emergency=bool(d.emergency)))  # fmt: skip
 
     def _measurements(
         self, lead: Frame, t_l: float, verdict: LeadVerdict, ego: Frame, t_e: float
@@ -665,19 +730,12 @@ class Monitor:
             log.warning(event("advanced_" + proposal.status, detail=proposal.detail or "-"))
         return proposal, 0.0
 
-    def _advanced_plan(self, obs: Observation, target: float) -> MPCResult:
+    def _advanced_plan(self, obs: Observation, target: float) -> Plan:
         """The AdvancedCommand as a plan for ``decide`` (module docstring, step 3)."""
         gain = self.config.control.tracking_gain
         m = self.config.mpc
         u = float(track(target, obs.ego_speed, 0.0, gain, -m.min_accel, m.max_accel))
-        return MPCResult(
-            ok=True,
-            v_mpc=obs.ego_speed + u / gain,
-            u0=u,
-            status="advanced command",
-            iterations=0,
-            solve_time_s=0.0,
-        )
+        return CommandPlan(ok=True, v_mpc=obs.ego_speed + u / gain, u0=u)
 
     def _fault_output(self, faults: frozenset[str], rejected: int) -> Output:
         with self._lock:
@@ -763,7 +821,11 @@ class Monitor:
 
     def _transmit(self, name: str, signals: Mapping[str, float | int | str]) -> None:
         try:
-            self._bus.send(self._codec.encode(name, signals))
+            msg = self._codec.encode(name, signals)
+            self._bus.send(msg)
+            if self._record is not None:
+                msg.timestamp = time.time()
+                self._record.on_message_received(msg)
         except (can.CanError, OSError) as exc:
             self._count("send_errors")
             log.error(event("send_failed", message=name, error=repr(exc)))

@@ -42,6 +42,11 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument(
+        "--record", type=Path, metavar="FILE", default=None,
+        help="write every frame received and sent to FILE (python-can Logger: the format by "
+        "the suffix, e.g. .asc, .blf, .log)",
+    )  # fmt: skip
+    p.add_argument(
         "--shadow", type=Path, metavar="LOG", default=None,
         help="shadow mode: run on a recorded bus log (.asc, .blf, .log, .csv, .mf4) on its own "
         "clock, never send; write what it would have commanded into --out",
@@ -89,11 +94,21 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     bus = open_bus_or_none(args, "monitor")
     if bus is None:
         return 1
+    import can
+
     try:
-        with Monitor(bus, config, options, solver=solver):
+        recorder = can.Logger(str(args.record)) if args.record is not None else None
+    except (OSError, ValueError) as exc:
+        print(f"safeacc monitor: error: --record {args.record}: {exc}", file=sys.stderr)
+        bus.shutdown()
+        return 2
+    try:
+        with Monitor(bus, config, options, solver=solver, record=recorder):
             stop.wait(args.duration)
     finally:
         bus.shutdown()
+        if recorder is not None:
+            recorder.stop()
     return 0
 
 

@@ -217,6 +217,7 @@ def test_frames_of_a_second_sender_are_marked_foreign_repeats_are_not() -> None:
 
 
 def secoc_pair() -> tuple[Codec, Authenticator, Receiver]:
+    pytest.importorskip("cryptography", reason="the secoc extra is not installed")
     auth = Authenticator(KEY)
     return Codec(), auth, receiver(auth)
 
@@ -287,3 +288,31 @@ def test_key_files_are_checked_and_the_key_never_shown(tmp_path, caplog) -> None
         rx.accept(auth.frame("LeadObject", msg, 1.0), 1.01)
         rx.accept(msg, 1.01)
     assert KEY.hex() not in caplog.text
+
+
+def test_freshness_refuses_replayed_and_future_frames_and_survives_silence() -> None:
+    tx, rx = Codec(), receiver()
+    first = lead(tx, 10.0)
+    assert rx.accept(first, 10.02).instant == pytest.approx(10.0)
+    again = raw(10.0, 1)  # the next counter, the same stamp
+    assert reason(rx, again, 10.1).reason is Reason.NOT_FRESH
+    older = raw(9.5, 1, sample_time=stamp(9.5))
+    assert reason(rx, older, 10.1).reason is Reason.NOT_FRESH  # a replay
+    future = raw(10.2, 1)
+    exc = reason(rx, future, 10.1)  # 100 ms ahead of the clock
+    assert exc.reason is Reason.FROM_FUTURE and exc.signal == "SampleTime"
+    assert rx.accept(raw(10.1004, 1), 10.1).instant == pytest.approx(10.1)  # within the error
+    # 40 s of silence, longer than half the wrap: still in order, any counter again
+    assert rx.accept(raw(50.2, 9), 50.21).instant == pytest.approx(50.2)
+
+
+def test_replaying_the_last_16_frames_continues_the_counter_but_not_the_time() -> None:
+    """The counter alone cannot tell a replay of the last 16 frames; SampleTime can."""
+    tx, rx = Codec(), receiver()
+    frames = [lead(tx, k / 10) for k in range(32)]
+    for k in range(16, 32):
+        rx.accept(frames[k], k / 10 + 0.01)
+    refused = {Reason.NOT_FRESH, Reason.COUNTER_SKIPPED}  # the reference does not move
+    for j, frame in enumerate(frames[16:32]):  # replayed: every counter in sequence
+        assert reason(rx, frame, (32 + j) / 10 + 0.01).reason in refused
+    assert reason(rx, frames[16], 3.21).reason is Reason.NOT_FRESH

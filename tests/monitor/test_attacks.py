@@ -14,6 +14,7 @@ import pytest
 
 from safeacc.monitor import MonitorOptions
 from safeacc.monitor import faults as F
+from safeacc.sim.scenarios import sudden_brake
 from tests.monitor.test_faults import ONSET, never_above_the_true_gap
 from tests.monitor.test_loop import CONFIG, SUDDEN_BRAKE, Run, check_invariants, run
 
@@ -110,3 +111,26 @@ def test_a_flood_of_other_ids_costs_no_period(nominal: Run) -> None:
     assert r.stats.rejected == {} and r.stats.barrier_timeouts == 0
     assert [x.index for x in r.records] == list(range(len(r.records)))
     assert [x.accel_request for x in r.records] == [x.accel_request for x in nominal.records]
+
+
+def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> None:
+    """A (re)started monitor meets the car at 25 m/s, 49 m behind a lead at 25 m/s, with
+    no history (the pending requests unknown: the worst, a_m).  Old: EMERGENCY -12 m/s^2.
+    The first decision takes v_max from the first measurements; the state is just outside
+    the invariant there (v_max 24.77 m/s), so the car brakes at the nominal rate, never at
+    the emergency one, and follows."""
+    start = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=20.0, initial_gap=49.0,
+                         initial_ego_speed=25.0)  # fmt: skip
+    r = run(start)
+    check_invariants(r)
+    assert r.records[0].mode != "FAULT"  # decided from the first period's frames
+    assert r.stats.engaged_inside is False
+    assert all(x.mode != "EMERGENCY" for x in r.records)
+    assert r.records[0].accel_request == -CONFIG.safe.nominal_brake
+    far = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=5.0, initial_gap=70.0,
+                       initial_ego_speed=25.0)  # fmt: skip
+    r = run(far)
+    check_invariants(r)
+    assert r.stats.engaged_inside is True
+    assert all(x.mode != "EMERGENCY" and x.accel_request > -CONFIG.safe.nominal_brake
+               for x in r.records)  # fmt: skip
