@@ -44,10 +44,11 @@ Two wall-clock figures (real time on the machine as it is; never asserted by a t
   reports the time from the process's spawn to its first SpeedCommand and to its first
   decided one (not FAULT), and the import time;
 * ``--flood RATE``: the monitor on the wall clock for ``--seconds`` with the sensor frames
-  every period and RATE frames/s of other ids on the same virtual bus (sent from a thread
-  of the same process, so the flood's own cost competes for the interpreter too): the
-  intervals between SpeedCommands (p50, p99, p99.9, max), the CPU time of the process per
-  second of run, and the load average.
+  every period, first without a flood, then with RATE frames/s of other ids on the same
+  virtual bus (sent from a thread of the same process, so the flood's own cost competes
+  for the interpreter too): the intervals between SpeedCommands (p50, p99, p99.9, max),
+  the flood rate achieved, the CPU time of the process per second of run, and the load
+  average.
 
 Not included: the wait of a wall-clock loop for its next tick.  With the monitor on its
 fixed-rate clock that wait is set by when the sensor frames are scheduled relative to
@@ -320,15 +321,17 @@ def flood(rate: float, seconds: float) -> dict[str, object]:
     junk = [can.Message(arbitration_id=0x700 + i % 0x100, is_extended_id=False, data=bytes(8))
             for i in range(256)]  # fmt: skip
 
+    flooded = [0]
+
     def flooder() -> None:
-        sent, begin = 0, time.perf_counter()
-        while not stop.is_set():
-            due = begin + sent / rate
+        begin = time.perf_counter()
+        while rate > 0.0 and not stop.is_set():
+            due = begin + flooded[0] / rate
             delay = due - time.perf_counter()
             if delay > 0.0:
                 time.sleep(delay)
-            flood_bus.send(junk[sent % len(junk)])
-            sent += 1
+            flood_bus.send(junk[flooded[0] % len(junk)])
+            flooded[0] += 1
 
     def sensors() -> None:
         tx = Codec()
@@ -356,7 +359,8 @@ def flood(rate: float, seconds: float) -> dict[str, object]:
         bus.shutdown()
     gaps = np.diff(np.asarray(arrivals[10:])) * 1e3  # after the start-up
     return {
-        "rate_per_s": rate, "seconds": seconds, "commands": len(arrivals),
+        "rate_per_s": rate, "achieved_per_s": flooded[0] / seconds, "seconds": seconds,
+        "commands": len(arrivals),
         "interval_ms": {q: float(np.percentile(gaps, p)) for q, p in
                         (("p50", 50), ("p99", 99), ("p99.9", 99.9), ("max", 100))},
         "cpu_s_per_s": cpu / seconds, "load_average": os.getloadavg(),
@@ -382,7 +386,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(start_times(args.start)))
         return 0
     if args.flood is not None:
-        print(json.dumps(flood(args.flood, args.seconds)))
+        for rate in (0.0, args.flood):  # the same run without the flood first
+            print(json.dumps(flood(rate, args.seconds)))
         return 0
     channel = args.channel or ("vcan0" if args.interface == "socketcan" else uuid.uuid4().hex)
     try:

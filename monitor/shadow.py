@@ -13,8 +13,9 @@ Frames the log holds that the DBC does not know are counted by the monitor like 
 other; a log that cannot be read gives :class:`ShadowError` with a one-line reason.
 
 ``record``: a python-can ``Listener`` (e.g. ``can.Logger(path)``, which picks the format
-by the suffix) that receives every frame fed in and every frame the monitor sends, with
-the log's timestamps.  A log recorded from bus-sim in lock-step (:class:`BusSim` with
+by the suffix) that receives every frame fed in (but the SpeedCommand and MonitorStatus
+frames of the monitor that was recorded) and every frame this monitor sends, with the
+log's timestamps.  A log recorded from bus-sim in lock-step (:class:`BusSim` with
 ``record``) replays to the same commands, bit for bit.
 """
 
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import can
 
+from safeacc.can_bridge import database
 from safeacc.core.config import Config
 from safeacc.monitor.advanced import Factory
 from safeacc.monitor.clock import LockstepClock
@@ -114,6 +116,8 @@ def shadow(
     config = config or Config()
     period = config.control.period
     wanted = set(input_ids())
+    db = database()
+    outputs = {db.get_message_by_name(n).frame_id for n in ("SpeedCommand", "MonitorStatus")}
     channel = f"safeacc-shadow-{uuid.uuid4().hex}"
     clock = LockstepClock()
     n = sent = 0
@@ -122,21 +126,22 @@ def shadow(
         monitor = Monitor(mon_bus, config, options, clock=clock, solver=solver)
         with monitor:
             t0: float | None = None
-            k = 0
+            k = ticked = 0
             for msg in _frames(path):
                 if t0 is None:
                     t0 = msg.timestamp
                 while msg.timestamp > t0 + k * period + 1e-9:  # the periods before it
                     _tick(clock, feed, sent, t0 + k * period, k, record)
-                    k += 1
-                if record is not None:
-                    record.on_message_received(msg)
+                    k, ticked = k + 1, sent
+                if record is not None and msg.arbitration_id not in outputs:
+                    record.on_message_received(msg)  # (not a recorded monitor's commands)
                 feed.send(msg)
                 n += 1
                 sent += msg.arbitration_id in wanted and not msg.is_extended_id
             if t0 is None:
                 raise ShadowError(f"{path}: the log holds no frame")
-            _tick(clock, feed, sent, t0 + k * period, k, record)
+            if sent > ticked:  # input frames after the last period run: their period
+                _tick(clock, feed, sent, t0 + k * period, k, record)
     records = monitor.records
     modes = Counter(r.mode for r in records)
     faults = Counter(b for r in records for b in r.faults)

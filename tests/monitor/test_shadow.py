@@ -8,10 +8,12 @@ import json
 import can
 import pytest
 
+from safeacc.can_bridge import Codec
 from safeacc.cli.main import main
 from safeacc.monitor import faults as F
 from safeacc.monitor.shadow import ShadowError, shadow
 from safeacc.sim.scenarios import sudden_brake
+from tests.conftest import REPO_ROOT
 from tests.monitor.test_loop import CONFIG, channel, check_invariants
 from tests.monitor.test_loop import Run as LoopRun
 
@@ -80,3 +82,28 @@ def test_bad_logs_give_one_line(tmp_path, capsys, name: str, text: str, needle: 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
     assert not (tmp_path / "o").exists()
+
+
+EXAMPLE = REPO_ROOT / "examples" / "monitor-sudden-brake.asc"
+"""The shipped example: :data:`DRIVE` with a stray LeadObject in periods 60..70 and three
+corrupted ones in 90..92, recorded from bus-sim and the monitor in lock-step
+(``python -m tests.monitor.test_shadow`` writes it again)."""
+
+
+def test_the_shipped_example_log_replays_to_its_own_commands() -> None:
+    """The example holds the recorded monitor's SpeedCommands too: the shadow run gives
+    the same ones, bit for bit."""
+    codec = Codec()
+    recorded_commands = [codec.decode(m) for m in can.LogReader(EXAMPLE)
+                         if m.arbitration_id == 0x200]  # fmt: skip
+    replay = shadow(EXAMPLE, CONFIG)
+    assert len(recorded_commands) == replay.periods == 120
+    for rec, got in zip(recorded_commands, replay.records, strict=True):
+        assert (rec["Mode"], rec["TargetSpeed"], rec["AccelRequest"]) == (
+            got.mode, got.target_speed, got.accel_request,
+        )  # fmt: skip
+    assert replay.stats.rejected == {"COUNTER_SKIPPED": 11, "CRC_MISMATCH": 3}
+
+
+if __name__ == "__main__":
+    recorded(EXAMPLE, [F.parse("stray-lead:60:70"), F.parse("corrupt-crc:90:92")])
