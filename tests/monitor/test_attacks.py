@@ -134,3 +134,47 @@ def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> Non
     assert r.stats.engaged_inside is True
     assert all(x.mode != "EMERGENCY" and x.accel_request > -CONFIG.safe.nominal_brake
                for x in r.records)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def secoc(tmp_path_factory) -> MonitorOptions:
+    pytest.importorskip("cryptography", reason="the secoc extra is not installed")
+    key = tmp_path_factory.mktemp("key") / "key.hex"
+    key.write_text(bytes(range(16)).hex() + "\n")
+    return MonitorOptions(profile="secoc", key_file=str(key))
+
+
+def test_the_secoc_profile_drives_as_the_e2e_one(secoc: MonitorOptions, nominal: Run) -> None:
+    """bus-sim sends a MAC frame after every LeadObject and EgoState; the monitor verifies
+    them all, and the drive is the nominal one request by request."""
+    r = run(SUDDEN_BRAKE, options=secoc)
+    check_invariants(r)
+    assert r.stats.rejected == {}
+    assert [x.accel_request for x in r.records] == [x.accel_request for x in nominal.records]
+
+
+def test_under_secoc_a_sender_without_the_key_is_refused(secoc: MonitorOptions) -> None:
+    """The masquerade again, without the key: its frames fail the MAC (AUTH_FAILED, a
+    second sender's), FaultSender and the safe fallback as before; and junk with the
+    next counter is still refused without a trace."""
+    first = ONSET - 20
+    r = run(SUDDEN_BRAKE, [F.parse(f"masquerade:{first}")], options=secoc)
+    check_invariants(r)
+    never_above_the_true_gap(r)
+    assert r.stats.rejected.get("AUTH_FAILED", 0) >= len(r.records) - first - 1
+    assert r.stats.sender_faults == 1
+
+
+def test_the_secoc_profile_needs_a_usable_key_file(tmp_path) -> None:
+    from safeacc.core.config import ConfigError
+    from safeacc.monitor.loop import Monitor
+    from safeacc.monitor.options import validate_options
+
+    bad = tmp_path / "key.hex"
+    bad.write_text("not hex\n")
+    with pytest.raises(ConfigError, match=r"monitor\.key_file.*key\.hex:1: not a hex string"):
+        Monitor(None, CONFIG, MonitorOptions(profile="secoc", key_file=str(bad)))  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"monitor\.key_file.*needs a key file"):
+        validate_options(MonitorOptions(profile="secoc"), CONFIG)
+    with pytest.raises(ConfigError, match=r"monitor\.profile.*one of e2e, secoc"):
+        validate_options(MonitorOptions(profile="hmac"), CONFIG)
