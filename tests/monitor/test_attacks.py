@@ -117,8 +117,8 @@ def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> Non
     """A (re)started monitor meets the car at 25 m/s, 49 m behind a lead at 25 m/s, with
     no history (the pending requests unknown: the worst, a_m).  Old: EMERGENCY -12 m/s^2.
     The first decision takes v_max from the first measurements; the state is just outside
-    the invariant there (v_max 24.77 m/s), so the car brakes at the nominal rate, never at
-    the emergency one, and follows."""
+    the invariant there (v_max 24.7 m/s), so the car brakes towards v_max (-3.27 m/s^2 in
+    the first period), never at the emergency rate, and follows."""
     start = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=20.0, initial_gap=49.0,
                          initial_ego_speed=25.0)  # fmt: skip
     r = run(start)
@@ -126,7 +126,7 @@ def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> Non
     assert r.records[0].mode != "FAULT"  # decided from the first period's frames
     assert r.stats.engaged_inside is False
     assert all(x.mode != "EMERGENCY" for x in r.records)
-    assert r.records[0].accel_request == -CONFIG.safe.nominal_brake
+    assert r.records[0].mode == "VMAX" and -4.0 < r.records[0].accel_request < 0.0
     far = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=5.0, initial_gap=70.0,
                        initial_ego_speed=25.0)  # fmt: skip
     r = run(far)
