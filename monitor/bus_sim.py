@@ -301,8 +301,8 @@ class BusSim:
             mono = time.monotonic()
             age = time.time() - msg.timestamp if msg.timestamp > 0.0 else 0.0
             arrived = mono - min(max(age, 0.0), 1.0)
-            if now is not None:  # the monitor's answer: just after the period's instant
-                self._log(msg, now + 1e-4)
+            if now is not None:  # the monitor's answer: lock-step, just after the instant
+                self._log(msg, now + 1e-4 if self._clock is not None else msg.timestamp)
             try:
                 signals = self._codec.decode(msg)
             except FrameError as exc:

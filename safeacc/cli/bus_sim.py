@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from pathlib import Path
 
 from safeacc.cli.common import (
     add_scenario_flags,
@@ -54,6 +55,11 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
         "--with-monitor", action="store_true", help="run a monitor in this process, lock-step"
     )
     mpc_fault_flag(p)
+    p.add_argument(
+        "--record", type=Path, metavar="FILE", default=None,
+        help="write every frame sent and received to FILE on the run's time base (python-can "
+        "Logger, the format by the suffix); `safeacc monitor --shadow FILE` replays it",
+    )  # fmt: skip
     p.add_argument("--start-timeout", type=float, default=30.0, help="[s] to wait for the monitor")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     p.set_defaults(handler=cmd_bus_sim)
@@ -79,6 +85,13 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
         print(f"safeacc bus-sim: error: {exc}", file=sys.stderr)
         return 2
     errors = bus_world(config, options, kind=args.bus_errors)[1]
+    import can
+
+    try:
+        recorder = can.Logger(str(args.record)) if args.record is not None else None
+    except (OSError, ValueError) as exc:
+        print(f"safeacc bus-sim: error: --record {args.record}: {exc}", file=sys.stderr)
+        return 2
     bus = open_bus_or_none(args, "bus-sim")
     if bus is None:
         return 1
@@ -92,12 +105,12 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
             with Monitor(monitor_bus, config, options, clock=clock, solver=solver):
                 trace = run_bus_sim(
                     bus, scenario, config, options, clock=clock, faults=injected, world=world,
-                    errors=errors,
+                    errors=errors, record=recorder,
                 )  # fmt: skip
         else:
             trace = run_bus_sim(
                 bus, scenario, config, options, faults=injected,
-                start_timeout=args.start_timeout, world=world, errors=errors,
+                start_timeout=args.start_timeout, world=world, errors=errors, record=recorder,
             )  # fmt: skip
     except BusSimError as exc:
         print(f"safeacc bus-sim: error: {exc}", file=sys.stderr)
@@ -106,6 +119,8 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
         bus.shutdown()
         if monitor_bus is not None:
             monitor_bus.shutdown()
+        if recorder is not None:
+            recorder.stop()
     metrics = trace.metrics()
     if args.json:
         stats = dataclasses.asdict(trace.extra["bus"].stats)

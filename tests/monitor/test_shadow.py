@@ -84,6 +84,21 @@ def test_bad_logs_give_one_line(tmp_path, capsys, name: str, text: str, needle: 
     assert not (tmp_path / "o").exists()
 
 
+def test_bus_sim_records_a_log_that_shadow_mode_replays(tmp_path, capsys) -> None:
+    path = tmp_path / "cli.log"
+    args = ["bus-sim", "--interface", "virtual", "--channel", channel(), "--with-monitor",
+            "--scenario", "sudden-brake", "--amplitude", "12", "--period", "8",
+            "--brake-rate", "12", "--duration", "6", "--record", str(path), "--json",
+            "--log-level", "WARNING"]  # fmt: skip
+    assert main(args) == 0
+    live = json.loads(capsys.readouterr().out)
+    out = tmp_path / "replay"
+    assert main(["monitor", "--shadow", str(path), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["periods"] == live["bus"]["periods"] == 60
+    assert report["rejected"] == {} and report["fault_mode_periods"] == 0
+
+
 EXAMPLE = REPO_ROOT / "examples" / "monitor-sudden-brake.asc"
 """The shipped example: :data:`DRIVE` with a stray LeadObject in periods 60..70 and three
 corrupted ones in 90..92, recorded from bus-sim and the monitor in lock-step
