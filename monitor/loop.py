@@ -193,6 +193,9 @@ class MonitorStats:
     """Times FaultSender was set (it clears after ``monitor.recovery``)."""
     unused_frames: int = 0
     """Accepted frames not used because FaultSender held for their id."""
+    fault_sets: dict[str, int] = field(default_factory=dict)
+    """How often each MonitorStatus fault bit was set (each is logged when set and when
+    cleared)."""
     engaged_inside: bool | None = None
     """At the first decision: was the measured speed within v_max (the invariant), so
     that no request was an emergency (obligation 6a)?  None before it."""
@@ -414,10 +417,11 @@ class Monitor:
         with self._lock:
             s = MonitorStats(**vars(self._stats))
             s.violations_by_check = dict(self._stats.violations_by_check)
+            s.fault_sets = dict(self._stats.fault_sets)
+            s.foreign_frames = dict(self._stats.foreign_frames)
         s.rejected = {reason.value: n for reason, n in snap.rejected.items()}
         s.rejected_total = snap.rejected_total
         s.lost = dict(self._receiver.lost)
-        s.foreign_frames = dict(self._stats.foreign_frames)
         s.ignored_frames = snap.ignored
         s.bus_errors = self._store.bus_errors
         s.cut_ins = self._gap.cut_ins
@@ -831,6 +835,9 @@ class Monitor:
             log.error(event("send_failed", message=name, error=repr(exc)))
 
     def _log_faults(self, period: int, faults: frozenset[str]) -> None:
+        with self._lock:
+            for bit in faults - self._faults:
+                self._stats.fault_sets[bit] = self._stats.fault_sets.get(bit, 0) + 1
         for bit in sorted(faults - self._faults):
             log.warning(event("fault_set", period=period, fault=bit))
         for bit in sorted(self._faults - faults):

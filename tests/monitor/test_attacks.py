@@ -68,7 +68,7 @@ def test_a_second_sender_that_stops_is_forgotten_after_the_recovery_time() -> No
     assert all("FaultSender" in x.faults for x in r.records[first + 1 : last + 1])
     assert all("FaultSender" not in x.faults for x in r.records[clear:])
     assert all(x.mode != "EMERGENCY" for x in r.records[clear + 5 :])
-    assert r.stats.sender_faults == 1
+    assert r.stats.sender_faults == 1 and r.stats.fault_sets["FaultSender"] == 1
 
 
 def test_a_stretch_replayed_a_whole_wrap_later_is_refused() -> None:
