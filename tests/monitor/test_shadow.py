@@ -11,6 +11,7 @@ import pytest
 from safeacc.can_bridge import Codec
 from safeacc.cli.main import main
 from safeacc.monitor import faults as F
+from safeacc.monitor.__main__ import main as fast_entry
 from safeacc.monitor.shadow import ShadowError, shadow
 from safeacc.sim.scenarios import sudden_brake
 from tests.conftest import REPO_ROOT
@@ -82,6 +83,23 @@ def test_bad_logs_give_one_line(tmp_path, capsys, name: str, text: str, needle: 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
     assert not (tmp_path / "o").exists()
+    assert fast_entry(["--shadow", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_the_fast_entry_point_does_not_load_the_other_commands(tmp_path, capsys) -> None:
+    """``python -m safeacc.monitor``: the monitor's flags without ``safeacc``'s parser
+    (which imports every command, the falsifier among them)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, safeacc.monitor.__main__; "
+            "print(sorted(m for m in sys.modules if m.startswith('safeacc.cli.')))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=REPO_ROOT).stdout  # fmt: skip
+    assert out.strip() == "['safeacc.cli.common', 'safeacc.cli.monitor']"
+    assert fast_entry(["--shadow", str(tmp_path / "none.asc")]) == 2
+    assert "no such log" in capsys.readouterr().err
 
 
 def test_bus_sim_records_a_log_that_shadow_mode_replays(tmp_path, capsys) -> None:
