@@ -61,6 +61,7 @@ from safeacc.core.config import Config, validate
 from safeacc.core.numeric import clip
 from safeacc.monitor.clock import LockstepClock
 from safeacc.monitor.faults import Fault, apply_all
+from safeacc.monitor.faults import values as values_of
 from safeacc.monitor.inputs import input_ids
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, half_step, validate_options
@@ -73,6 +74,7 @@ log = logging.getLogger("monitor.bus_sim")
 LEAD_TIME = 0.3
 """Real time: bus-sim sends its frames this many periods before the monitor's tick."""
 BUS_CHANNELS = ("Distance", "RelativeSpeed", "Speed", "Accel")
+_LEAD_SIGNALS = ("Valid", "Distance", "RelativeSpeed", "SampleTime")
 WORST_SIGN = {"Distance": 1.0, "RelativeSpeed": 1.0, "Speed": -1.0, "Accel": -1.0}
 """The sign of the error that makes the monitor optimistic, per bus signal."""
 
@@ -378,6 +380,10 @@ class BusSim:
             },
             sampled=t,
         )
+        frames = [lead]
+        if self.options.second_lead:  # the same lead, seen by the second source
+            signals = {k: v for k, v in values_of(lead).items() if k in _LEAD_SIGNALS}
+            frames.append(self._codec.encode("LeadCamera", signals, sampled=t))
         speed = obs.ego_speed + e.error("Speed", t)
         accel = obs.ego_accel + e.error("Accel", t)
         ego = self._codec.encode(
@@ -390,8 +396,8 @@ class BusSim:
             sampled=t,
         )
         if self._auth is None:
-            return [lead, ego]
-        return [lead, self._auth.frame("LeadObject", lead, t),
+            return [*frames, ego]
+        return [lead, self._auth.frame("LeadObject", lead, t), *frames[1:],
                 ego, self._auth.frame("EgoState", ego, t)]  # fmt: skip
 
     def step(self, obs: Observation) -> Command:

@@ -33,7 +33,7 @@ from safeacc.monitor.logfmt import event
 
 log = logging.getLogger("monitor.inputs")
 
-INPUTS = ("LeadObject", "EgoState", "AdvancedCommand")
+INPUTS = ("LeadObject", "LeadCamera", "EgoState", "AdvancedCommand")
 """The messages the monitor consumes; every other DBC message is ignored (counted)."""
 KEEP = 16
 """Frames queued per input id between two periods (a period brings one)."""

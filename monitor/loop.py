@@ -196,6 +196,8 @@ class MonitorStats:
     fault_sets: dict[str, int] = field(default_factory=dict)
     """How often each MonitorStatus fault bit was set (each is logged when set and when
     cleared)."""
+    second_missing_periods: int = 0
+    """``second_lead``: periods without a LeadCamera frame to cross-check against."""
     engaged_inside: bool | None = None
     """At the first decision: was the measured speed within v_max (the invariant), so
     that no request was an emergency (obligation 6a)?  None before it."""
@@ -287,6 +289,7 @@ class Monitor:
         self._seq: dict[str, int] = dict.fromkeys(INPUTS, 0)
         self._advanced_frame: Frame | None = None
         self._advanced_fresh = False
+        self._camera: tuple[Frame, float] | None = None  # the newest LeadCamera, its instant
         self._ego = EgoObserver(self.config, self.options)
         self._gap = GapObserver(self.config, self.options, self._ego)
         self._records: deque[PeriodRecord] = deque(maxlen=self.options.history)
@@ -537,6 +540,9 @@ class Monitor:
             self._track_lead_accel(t, frame, valid)
             self._lead = (frame, t, verdict)
             self._new_lead = frame
+        for frame, t in accepted["LeadCamera"]:
+            assert t is not None
+            self._camera = (frame, t)
         commands = accepted["AdvancedCommand"]
         self._advanced_fresh = bool(commands)
         if commands:
@@ -575,7 +581,12 @@ class Monitor:
         lead, t_l, verdict = self._lead
         ego, t_e = self._ego_frame
         faults |= verdict.faults | self._ego.faults
-        m, mpc_obs = self._measurements(lead, t_l, verdict, ego, t_e)
+        extra = self._cross_check(tick.index, lead, t_l, float(ego.signals["Speed"]), now)
+        if extra is not None:
+            faults.add("FaultLead")
+            violations = [*violations, extra[2]]
+        gap_extra, lead_extra = (extra[0], extra[1]) if extra is not None else (0.0, 0.0)
+        m, mpc_obs = self._measurements(lead, t_l, verdict, ego, t_e, gap_extra, lead_extra)
         age = float(glue.age_excess(now, t_l, self._glue))
         ego_late = float(glue.age_excess(now, t_e, self._glue)) > 0.0
         if age > 0.0 or ego_late:
@@ -629,10 +640,66 @@ class Monitor:
         log.info(event("engage", period=period, inside=inside, speed=speed,
                        v_max=float(d.v_max), emergency=bool(d.emergency)))  # fmt: skip
 
+    def _cross_check(
+        self, period: int, lead: Frame, t_l: float, speed: float, now: float
+    ) -> tuple[float, float, Violation] | None:
+        """Step 2a, with ``second_lead``: the newest LeadCamera against the LeadObject used.
+
+        Both measure one gap and one relative speed, each within its declared error, at
+        instants ``dt`` apart; they agree when the Distances differ by at most the two gap
+        errors plus the most the gap can move in ``dt``, and the RelativeSpeeds by the two
+        errors plus the most the relative speed can change (the lead's and the ego's
+        rates).  A camera that sees nothing (Valid = 0) says nothing; a radar that sees
+        nothing (the virtual object at ``sensor_range``) disagrees with a camera object
+        nearer than that.  On disagreement: (the gap margin [m], the lead-speed margin
+        [m/s]) that make the decision take the smaller of the two, and the violation
+        (``second_disagree``, FaultLead); None when they agree or there is nothing to
+        compare (no camera frame within a period of the lead's, counted)."""
+        cam = self._camera
+        if not self.options.second_lead:
+            return None
+        if cam is None or abs(t_l - cam[1]) > self._period_s + 1e-9 or now - cam[1] > (
+            self.options.stale_periods * self._period_s + 1e-9
+        ):
+            self._count("second_missing_periods")
+            return None
+        frame, t_c = cam
+        cs, ls = frame.signals, lead.signals
+        if int(cs["Valid"]) != 1:
+            return None
+        dt = abs(t_l - t_c)
+        e_g2, e_r2 = self.options.second_errors(self.config)
+        e_g, e_r = self.config.uncertainty.gap_error, self.options.rel_error(self.config)
+        d_c, r_c = float(cs["Distance"]), float(cs["RelativeSpeed"])
+        if int(ls["Valid"]) == 1:
+            d_r, r_r = float(ls["Distance"]), float(ls["RelativeSpeed"])
+        else:
+            d_r, r_r = self.options.sensor_range, self.config.mpc.max_speed - speed
+        o, v = self.options, self.config.vehicle
+        rate = o.lead_max_accel + o.lead_max_brake + v.max_accel + v.max_brake
+        move = (max(abs(r_r), abs(r_c)) + e_r + e_r2) * dt + 0.5 * rate * dt * dt
+        gap_tol, rel_tol = e_g + e_g2 + move, e_r + e_r2 + rate * dt
+        if abs(d_r - d_c) <= gap_tol and abs(r_r - r_c) <= rel_tol:
+            return None
+        detail = (f"LeadObject {d_r:.2f} m, {r_r:+.2f} m/s vs LeadCamera {d_c:.2f} m, "
+                  f"{r_c:+.2f} m/s ({dt * 1000.0:.0f} ms apart): more than +-{gap_tol:.2f} m, "
+                  f"+-{rel_tol:.2f} m/s")  # fmt: skip
+        found = Violation("second_disagree", detail)
+        self._note_violations(period, [found])
+        return max(d_r - (d_c - move), 0.0), max(r_r - (r_c - rate * dt), 0.0), found
+
     def _measurements(
-        self, lead: Frame, t_l: float, verdict: LeadVerdict, ego: Frame, t_e: float
+        self,
+        lead: Frame,
+        t_l: float,
+        verdict: LeadVerdict,
+        ego: Frame,
+        t_e: float,
+        gap_extra: float = 0.0,
+        lead_extra: float = 0.0,
     ) -> tuple[tuple[float, float, float, float], Observation]:
-        """Step 2: the decision's measurements, and the plain ones for the MPC."""
+        """Step 2: the decision's measurements, and the plain ones for the MPC
+        (``gap_extra`` [m] and ``lead_extra`` [m/s]: the cross-check's margins)."""
         ls, es = lead.signals, ego.signals
         speed, accel = float(es["Speed"]), float(es["Accel"])
         if int(ls["Valid"]) == 1:
@@ -649,10 +716,10 @@ class Monitor:
         lead_speed = max(speed + rel, 0.0)
         cap = verdict.lead_cap
         margins = glue.Margins(
-            gap=verdict.gap_margin,
+            gap=max(verdict.gap_margin, gap_extra),
             speed=speed_margin,
             accel=accel_margin,
-            lead_speed=max(lead_speed - cap, 0.0) if cap is not None else 0.0,
+            lead_speed=max(max(lead_speed - cap, 0.0) if cap is not None else 0.0, lead_extra),
         )
         offset = glue.offset_bounds(t_l, t_e, self._glue)
         slack = self._glue.resolution + 2.0 * self._glue.clock_error

@@ -23,6 +23,9 @@ Every key, its unit and its default::
     key_file = "key.hex"        # secoc: the AES key, one line of hex digits (never logged)
     sender_window = 1.0         # s, two frames of a second sender within it: FaultSender
     recovery = 2.0              # s, FaultSender clears after this long without evidence
+    second_lead = false         # a second range source (LeadCamera) is cross-checked
+    second_gap_error = 0.5      # m, its Distance error (default: uncertainty.gap_error)
+    second_relative_speed_error = 0.3  # m/s, its RelativeSpeed error (default: as the radar's)
 
 **The latency budget.**  The decision (``safeacc.core.hybrid.decide``) assumes every
 measurement reaches the actuator, as a request computed from it, within
@@ -134,6 +137,24 @@ class MonitorOptions:
     """[s]: FaultSender (and the other faults that hold) clear after this long without
     new evidence (hysteresis)."""
 
+    second_lead: bool = False
+    """A second, independent range source (``LeadCamera``) is cross-checked against
+    LeadObject (:meth:`safeacc.monitor.loop.Monitor` step 2)."""
+    second_gap_error: float | None = None
+    """[m]: bound on the second source's Distance error; None: ``uncertainty.gap_error``."""
+    second_relative_speed_error: float | None = None
+    """[m/s]: bound on its RelativeSpeed error; None: the radar's (:meth:`rel_error`)."""
+
+    def second_errors(self, config: Config) -> tuple[float, float]:
+        """[m], [m/s]: the second source's Distance and RelativeSpeed error bounds."""
+        gap = config.uncertainty.gap_error if self.second_gap_error is None else (
+            self.second_gap_error
+        )
+        rel = self.rel_error(config) if self.second_relative_speed_error is None else (
+            self.second_relative_speed_error
+        )
+        return gap, rel
+
     def authenticator(self) -> Authenticator | None:
         """The SecOC profile's authenticator (the key read from ``key_file``), or None.
 
@@ -203,6 +224,14 @@ def validate_options(options: MonitorOptions, config: Config) -> MonitorOptions:
         )
     if options.profile == "secoc" and not options.key_file:
         raise ConfigError("monitor.key_file", "the secoc profile needs a key file")
+    if not isinstance(options.second_lead, bool):
+        raise ConfigError(
+            "monitor.second_lead", f"must be true or false, got {options.second_lead!r}"
+        )
+    for name in ("second_gap_error", "second_relative_speed_error"):
+        value = getattr(options, name)
+        if value is not None and not _positive_number(value):
+            raise ConfigError(f"monitor.{name}", f"must be positive, got {value!r}")
     if options.key_file is not None and not isinstance(options.key_file, str):
         raise ConfigError("monitor.key_file", f"must be a path, got {options.key_file!r}")
     for name in ("stale_periods", "history"):
@@ -312,7 +341,10 @@ def options_from_dict(data: Mapping[str, Any], config: Config) -> MonitorOptions
                 f"monitor.{key}", f"unknown key; expected one of {', '.join(sorted(known))}"
             )
         default = known[key].default
-        floating = isinstance(default, float) or key in ("command_timeout", "relative_speed_error")
+        floating = isinstance(default, float) or key in (
+            "command_timeout", "relative_speed_error", "second_gap_error",
+            "second_relative_speed_error",
+        )
         if floating and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         values[key] = value

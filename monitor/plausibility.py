@@ -130,6 +130,7 @@ FAULT_OF = {
     "gap_shrink": "FaultLead",
     "lead_speed_negative": "FaultLead",
     "lead_accel": "FaultLead",
+    "second_disagree": "FaultLead",
 }
 """The MonitorStatus fault bit of each check."""
 

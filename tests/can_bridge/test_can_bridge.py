@@ -27,6 +27,12 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "RelativeSpeed": ("m/s", -60, 60, 0.01),
         "SampleTime": ("ms", 0, 65535, 1),
     },
+    "LeadCamera": {
+        "Valid": ("-", 0, 1, 1),
+        "Distance": ("m", 0, 250, 0.01),
+        "RelativeSpeed": ("m/s", -60, 60, 0.01),
+        "SampleTime": ("ms", 0, 65535, 1),
+    },
     "EgoState": {
         "Speed": ("m/s", 0, 80, 0.01),
         "Accel": ("m/s^2", -20, 20, 0.01),
@@ -64,6 +70,7 @@ EGO = {"Speed": 1.0, "Accel": 0.0, "SampleTime": 0.0}
 # One valid, physically plausible value set per message.
 SAMPLES: dict[str, dict[str, float | int | str]] = {
     "LeadObject": {"Valid": 1, "Distance": 42.17, "RelativeSpeed": -3.21, "SampleTime": 1234},
+    "LeadCamera": {"Valid": 1, "Distance": 42.17, "RelativeSpeed": -3.21, "SampleTime": 1234},
     "EgoState": {"Speed": 27.78, "Accel": -1.5, "SampleTime": 65535},
     "AdvancedCommand": {"TargetSpeed": 60.0},
     "SpeedCommand": {"TargetSpeed": 25.0, "AccelRequest": -2.25, "Mode": "SAFE"},

@@ -178,3 +178,31 @@ def test_the_secoc_profile_needs_a_usable_key_file(tmp_path) -> None:
         validate_options(MonitorOptions(profile="secoc"), CONFIG)
     with pytest.raises(ConfigError, match=r"monitor\.profile.*one of e2e, secoc"):
         validate_options(MonitorOptions(profile="hmac"), CONFIG)
+
+
+SECOND = MonitorOptions(second_lead=True)
+
+
+def test_a_second_range_source_changes_nothing_while_it_agrees(nominal: Run) -> None:
+    r = run(SUDDEN_BRAKE, options=SECOND)
+    check_invariants(r)
+    assert r.stats.violations_by_check == {} and r.stats.second_missing_periods == 0
+    assert [x.accel_request for x in r.records] == [x.accel_request for x in nominal.records]
+
+
+def test_a_drift_below_the_thresholds_needs_the_second_source() -> None:
+    """Distance drifting 0.055 m per period (within what one radar's declared errors and
+    the model allow, issue 15's "90 % of the threshold"): with one range source nothing is
+    flagged and the car collides (measured; the limit the README states); with the
+    camera the two disagree 18 periods after the onset, the smaller gap is used, and the
+    car stops in time."""
+    drift = "gap-drift=0.055:300"
+    one = run(SUDDEN_BRAKE, [F.parse(drift)])
+    assert one.metrics["collided"] and one.stats.violations_by_check == {}
+    two = run(SUDDEN_BRAKE, [F.parse(drift)], SECOND)
+    check_invariants(two)
+    never_above_the_true_gap(two)
+    flagged = [x.index for x in two.records if any(v.check == "second_disagree"
+                                                   for v in x.violations)]  # fmt: skip
+    assert flagged and flagged[0] == 318
+    assert all("FaultLead" in x.faults for x in two.records if x.index in flagged)

@@ -632,7 +632,7 @@ def test_input_store_reads_a_bounded_number_of_frames_per_period() -> None:
 def test_input_store_passes_only_input_ids_to_the_bus_filters() -> None:
     names = {m.frame_id: m.name for m in database().messages}
     passed = {names[f["can_id"]] for f in can_filters()}
-    assert passed == {"LeadObject", "LeadObjectMac", "EgoState", "EgoStateMac",
+    assert passed == {"LeadObject", "LeadObjectMac", "LeadCamera", "EgoState", "EgoStateMac",
                       "AdvancedCommand"}  # fmt: skip
     assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in can_filters())
 

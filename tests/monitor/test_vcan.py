@@ -128,6 +128,7 @@ def bus_pair():
 
 SAMPLES = {
     "LeadObject": {"Valid": 1, "Distance": 123.45, "RelativeSpeed": -12.34, "SampleTime": 4321},
+    "LeadCamera": {"Valid": 1, "Distance": 123.4, "RelativeSpeed": -12.3, "SampleTime": 4321},
     "EgoState": {"Speed": 27.78, "Accel": -3.21, "SampleTime": 65535},
     "AdvancedCommand": {"TargetSpeed": 60.0},
     "SpeedCommand": {"Mode": "SAFE", "TargetSpeed": 19.99, "AccelRequest": -12.0},
