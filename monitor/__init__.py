@@ -13,7 +13,8 @@ Public API:
   :class:`MonitorOptions` (``safeacc.monitor.options``);
 * :class:`LockstepClock` / :class:`WallClock` (``safeacc.monitor.clock``);
 * :func:`run_bus_sim` / :class:`BusSim` / :func:`bus_world` (``safeacc.monitor.bus_sim``): a
-  scenario on the bus, and the world at the declared bounds for it.
+  scenario on the bus, and the world at the declared bounds for it;
+* :func:`shadow` (``safeacc.monitor.shadow``): the monitor on a recorded bus log.
 
 Names are imported on first use, so ``import safeacc.cli.monitor`` (done by every ``safeacc``
 command) does not load python-can and the MPC.
@@ -36,6 +37,7 @@ _EXPORTS = {
     "BusErrors": "safeacc.monitor.bus_sim",
     "bus_world": "safeacc.monitor.bus_sim",
     "run_bus_sim": "safeacc.monitor.bus_sim",
+    "shadow": "safeacc.monitor.shadow",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -57,12 +57,11 @@ def can_filters() -> list[dict[str, int | bool]]:
 
 @dataclass(frozen=True)
 class Frame:
-    """One accepted input frame: its decoded signals and when it arrived."""
+    """One accepted input frame (:class:`safeacc.can_bridge.receiver.Receiver`): its decoded
+    signals and when it arrived."""
 
     signals: dict[str, float | int | str]
     """Decoded physical values (SI units) by signal name, without the CRC."""
-    seq: int
-    """1 for the first accepted frame of this message, +1 per accepted frame."""
     arrival: float
     """Receive timestamp [s, ``time.time()`` base]: the bus's own (kernel for socketcan,
     send time for virtual), or the local clock if the bus gives none."""

@@ -286,7 +286,6 @@ class Monitor:
         )
         self._foreign: dict[str, deque[float]] = {name: deque() for name in INPUTS}
         self._sender_until: dict[str, float] = {}  # FaultSender holds until this instant
-        self._seq: dict[str, int] = dict.fromkeys(INPUTS, 0)
         self._advanced_frame: Frame | None = None
         self._advanced_fresh = False
         self._camera: tuple[Frame, float] | None = None  # the newest LeadCamera, its instant
@@ -483,9 +482,7 @@ class Monitor:
                     log.debug(event("frame_refused", reason=exc.reason.value, detail=str(exc)))
                 continue
             if a.name in accepted:
-                self._seq[a.name] += 1
-                frame = Frame(a.signals, self._seq[a.name], r.arrival)
-                accepted[a.name].append((frame, a.instant))
+                accepted[a.name].append((Frame(a.signals, r.arrival), a.instant))
         for name in INPUTS:
             until = self._sender_until.get(name)
             if until is None:
