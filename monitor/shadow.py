@@ -55,6 +55,9 @@ class ShadowResult:
     stats: MonitorStats
     frames: int
     """Frames read from the log."""
+    inputs: int
+    """Of them, frames of the monitor's input ids (the others, e.g. ids the DBC does not
+    know or a recorded monitor's own commands, are dropped by its bus filters)."""
     periods: int
     modes: dict[str, int] = field(default_factory=dict)
     """Periods by SpeedCommand.Mode."""
@@ -65,6 +68,8 @@ class ShadowResult:
         """The result as plain JSON-able data."""
         return {
             "frames": self.frames,
+            "input_frames": self.inputs,
+            "other_frames": self.frames - self.inputs,
             "periods": self.periods,
             "modes": self.modes,
             "fault_periods": self.faults,
@@ -145,7 +150,7 @@ def shadow(
     records = monitor.records
     modes = Counter(r.mode for r in records)
     faults = Counter(b for r in records for b in r.faults)
-    return ShadowResult(records, monitor.stats, n, len(records), dict(modes), dict(faults))
+    return ShadowResult(records, monitor.stats, n, sent, len(records), dict(modes), dict(faults))
 
 
 def _tick(

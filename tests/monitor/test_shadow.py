@@ -51,6 +51,9 @@ def test_a_recorded_drive_replays_to_the_same_commands(tmp_path, suffix: str) ->
     report = replay.report()
     assert report["modes"] == dict(live.modes())
     assert report["rejected"] == {"COUNTER_SKIPPED": 11, "CRC_MISMATCH": 3}
+    # every period: LeadObject, EgoState (+ 11 strays) in; SpeedCommand, MonitorStatus out
+    assert report["input_frames"] == 2 * replay.periods + 11
+    assert report["other_frames"] == 2 * replay.periods
 
 
 def test_the_cli_writes_the_commands_and_a_report(tmp_path) -> None:
