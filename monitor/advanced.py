@@ -130,6 +130,14 @@ def _serve(conn: Connection, factory: Factory, first_call: int, virtual: bool) -
     to run on virtual time (module docstring).  Each answer is (seq, result or None,
     error text, solve wall time [s], cost [s])."""
     try:
+        _answer(conn, factory, first_call, virtual)
+    except (BrokenPipeError, EOFError, OSError):
+        return  # the monitor closed its end (stopped, or replaced this worker): nothing to say
+
+
+def _answer(conn: Connection, factory: Factory, first_call: int, virtual: bool) -> None:
+    """The body of :func:`_serve`."""
+    try:
         solver = factory()
         resume = getattr(solver, "resume", None)
         if resume is not None:
@@ -141,10 +149,7 @@ def _serve(conn: Connection, factory: Factory, first_call: int, virtual: bool) -
         return
     conn.send(("ready", None))
     while True:
-        try:
-            message = conn.recv()
-        except EOFError:
-            return
+        message = conn.recv()
         if message is None:
             return
         seq, obs = message
