@@ -87,6 +87,9 @@ WITHHOLD = frozenset(
      "FaultSender"}
 )
 """Fault bits under which the advanced controller's proposal is not asked for."""
+PERMANENT = frozenset({"FaultLag", "FaultBrake"})
+"""Fault bits that are permanent by their nature (the vehicle's own lag and brake, latched
+by the ego observer): while one holds, MonitorStatus asks the driver to take over."""
 NOTIFIER_TIMEOUT = 0.02
 """[s]: the Notifier's receive timeout, so that :meth:`Monitor.stop` stops it at once."""
 
@@ -578,6 +581,8 @@ class Monitor:
         lead, t_l, verdict = self._lead
         ego, t_e = self._ego_frame
         faults |= verdict.faults | self._ego.faults
+        if faults & PERMANENT:
+            faults.add("TakeOverRequest")
         extra = self._cross_check(tick.index, lead, t_l, float(ego.signals["Speed"]), now)
         if extra is not None:
             faults.add("FaultLead")

@@ -40,8 +40,10 @@ FAULT_BITS = (
     "FaultLag",
     "FaultBrake",
     "FaultSender",
+    "TakeOverRequest",
 )
-"""MonitorStatus fault flags (their meaning: the DBC's signal comments)."""
+"""MonitorStatus fault flags (their meaning: the DBC's signal comments); TakeOverRequest
+accompanies the permanent ones."""
 
 _REJECTED_MAX = int(signal("MonitorStatus", "RejectedFrames").maximum)
 

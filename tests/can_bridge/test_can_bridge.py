@@ -61,6 +61,7 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "FaultLag": ("-", 0, 1, 1),
         "FaultBrake": ("-", 0, 1, 1),
         "FaultSender": ("-", 0, 1, 1),
+        "TakeOverRequest": ("-", 0, 1, 1),
         "RejectedFrames": ("frames", 0, 255, 1),
     },
 }
@@ -89,6 +90,7 @@ SAMPLES: dict[str, dict[str, float | int | str]] = {
         "FaultLag": 1,
         "FaultBrake": 0,
         "FaultSender": 1,
+        "TakeOverRequest": 0,
         "RejectedFrames": 3,
     },
 }

@@ -289,6 +289,8 @@ def test_a_vehicle_slower_than_the_declared_lag() -> None:
     assert "lag_slow" in r.stats.violations_by_check
     first = next(x.index for x in r.records if "FaultLag" in x.faults)
     assert all("FaultLag" in x.faults and x.mode != "MPC" for x in r.records[first:])
+    assert all("TakeOverRequest" in x.faults for x in r.records[first:])  # permanent
+    assert all("TakeOverRequest" not in x.faults for x in r.records[:first])
     assert r.monitor._ego.lag_estimate > CONFIG.uncertainty.actuator_lag_max
 
 
@@ -303,5 +305,6 @@ def test_a_brake_weaker_than_the_emergency_rate() -> None:
     assert "brake_weak" in r.stats.violations_by_check
     first = next(x.index for x in r.records if "FaultBrake" in x.faults)
     assert all("FaultBrake" in x.faults for x in r.records[first:])
+    assert all("TakeOverRequest" in x.faults for x in r.records[first:])
     estimate = r.monitor._ego.brake_estimate
     assert estimate is not None and 6.0 < estimate <= 8.0

@@ -136,7 +136,7 @@ SAMPLES = {
         "FaultLeadStale": 1, "FaultEgoStale": 0, "FaultAdvancedStale": 1, "FaultMpc": 0,
         "VMax": 31.4, "VSafe": 20.1, "VAdvanced": 102.3, "FaultModel": 1,
         "FaultRejected": 0, "FaultLead": 1, "FaultLatency": 0, "FaultLag": 1, "FaultBrake": 0,
-        "FaultSender": 1, "RejectedFrames": 255,
+        "FaultSender": 1, "TakeOverRequest": 1, "RejectedFrames": 255,
     },
 }  # fmt: skip
 
