@@ -553,7 +553,7 @@ def test_status_saturates_and_carries_the_fault_bits() -> None:
     assert status["RejectedFrames"] == 255
     assert {b for b in FAULT_BITS if status[b]} == faults
     assert set(FAULT_BITS) == {s.name for s in database().get_message_by_name(
-        "MonitorStatus").signals if s.name.startswith("Fault")}  # fmt: skip
+        "MonitorStatus").signals if s.name.startswith("Fault")} | {"TakeOverRequest"}
 
 
 def test_every_grid_value_decodes_at_or_below_the_request() -> None:
