@@ -221,6 +221,8 @@ def _outcome(answer: tuple[Any, ...], elapsed: float) -> Proposal:
     if result is None or not result.ok:
         return Proposal(None, "failed", elapsed, str(getattr(result, "status", "no result")),
                         solve_s)  # fmt: skip
+    if not (math.isfinite(result.v_mpc) and math.isfinite(result.u0)):
+        return Proposal(None, "failed", elapsed, "non-finite proposal", solve_s)
     return Proposal(result, "ok", elapsed, "", solve_s)
 
 

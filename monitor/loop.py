@@ -71,6 +71,7 @@ from safeacc.control.interface import Observation
 from safeacc.core import hybrid, uncertainty
 from safeacc.core.config import Config, validate
 from safeacc.core.tracking import track
+from safeacc.core.uncertainty import Measured
 from safeacc.monitor import glue
 from safeacc.monitor.advanced import AdvancedWorker, Factory, Plan, Proposal, default_factory
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
@@ -105,6 +106,12 @@ class CommandPlan:
     """[m/s^2]."""
 
 
+def usable(plan: Plan | None) -> bool:
+    """``safeacc.control.controllers.usable``: a proposal enters the decision when it
+    reports success and both its numbers are finite."""
+    return plan is not None and plan.ok and math.isfinite(plan.v_mpc) and math.isfinite(plan.u0)
+
+
 class SafeLayer:
     """The proved layer's memory and decision: ``safeacc.control.controllers.SafeController``
     without the MPC's modules (so the first command does not wait for them): the automaton
@@ -118,7 +125,7 @@ class SafeLayer:
     def decide(self, obs: Observation, plan: Plan | None, age: float = 0.0) -> hybrid.Decision:
         """``decide`` on ``obs`` with the plan (None: no proposal); keeps the new level and
         remembers the request."""
-        ok = plan is not None and plan.ok
+        ok = usable(plan)
         d = hybrid.decide(
             self.params, self.level, self.pending, uncertainty.measured(obs),
             plan.v_mpc if ok and plan else 0.0, plan.u0 if ok and plan else 0.0, ok, age=age,
@@ -202,8 +209,8 @@ class MonitorStats:
     second_missing_periods: int = 0
     """``second_lead``: periods without a LeadCamera frame to cross-check against."""
     engaged_inside: bool | None = None
-    """At the first decision: was the measured speed within v_max (the invariant), so
-    that no request was an emergency (obligation 6a)?  None before it."""
+    """At the first decision: were the measurements inside the invariant
+    (:func:`safeacc.core.hybrid.engage_check`, obligation 5m)?  None before it."""
     ignored_frames: int = 0
     """Valid frames of messages the monitor does not consume."""
     deadline_misses: int = 0
@@ -600,7 +607,7 @@ class Monitor:
         d = self._safe.decide(Observation(*m, self._lead_accel), result, age=age)
         request = float(d.accel)
         if self._stats.engaged_inside is None:
-            self._engage(tick.index, m[1], d)
+            self._engage(tick.index, m, age, d)
         fallback = withheld or (proposal is not None and result is None)
         held = False
         closing = float(d.bounds.lead_speed) < float(d.bounds.speed)
@@ -632,14 +639,18 @@ class Monitor:
         if held:
             self._count("held_periods")
 
-    def _engage(self, period: int, speed: float, d: hybrid.Decision) -> None:
-        """The first decision after start: with no history the decision takes v_max from
-        the first consistent measurements, and inside the invariant (speed <= v_max) no
-        request is an emergency (6a); logged and kept in ``stats.engaged_inside``."""
-        inside = speed <= float(d.v_max)
+    def _engage(
+        self, period: int, m: tuple[float, float, float, float], age: float, d: hybrid.Decision
+    ) -> None:
+        """The first decision after start, with no history (the requests in flight unknown:
+        the worst, a_m): :func:`safeacc.core.hybrid.engage_check` says whether the first
+        measurements are inside the invariant, where the controller may take over and
+        keeps it from then on (obligations 5m, 5d); logged and kept in
+        ``stats.engaged_inside``.  Outside it the decision brakes as hard as it needs."""
+        inside = bool(hybrid.engage_check(self._safe.params, Measured(*m), age))
         with self._lock:
             self._stats.engaged_inside = inside
-        log.info(event("engage", period=period, inside=inside, speed=speed,
+        log.info(event("engage", period=period, inside=inside, speed=m[1],
                        v_max=float(d.v_max), emergency=bool(d.emergency)))  # fmt: skip
 
     def _cross_check(

@@ -306,8 +306,9 @@ class EgoObserver:
         if same and (above or below):  # a frozen reading says nothing of lag or brake
             out.append(Violation("ego_frozen", f"{numbers}; Speed and Accel unchanged"))
         elif above and full_braking:
-            out.append(Violation("brake_weak", f"{numbers} under full braking at -{self._b}"))
-            self.brake_estimate = max(self._episode_brake, BRAKE_FLOOR)
+            if speed > self._e_v:  # a car at rest shows no deceleration: not a weak brake
+                out.append(Violation("brake_weak", f"{numbers} under full braking at -{self._b}"))
+                self.brake_estimate = max(self._episode_brake, BRAKE_FLOOR)
         elif above:
             slower = next((b for b in self._bands[1:] if b.consistent), None)
             if slower is not None:

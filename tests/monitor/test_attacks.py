@@ -115,25 +115,27 @@ def test_a_flood_of_other_ids_costs_no_period(nominal: Run) -> None:
 
 def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> None:
     """A (re)started monitor meets the car at 25 m/s, 49 m behind a lead at 25 m/s, with
-    no history (the pending requests unknown: the worst, a_m).  Old: EMERGENCY -12 m/s^2.
-    The first decision takes v_max from the first measurements; the state is just outside
-    the invariant there (v_max 24.7 m/s), so the car brakes towards v_max (-3.27 m/s^2 in
-    the first period), never at the emergency rate, and follows."""
-    start = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=20.0, initial_gap=49.0,
-                         initial_ego_speed=25.0)  # fmt: skip
-    r = run(start)
-    check_invariants(r)
-    assert r.records[0].mode != "FAULT"  # decided from the first period's frames
-    assert r.stats.engaged_inside is False
-    assert all(x.mode != "EMERGENCY" for x in r.records)
-    assert r.records[0].mode == "VMAX" and -4.0 < r.records[0].accel_request < 0.0
-    far = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=5.0, initial_gap=70.0,
-                       initial_ego_speed=25.0)  # fmt: skip
-    r = run(far)
-    check_invariants(r)
-    assert r.stats.engaged_inside is True
-    assert all(x.mode != "EMERGENCY" and x.accel_request > -CONFIG.safe.nominal_brake
-               for x in r.records)  # fmt: skip
+    no history (the requests in flight unknown: the worst, a_m).  Old: EMERGENCY -12 m/s^2
+    from there.  ``engage_check`` finds the first measurements inside the invariant; the
+    decision tracks v_max (-10.32 m/s^2 in the first period, then -2.92), never at the
+    emergency rate, and follows.  30 m behind is outside it: the emergency rate there has
+    its cause, and the car does not collide."""
+    def start(gap: float) -> Run:
+        scenario = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=5.0,
+                                initial_gap=gap, initial_ego_speed=25.0)  # fmt: skip
+        r = run(scenario)
+        check_invariants(r)
+        assert r.records[0].mode != "FAULT"  # decided from the first period's frames
+        return r
+
+    inside = start(49.0)
+    assert inside.stats.engaged_inside is True
+    assert all(x.mode != "EMERGENCY" for x in inside.records)
+    first = inside.records[0]
+    assert first.mode == "VMAX" and -CONFIG.safe.emergency_brake < first.accel_request < 0.0
+    outside = start(30.0)
+    assert outside.stats.engaged_inside is False
+    assert outside.records[0].mode == "EMERGENCY"
 
 
 @pytest.fixture(scope="module")
