@@ -22,10 +22,9 @@ Pacing:
 * lock-step (a :class:`safeacc.monitor.clock.LockstepClock` shared with a Monitor in the same
   process): after sending period k's frames bus-sim releases the monitor's period k at
   the simulated instant k Delta and waits (up to ``answer_timeout`` of wall time) for its
-  SpeedCommand and MonitorStatus.  Deterministic, faster than real time; with ``pace``
-  period k starts no earlier than k Delta of wall time after the first, so that what
-  takes wall time (a slow or hung advanced controller, its restart) lasts as many periods
-  as it would on the road.
+  SpeedCommand and MonitorStatus.  Deterministic, faster than real time: the monitor's
+  advanced controller runs on the same virtual time (a slow or hung solve costs its
+  injected duration in periods, :mod:`safeacc.monitor.advanced`).
 * real time (any other case, e.g. monitor and bus-sim in two processes on vcan0): the
   monitor runs on its own fixed-rate clock, so bus-sim locks onto it: it waits for the
   monitor's first SpeedCommand (the monitor sends one every period, FAULT while it has
@@ -62,6 +61,8 @@ from safeacc.core.config import Config, validate
 from safeacc.core.numeric import clip
 from safeacc.monitor.clock import LockstepClock
 from safeacc.monitor.faults import Fault, apply_all
+from safeacc.monitor.faults import values as values_of
+from safeacc.monitor.inputs import input_ids
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, half_step, validate_options
 from safeacc.sim.scenarios import Scenario
@@ -73,6 +74,7 @@ log = logging.getLogger("monitor.bus_sim")
 LEAD_TIME = 0.3
 """Real time: bus-sim sends its frames this many periods before the monitor's tick."""
 BUS_CHANNELS = ("Distance", "RelativeSpeed", "Speed", "Accel")
+_LEAD_SIGNALS = ("Valid", "Distance", "RelativeSpeed", "SampleTime")
 WORST_SIGN = {"Distance": 1.0, "RelativeSpeed": 1.0, "Speed": -1.0, "Accel": -1.0}
 """The sign of the error that makes the monitor optimistic, per bus signal."""
 
@@ -231,7 +233,9 @@ class BusSim:
         errors: :class:`BusErrors` of the sensor signals (default none).
         answer_timeout: lock-step: longest wait [s] of wall time for the monitor's answer.
         start_timeout: real time: longest wait [s] for the monitor's first command.
-        pace: lock-step: keep the periods at least ``control.period`` of wall time apart.
+        record: a python-can ``Listener`` (e.g. ``can.Logger(path)``) handed every frame
+            sent and received, stamped on the run's time base (lock-step: the simulated
+            instant, so :mod:`safeacc.monitor.shadow` replays the log on its own clock).
 
     ``step`` raises :class:`BusSimError` (real time, no monitor) and python-can's
     ``CanError`` when a frame cannot be sent.
@@ -248,7 +252,7 @@ class BusSim:
         errors: BusErrors | None = None,
         answer_timeout: float = 5.0,
         start_timeout: float = 30.0,
-        pace: bool = False,
+        record: can.Listener | None = None,
     ) -> None:
         self.config = validate(config or Config())
         self.options = validate_options(options or MonitorOptions(), self.config)
@@ -258,9 +262,11 @@ class BusSim:
         self._errors = errors or BusErrors()
         self._answer_timeout = answer_timeout
         self._start_timeout = start_timeout
-        self._pace = pace
         self._timeout = self.options.timeout(self.config)
         self._codec = Codec()
+        self._record = record
+        self._auth = self.options.authenticator()
+        self._wanted = set(input_ids())
         self.records: list[BusPeriod] = []
         self.stats = BusSimStats()
         self._rejected: Counter[str] = Counter()
@@ -283,7 +289,9 @@ class BusSim:
 
     # ------------------------------------------------------------------ receiving
 
-    def _recv(self, deadline: float) -> tuple[str, dict[str, float | int | str], float] | None:
+    def _recv(
+        self, deadline: float, now: float | None = None
+    ) -> tuple[str, dict[str, float | int | str], float] | None:
         """(message name, signals, ``time.monotonic`` of its arrival) of the next decodable
         frame before ``deadline`` (monotonic), or None.  The arrival is the bus's receive
         timestamp (kernel for socketcan, send time for virtual) where it has one."""
@@ -292,9 +300,11 @@ class BusSim:
             msg = self._bus.recv(timeout=max(remaining, 0.0))
             if msg is None:
                 return None
-            now = time.monotonic()
+            mono = time.monotonic()
             age = time.time() - msg.timestamp if msg.timestamp > 0.0 else 0.0
-            arrived = now - min(max(age, 0.0), 1.0)
+            arrived = mono - min(max(age, 0.0), 1.0)
+            if now is not None:  # the monitor's answer: lock-step, just after the instant
+                self._log(msg, now + 1e-4 if self._clock is not None else msg.timestamp)
             try:
                 signals = self._codec.decode(msg)
             except FrameError as exc:
@@ -325,12 +335,22 @@ class BusSim:
             late += frame[0] == "SpeedCommand"
         return late
 
+    def _log(self, msg: can.Message, at: float) -> None:
+        """Hand ``msg`` to the recorder, stamped ``at`` [s] on the run's time base."""
+        if self._record is not None:
+            copy = can.Message(
+                timestamp=at, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                dlc=msg.dlc, data=bytes(msg.data), channel=msg.channel,
+            )  # fmt: skip
+            self._record.on_message_received(copy)
+
     def _answer(
-        self, deadline: float
+        self, deadline: float, now: float
     ) -> tuple[dict[str, float | int | str] | None, dict[str, float | int | str] | None, float]:
-        """(SpeedCommand, the MonitorStatus after it, arrival of the command) by deadline."""
+        """(SpeedCommand, the MonitorStatus after it, arrival of the command) by deadline;
+        ``now`` [s]: the period's instant on the run's time base (for the recorder)."""
         command, arrived = None, math.nan
-        while (frame := self._recv(deadline)) is not None:
+        while (frame := self._recv(deadline, now)) is not None:
             name, signals, at = frame
             if name == "SpeedCommand" and command is None:
                 command, arrived = signals, at
@@ -358,7 +378,12 @@ class BusSim:
                 ),
                 "SampleTime": sample,
             },
+            sampled=t,
         )
+        frames = [lead]
+        if self.options.second_lead:  # the same lead, seen by the second source
+            signals = {k: v for k, v in values_of(lead).items() if k in _LEAD_SIGNALS}
+            frames.append(self._codec.encode("LeadCamera", signals, sampled=t))
         speed = obs.ego_speed + e.error("Speed", t)
         accel = obs.ego_accel + e.error("Accel", t)
         ego = self._codec.encode(
@@ -368,8 +393,12 @@ class BusSim:
                 "Accel": _in_range(accel, "EgoState", "Accel"),
                 "SampleTime": sample,
             },
+            sampled=t,
         )
-        return [lead, ego]
+        if self._auth is None:
+            return [*frames, ego]
+        return [lead, self._auth.frame("LeadObject", lead, t), *frames[1:],
+                ego, self._auth.frame("EgoState", ego, t)]  # fmt: skip
 
     def step(self, obs: Observation) -> Command:
         """Send the period's sensor frames and return the monitor's answer as a Command."""
@@ -389,21 +418,18 @@ class BusSim:
                 deadline = min(deadline, self._last_arrival + self._timeout)
         else:
             at = k * period
-            if self._pace:
-                if k == 0:
-                    self._t0 = time.monotonic()
-                delay = self._t0 + k * period - time.monotonic()
-                if delay > 0.0:
-                    time.sleep(delay)
             deadline = time.monotonic() + self._answer_timeout
-        frames = apply_all(self._faults, k, self._sensor_frames(obs, at))
+        frames = apply_all(self._faults, k, self._sensor_frames(obs, at), at)
         sent_at = time.monotonic()
         for frame in frames:
             self._bus.send(frame)
-        self._sent += len(frames)
+            self._log(frame, at)
+        # the monitor's bus passes its input ids only (monitor.inputs.can_filters)
+        self._sent += sum(f.arbitration_id in self._wanted and not f.is_extended_id
+                          for f in frames)  # fmt: skip
         if self._clock is not None:
             self._clock.tick(self._sent, at)
-        command, status, arrived = self._answer(deadline)
+        command, status, arrived = self._answer(deadline, at)
         if command is not None:
             self._last_arrival = arrived
         self.records.append(
@@ -427,6 +453,10 @@ class BusSim:
         status: dict[str, float | int | str] | None,
     ) -> Command:
         if command is None:
+            # E2E after a timeout: the next valid command is taken with any counter (a
+            # monitor that restarted starts its counters again)
+            self._codec.reset("SpeedCommand")
+            self._codec.reset("MonitorStatus")
             self.stats.missing_commands += 1
             self.stats.fallback_periods += 1
             self._fallback = True
@@ -460,7 +490,8 @@ def run_bus_sim(
     faults: Sequence[Fault] = (),
     world: World | None = None,
     errors: BusErrors | None = None,
-    **kwargs: float | bool,
+    record: can.Listener | None = None,
+    **kwargs: float,
 ) -> Trace:
     """Play ``scenario`` on ``bus`` against whatever monitor answers; return the Trace.
 
@@ -468,12 +499,15 @@ def run_bus_sim(
     ``world``: what differs from the model (:class:`safeacc.sim.world.World`: the plant's true
     lag, the latency of the commands, sensor error on the observation); ``errors``:
     sensor error on the bus signals (:class:`BusErrors`; :func:`bus_world` gives both at
-    the declared bounds).  ``kwargs`` go to :class:`BusSim` (``answer_timeout``,
-    ``start_timeout``, ``pace``).  The trace's ``extra`` holds ``"bus"``: the :class:`BusSim` (its
-    ``records`` and ``stats``).  Raises :class:`BusSimError` (real time, no monitor) and
-    ``can.CanError`` (a frame cannot be sent).
+    the declared bounds).  ``record``: a recorder of every frame (:class:`BusSim`).
+    ``kwargs`` go to :class:`BusSim` (``answer_timeout``, ``start_timeout``).  The trace's
+    ``extra`` holds ``"bus"``: the :class:`BusSim` (its ``records`` and ``stats``).
+    Raises :class:`BusSimError` (real time, no monitor) and ``can.CanError`` (a frame
+    cannot be sent).
     """
-    sim = BusSim(bus, config, options, clock=clock, faults=faults, errors=errors, **kwargs)
+    sim = BusSim(
+        bus, config, options, clock=clock, faults=faults, errors=errors, record=record, **kwargs
+    )
     trace = simulate(sim, scenario, sim.config, world)
     extra = {**trace.extra, "bus": sim}
     return dataclasses.replace(trace, controller="bus-sim", extra=extra)

@@ -34,7 +34,7 @@ import argparse
 import dataclasses
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import can
@@ -50,7 +50,7 @@ from safeacc.core.config import Config
 from safeacc.core.hybrid import Decision
 from safeacc.core.uncertainty import Measured
 from safeacc.monitor.faults import Fault, values
-from safeacc.monitor.inputs import Frame, Snapshot
+from safeacc.monitor.inputs import Frame
 from safeacc.monitor.options import MonitorOptions
 
 acc_mpc_config = layer.mpc_config
@@ -128,7 +128,6 @@ class DriverLink:
         self.memory = machine.initial(config.acc)
         self.stats = DriverStats()
         self.records: deque[DriverRecord] = deque(maxlen=options.history)
-        self._seen = 0
         self._input: tuple[DriverInput, float] | None = None
         self._last = 0.0  # the request sent last period [m/s^2]
         self._mode = 0
@@ -141,21 +140,18 @@ class DriverLink:
 
     def begin(
         self,
-        snap: Snapshot,
+        frames: Sequence[tuple[Frame, float | None]],
         now: float,
-        accept: Callable[[Frame], float | None],
         m: Measured,
         target: bool,
         fault: bool,
         age: float,
     ) -> None:
-        """Read the new DriverInput frames (``accept``: the monitor's freshness check,
-        the frame's instant or None), then step the state machine on the decision's
-        measurements ``m``; ``target``: a valid LeadObject; ``fault``: a fault the ACC
-        disengages on (module docstring)."""
-        for frame in snap.since("DriverInput", self._seen):
-            self._seen = frame.seq
-            t = accept(frame)
+        """Take this period's DriverInput frames the monitor's receiver accepted (each with
+        its instant), then step the state machine on the decision's measurements ``m``;
+        ``target``: a valid LeadObject; ``fault``: a fault the ACC disengages on (module
+        docstring)."""
+        for frame, t in frames:
             if t is not None:
                 self._input = (input_of(frame.signals), t)
                 self.stats.frames += 1

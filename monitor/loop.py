@@ -3,11 +3,15 @@
 Each period (``control.period``; :mod:`safeacc.monitor.clock` says when periods run), at the
 tick instant "now" on the frames' time base:
 
-1. **Inputs.**  Every LeadObject and EgoState accepted by the codec since the last period
-   (CRC, alive counter within the DBC's MaxDeltaCounter, ranges) is judged against now
-   by its ``SampleTime`` (:class:`can_bridge.Freshness`: not newer than the last one, or
-   from the future, is refused and counted) and fed, in order, to the plausibility
-   observers (:mod:`safeacc.monitor.plausibility`).  The newest of each is the input.
+1. **Inputs.**  Every frame of an input id queued since the last period (at most 16 per
+   id, :mod:`safeacc.monitor.inputs`) goes through the receiver
+   (:class:`safeacc.can_bridge.receiver.Receiver`: CRC over the freshness epoch, ranges,
+   from the future, alive counter within the DBC's MaxDeltaCounter, SampleTime newer than
+   the last accepted, the MAC under SecOC); a refused frame is counted and changes
+   nothing, and one of a second sender counts towards FaultSender, under which the id's
+   frames are not used.  The accepted LeadObjects and EgoStates are fed, in order, to the
+   plausibility observers (:mod:`safeacc.monitor.plausibility`).  The newest of each is
+   the input.
 2. **Measurements.**  The two frames are combined at the lead frame's instant
    (:func:`safeacc.monitor.glue.align`, obligation 9a), moved to the safe side by the observers'
    reactions (the smaller gap, the larger speed and acceleration, the smaller lead speed),
@@ -25,8 +29,9 @@ tick instant "now" on the frames' time base:
    v, 0, k, -mpc.min_accel, mpc.max_accel)`` and handed to ``decide`` as the plan ``(v +
    u_c / k, u_c)`` (then ``decide``'s tracking is exactly ``k (target - v)``, and a request
    of 60 m/s means "accelerate at the limit").
-4. **The decision**: ``SafeController.decide(obs, proposal, age)``, the function the
-   simulator runs and the proofs verify; with no proposal the Switch takes v_safe.
+4. **The decision**: :func:`safeacc.core.hybrid.decide` (:class:`SafeLayer`, the memory
+   of ``SafeController`` without the MPC's modules), the function the simulator runs and
+   the proofs verify; with no proposal the Switch takes v_safe.
 5. **Fault reactions never erode the margin** (the fallback rule): in a period in which a
    fault withholds the advanced controller (:data:`WITHHOLD`, or it gave no proposal),
    while the gap may be closing (the decision's lead-speed bound below its ego-speed
@@ -36,7 +41,7 @@ tick instant "now" on the frames' time base:
 6. **Outputs**: ``SpeedCommand`` (Mode MPC / SAFE / VMAX, EMERGENCY when the emergency rule
    fires; values rounded to the safe side, :mod:`safeacc.monitor.outputs`), then
    ``MonitorStatus``.  The request sent is what the decision's memory of pending requests
-   holds (``SafeController.pending``) and what the ego observer's lag model is driven by.
+   holds (``SafeLayer.pending``) and what the ego observer's lag model is driven by.
    On the wall clock the time from the tick to the SpeedCommand is measured against
    ``send_budget`` (FaultLatency when exceeded).
 
@@ -50,7 +55,6 @@ period whatever the advanced controller does.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import math
 import threading
@@ -61,18 +65,18 @@ from dataclasses import dataclass, field
 
 import can
 
-from safeacc.can_bridge import Codec, FrameError, Freshness, Reason
-from safeacc.control.controllers import MPCController, SafeController
+from safeacc.can_bridge import Codec, FrameError, Reason
+from safeacc.can_bridge.receiver import Receiver
 from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.core import hybrid, uncertainty
 from safeacc.core.config import Config, validate
 from safeacc.core.tracking import track
 from safeacc.core.uncertainty import Measured
 from safeacc.monitor import glue
-from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal
+from safeacc.monitor.advanced import AdvancedWorker, Factory, Plan, Proposal, default_factory
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
 from safeacc.monitor.driver import DriverLink, acc_mpc_config
-from safeacc.monitor.inputs import Frame, InputStore, Snapshot
+from safeacc.monitor.inputs import INPUTS, Frame, InputStore, Received, can_filters
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, validate_options
 from safeacc.monitor.outputs import MODES, Output
@@ -81,11 +85,60 @@ from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, 
 log = logging.getLogger("monitor")
 
 WITHHOLD = frozenset(
-    {"FaultLeadStale", "FaultEgoStale", "FaultLead", "FaultModel", "FaultLag", "FaultBrake"}
+    {"FaultLeadStale", "FaultEgoStale", "FaultLead", "FaultModel", "FaultLag", "FaultBrake",
+     "FaultSender"}
 )
 """Fault bits under which the advanced controller's proposal is not asked for."""
+PERMANENT = frozenset({"FaultLag", "FaultBrake"})
+"""Fault bits that are permanent by their nature (the vehicle's own lag and brake, latched
+by the ego observer): while one holds, MonitorStatus asks the driver to take over."""
 NOTIFIER_TIMEOUT = 0.02
 """[s]: the Notifier's receive timeout, so that :meth:`Monitor.stop` stops it at once."""
+
+
+@dataclass(frozen=True)
+class CommandPlan:
+    """An ``AdvancedCommand`` as a plan for ``decide`` (:class:`safeacc.monitor.advanced.Plan`)."""
+
+    ok: bool
+    v_mpc: float
+    """[m/s]."""
+    u0: float
+    """[m/s^2]."""
+
+
+def usable(plan: Plan | None) -> bool:
+    """``safeacc.control.controllers.usable``: a proposal enters the decision when it
+    reports success and both its numbers are finite."""
+    return plan is not None and plan.ok and math.isfinite(plan.v_mpc) and math.isfinite(plan.u0)
+
+
+class SafeLayer:
+    """The proved layer's memory and decision: ``safeacc.control.controllers.SafeController``
+    without the MPC's modules (so the first command does not wait for them): the automaton
+    level and the last ``pending_count`` requests, and :func:`safeacc.core.hybrid.decide`."""
+
+    def __init__(self, config: Config) -> None:
+        self.params = hybrid.DecisionParams.from_config(config)
+        self.level = 0
+        self.pending: tuple[float, ...] = self.params.initial_pending()
+
+    def decide(self, obs: Observation, plan: Plan | None, age: float = 0.0) -> hybrid.Decision:
+        """``decide`` on ``obs`` with the plan (None: no proposal); keeps the new level and
+        remembers the request."""
+        ok = usable(plan)
+        d = hybrid.decide(
+            self.params, self.level, self.pending, uncertainty.measured(obs),
+            plan.v_mpc if ok and plan else 0.0, plan.u0 if ok and plan else 0.0, ok, age=age,
+        )  # fmt: skip
+        self.level = int(d.level)
+        self.remember(float(d.accel))
+        return d
+
+    def remember(self, request: float) -> None:
+        """Record a request [m/s^2] sent to the actuator."""
+        if self.pending:
+            self.pending = (request, *self.pending[:-1])
 
 
 @dataclass(frozen=True)
@@ -145,6 +198,20 @@ class MonitorStats:
     """Frames the alive counters say were lost (within MaxDeltaCounter), by message."""
     lead_invalid: int = 0
     """LeadObject frames with Valid = 0 (no object within the sensor range)."""
+    foreign_frames: dict[str, int] = field(default_factory=dict)
+    """Frames of a second sender (:mod:`safeacc.can_bridge.receiver`), by message."""
+    sender_faults: int = 0
+    """Times FaultSender was set (it clears after ``monitor.recovery``)."""
+    unused_frames: int = 0
+    """Accepted frames not used because FaultSender held for their id."""
+    fault_sets: dict[str, int] = field(default_factory=dict)
+    """How often each MonitorStatus fault bit was set (each is logged when set and when
+    cleared)."""
+    second_missing_periods: int = 0
+    """``second_lead``: periods without a LeadCamera frame to cross-check against."""
+    engaged_inside: bool | None = None
+    """At the first decision: were the measurements inside the invariant
+    (:func:`safeacc.core.hybrid.engage_check`, obligation 5m)?  None before it."""
     ignored_frames: int = 0
     """Valid frames of messages the monitor does not consume."""
     deadline_misses: int = 0
@@ -191,10 +258,13 @@ class Monitor:
         clock: when periods run; default a :class:`safeacc.monitor.clock.WallClock` at
             ``control.period``; a :class:`safeacc.monitor.clock.LockstepClock` for simulation.
         solver: for ``advanced = "mpc"``, a picklable factory of the solver run in the
-            worker process (default ``functools.partial(MPCController, config)``).
+            worker process (default :func:`safeacc.monitor.advanced.default_factory`:
+            ``MPCController(config)``, imported in the worker only).
         acc: run the ACC (:mod:`safeacc.monitor.driver`): read DriverInput, send AccStatus,
             ask the advanced controller with the driver's references only while the ACC
             is active, pass the driver's admissible demand otherwise.
+        record: a python-can ``Listener`` (e.g. ``can.Logger(path)``) handed every frame
+            received (of the input ids the bus passes) and every frame sent.
 
     Raises:
         safeacc.ConfigError: invalid configuration or options.
@@ -209,20 +279,33 @@ class Monitor:
         clock: PeriodClock | None = None,
         solver: Factory | None = None,
         acc: bool = False,
+        record: can.Listener | None = None,
     ) -> None:
         self.config = validate(config or Config())
         self.options = validate_options(options or MonitorOptions(), self.config)
         self._bus = bus
+        self._record = record
         self._period_s = self.config.control.period
         self._clock: PeriodClock = clock or WallClock(self._period_s)
         mpc_config = acc_mpc_config(self.config) if acc else self.config
-        self._factory: Factory = solver or functools.partial(MPCController, mpc_config)
+        self._factory: Factory = solver or default_factory(mpc_config)
         self._advanced: AdvancedWorker | None = None
         self._glue = glue.GlueParams.from_config(self.config, self.options)
-        self._safe = SafeController(self.config)
+        self._safe = SafeLayer(self.config)
         self._codec = Codec()
-        self._store = InputStore(self._codec)
-        self._fresh = Freshness(self.options.clock_error)
+        self._store = InputStore()
+        self._receiver = Receiver(
+            self._codec,
+            self.options.clock_error,
+            self.options.stale_periods * self._period_s,
+            self.options.authenticator(),
+        )
+        self._foreign: dict[str, deque[float]] = {name: deque() for name in INPUTS}
+        self._sender_until: dict[str, float] = {}  # FaultSender holds until this instant
+        self._advanced_frame: Frame | None = None
+        self._advanced_fresh = False
+        self._camera: tuple[Frame, float] | None = None  # the newest LeadCamera, its instant
+        self._driver_frames: list[tuple[Frame, float | None]] = []  # this period's accepted
         self._ego = EgoObserver(self.config, self.options)
         self._gap = GapObserver(self.config, self.options, self._ego)
         self._records: deque[PeriodRecord] = deque(maxlen=self.options.history)
@@ -233,13 +316,13 @@ class Monitor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._notifier: can.Notifier | None = None
-        self._seen: dict[str, int] = {"LeadObject": 0, "EgoState": 0, "AdvancedCommand": 0}
         self._lead: tuple[Frame, float, LeadVerdict] | None = None
         self._new_lead: Frame | None = None  # the LeadObject taken this period, if any
         self._ego_frame: tuple[Frame, float] | None = None
         self._lead_speed: tuple[float, float] | None = None  # (instant, speed) for lead_accel
         self._lead_accel = 0.0
         self._advanced_age: int | None = None
+        self._advanced_status = ""
         self._hold: float | None = None
         self._last_normal: float | None = None  # request of the last normal period
         self._faults: frozenset[str] = frozenset()
@@ -250,23 +333,28 @@ class Monitor:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> Monitor:
-        """Start the advanced worker (waiting until it is ready), the Notifier and the
-        loop thread; returns self.
+        """Start the Notifier and the loop thread, and the advanced worker in the
+        background (on the wall clock the loop runs the proved layer alone until the worker
+        is ready: FaultMpc, status "starting"; under virtual time the worker is waited
+        for, so lock-step runs do not depend on how fast it starts); returns self.
 
         The built-in MPC runs in a worker process (:mod:`safeacc.monitor.advanced`); as with any
         use of :mod:`multiprocessing`, a script that starts a Monitor must do so under
-        ``if __name__ == "__main__":``.
+        ``if __name__ == "__main__":`` (a worker that cannot start is logged, and the loop
+        goes on without proposals).
 
         Raises:
-            RuntimeError: already started, or the advanced worker did not start.
+            RuntimeError: already started; under virtual time, the worker did not start.
         """
         if self._thread is not None:
             raise RuntimeError("monitor already started")
         self._stop.clear()
         self._closed = False
-        if self.options.advanced == "mpc":
-            self._advanced = AdvancedWorker(self._factory, self.options.advanced_restart)
-            self._advanced.start()
+        if self.options.advanced == "mpc":  # the proved layer runs while the worker starts
+            self._advanced = AdvancedWorker(
+                self._factory, self.options.advanced_restart, virtual=not self._clock.wall
+            )
+            self._advanced.start(wait=False)
         log.info(
             event(
                 "start",
@@ -279,7 +367,14 @@ class Monitor:
                 clock=type(self._clock).__name__,
             )
         )
-        self._notifier = can.Notifier(self._bus, [self._store], timeout=NOTIFIER_TIMEOUT)
+        try:  # only the input ids pass (the kernel drops the rest on SocketCAN)
+            self._bus.set_filters(can_filters())
+        except (can.CanError, OSError, NotImplementedError) as exc:
+            log.warning(event("filters_not_set", error=repr(exc)))
+        listeners: list[can.Listener] = [self._store]
+        if self._record is not None:
+            listeners.append(self._record)
+        self._notifier = can.Notifier(self._bus, listeners, timeout=NOTIFIER_TIMEOUT)
         self._thread = threading.Thread(target=self._run, name="safeacc-monitor", daemon=True)
         self._thread.start()
         return self
@@ -343,10 +438,11 @@ class Monitor:
         with self._lock:
             s = MonitorStats(**vars(self._stats))
             s.violations_by_check = dict(self._stats.violations_by_check)
+            s.fault_sets = dict(self._stats.fault_sets)
+            s.foreign_frames = dict(self._stats.foreign_frames)
         s.rejected = {reason.value: n for reason, n in snap.rejected.items()}
         s.rejected_total = snap.rejected_total
-        s.lost = dict(snap.lost)
-        s.lead_invalid = snap.lead_invalid
+        s.lost = dict(self._receiver.lost)
         s.ignored_frames = snap.ignored
         s.bus_errors = self._store.bus_errors
         s.cut_ins = self._gap.cut_ins
@@ -387,38 +483,72 @@ class Monitor:
         with self._lock:
             setattr(self._stats, name, getattr(self._stats, name) + n)
 
-    def _accept(self, name: str, frame: Frame, now: float, faults: set[str]) -> float | None:
-        """The frame's sample instant [s] if it is fresh (else counted as refused)."""
-        try:
-            return self._fresh.check(name, float(frame.signals["SampleTime"]), now)
-        except FrameError as exc:
-            self._store.refuse(exc.reason)
-            faults.add("FaultRejected")
-            if exc.reason is Reason.FROM_FUTURE:
-                faults.add("FaultLatency")
-            if log.isEnabledFor(logging.DEBUG):
-                log.debug(event("frame_refused", reason=exc.reason.value, detail=str(exc)))
-            return None
+    def _receive(self, frames: list[Received], now: float, faults: set[str]) -> dict[str, list]:
+        """Step 1a: the period's frames through the receiver; the accepted ones by message
+        (without those of an id under FaultSender)."""
+        accepted: dict[str, list[tuple[Frame, float | None]]] = {n: [] for n in INPUTS}
+        for r in frames:
+            try:
+                a = self._receiver.accept(r.msg, now)
+            except FrameError as exc:
+                self._store.refuse(exc.reason)
+                faults.add("FaultRejected")
+                if exc.reason is Reason.FROM_FUTURE:
+                    faults.add("FaultLatency")
+                if exc.foreign:
+                    self._note_foreign(r.name, now)
+                if log.isEnabledFor(logging.DEBUG):
+                    log.debug(event("frame_refused", reason=exc.reason.value, detail=str(exc)))
+                continue
+            if a.name in accepted:
+                accepted[a.name].append((Frame(a.signals, r.arrival), a.instant))
+        for name in INPUTS:
+            until = self._sender_until.get(name)
+            if until is None:
+                continue
+            if now > until:
+                del self._sender_until[name]
+                log.info(event("sender_fault_cleared", message=name))
+                continue
+            faults.add("FaultSender")
+            if accepted[name]:
+                self._count("unused_frames", len(accepted[name]))
+                accepted[name] = []
+        return accepted
 
-    def _inputs(self, snap: Snapshot, now: float, faults: set[str]) -> list[Violation]:
+    def _note_foreign(self, name: str, now: float) -> None:
+        """A frame of a second sender on ``name``'s id: two within ``sender_window`` set
+        FaultSender until ``recovery`` after the last one."""
+        with self._lock:
+            counts = self._stats.foreign_frames
+            counts[name] = counts.get(name, 0) + 1
+        seen = self._foreign[name]
+        seen.append(now)
+        while seen and seen[0] < now - self.options.sender_window:
+            seen.popleft()
+        if name in self._sender_until:
+            self._sender_until[name] = now + self.options.recovery
+        elif len(seen) >= 2:
+            self._sender_until[name] = now + self.options.recovery
+            self._count("sender_faults")
+            log.warning(event("sender_fault", message=name, detail="a second sender on the id"))
+
+    def _inputs(self, frames: list[Received], now: float, faults: set[str]) -> list[Violation]:
         """Step 1: judge and observe the new frames; the violations found."""
+        accepted = self._receive(frames, now, faults)
         found: list[Violation] = []
         self._new_lead = None
-        for frame in snap.since("EgoState", self._seen["EgoState"]):
-            self._seen["EgoState"] = frame.seq
-            t = self._accept("EgoState", frame, now, faults)
-            if t is None:
-                continue
+        for frame, t in accepted["EgoState"]:
+            assert t is not None
             s = frame.signals
             found += self._ego.update(t, float(s["Speed"]), float(s["Accel"]))
             self._ego_frame = (frame, t)
-        for frame in snap.since("LeadObject", self._seen["LeadObject"]):
-            self._seen["LeadObject"] = frame.seq
-            t = self._accept("LeadObject", frame, now, faults)
-            if t is None:
-                continue
+        for frame, t in accepted["LeadObject"]:
+            assert t is not None
             s = frame.signals
             valid = int(s["Valid"]) == 1
+            if not valid:
+                self._count("lead_invalid")
             verdict, more = self._gap.update(
                 t, valid, float(s["Distance"]), float(s["RelativeSpeed"])
             )
@@ -426,6 +556,14 @@ class Monitor:
             self._track_lead_accel(t, frame, valid)
             self._lead = (frame, t, verdict)
             self._new_lead = frame
+        for frame, t in accepted["LeadCamera"]:
+            assert t is not None
+            self._camera = (frame, t)
+        self._driver_frames = accepted["DriverInput"]
+        commands = accepted["AdvancedCommand"]
+        self._advanced_fresh = bool(commands)
+        if commands:
+            self._advanced_frame = commands[-1][0]
         return found
 
     def _track_lead_accel(self, t: float, frame: Frame, valid: bool) -> None:
@@ -442,17 +580,16 @@ class Monitor:
 
     def _period(self, tick: Tick, start: float) -> None:
         now = tick.time
-        snap = self._store.snapshot()
+        frames = self._store.take()
         periods = 1 + tick.skipped
         if tick.skipped:
             self._count("skipped_periods", tick.skipped)
             log.warning(event("periods_skipped", period=tick.index, skipped=tick.skipped))
         faults: set[str] = set()
-        violations = self._inputs(snap, now, faults)
+        violations = self._inputs(frames, now, faults)
         self._note_violations(tick.index, violations)
-        faults |= self._input_faults(snap, now, periods)
         rejected = self._store.rejected_total
-        self._rejected_seen = rejected
+        faults |= self._input_faults(rejected, now, periods)
         if self._lead is None or self._ego_frame is None:
             output = self._fault_output(frozenset(faults), rejected)
             self._send_output(output, tick, start, None, violations=violations)
@@ -461,7 +598,14 @@ class Monitor:
         lead, t_l, verdict = self._lead
         ego, t_e = self._ego_frame
         faults |= verdict.faults | self._ego.faults
-        m, mpc_obs = self._measurements(lead, t_l, verdict, ego, t_e)
+        if faults & PERMANENT:
+            faults.add("TakeOverRequest")
+        extra = self._cross_check(tick.index, lead, t_l, float(ego.signals["Speed"]), now)
+        if extra is not None:
+            faults.add("FaultLead")
+            violations = [*violations, extra[2]]
+        gap_extra, lead_extra = (extra[0], extra[1]) if extra is not None else (0.0, 0.0)
+        m, mpc_obs = self._measurements(lead, t_l, verdict, ego, t_e, gap_extra, lead_extra)
         age = float(glue.age_excess(now, t_l, self._glue))
         ego_late = float(glue.age_excess(now, t_e, self._glue)) > 0.0
         if age > 0.0 or ego_late:
@@ -471,12 +615,11 @@ class Monitor:
         drv, asked = self.driver, mpc_obs
         if drv is not None:
             valid = int(lead.signals["Valid"]) == 1
-            accept = functools.partial(self._accept, "DriverInput", now=now, faults=faults)
             stop = bool(faults & (WITHHOLD - {"FaultLead"}))
-            drv.begin(snap, now, accept, Measured(*m), valid, stop, age)
+            drv.begin(self._driver_frames, now, Measured(*m), valid, stop, age)
             asked = drv.observation(mpc_obs)
         proposal, v_advanced = self._proposal(
-            mpc_obs if asked is None else asked, snap, withheld or asked is None, faults, start
+            mpc_obs if asked is None else asked, withheld or asked is None, faults, tick, start
         )
         result = proposal.result if proposal is not None else None
         if drv is not None:
@@ -488,6 +631,8 @@ class Monitor:
         if drv is not None:
             sel = drv.select(d, result, pending)
             request, mode = sel.request, MODES[sel.mode]
+        if self._stats.engaged_inside is None:
+            self._engage(tick.index, m, age, d)
         fallback = withheld or (proposal is not None and result is None)
         held = False
         closing = float(d.bounds.lead_speed) < float(d.bounds.speed)
@@ -522,10 +667,80 @@ class Monitor:
             drv.sent(sent)
             self._send("AccStatus", drv.status())
 
+    def _engage(
+        self, period: int, m: tuple[float, float, float, float], age: float, d: hybrid.Decision
+    ) -> None:
+        """The first decision after start, with no history (the requests in flight unknown:
+        the worst, a_m): :func:`safeacc.core.hybrid.engage_check` says whether the first
+        measurements are inside the invariant, where the controller may take over and
+        keeps it from then on (obligations 5m, 5d); logged and kept in
+        ``stats.engaged_inside``.  Outside it the decision brakes as hard as it needs."""
+        inside = bool(hybrid.engage_check(self._safe.params, Measured(*m), age))
+        with self._lock:
+            self._stats.engaged_inside = inside
+        log.info(event("engage", period=period, inside=inside, speed=m[1],
+                       v_max=float(d.v_max), emergency=bool(d.emergency)))  # fmt: skip
+
+    def _cross_check(
+        self, period: int, lead: Frame, t_l: float, speed: float, now: float
+    ) -> tuple[float, float, Violation] | None:
+        """Step 2a, with ``second_lead``: the newest LeadCamera against the LeadObject used.
+
+        Both measure one gap and one relative speed, each within its declared error, at
+        instants ``dt`` apart; they agree when the Distances differ by at most the two gap
+        errors plus the most the gap can move in ``dt``, and the RelativeSpeeds by the two
+        errors plus the most the relative speed can change (the lead's and the ego's
+        rates).  A camera that sees nothing (Valid = 0) says nothing; a radar that sees
+        nothing (the virtual object at ``sensor_range``) disagrees with a camera object
+        nearer than that.  On disagreement: (the gap margin [m], the lead-speed margin
+        [m/s]) that make the decision take the smaller of the two, and the violation
+        (``second_disagree``, FaultLead); None when they agree or there is nothing to
+        compare (no camera frame within a period of the lead's, counted)."""
+        cam = self._camera
+        if not self.options.second_lead:
+            return None
+        if cam is None or abs(t_l - cam[1]) > self._period_s + 1e-9 or now - cam[1] > (
+            self.options.stale_periods * self._period_s + 1e-9
+        ):
+            self._count("second_missing_periods")
+            return None
+        frame, t_c = cam
+        cs, ls = frame.signals, lead.signals
+        if int(cs["Valid"]) != 1:
+            return None
+        dt = abs(t_l - t_c)
+        e_g2, e_r2 = self.options.second_errors(self.config)
+        e_g, e_r = self.config.uncertainty.gap_error, self.options.rel_error(self.config)
+        d_c, r_c = float(cs["Distance"]), float(cs["RelativeSpeed"])
+        if int(ls["Valid"]) == 1:
+            d_r, r_r = float(ls["Distance"]), float(ls["RelativeSpeed"])
+        else:
+            d_r, r_r = self.options.sensor_range, self.config.mpc.max_speed - speed
+        o, v = self.options, self.config.vehicle
+        rate = o.lead_max_accel + o.lead_max_brake + v.max_accel + v.max_brake
+        move = (max(abs(r_r), abs(r_c)) + e_r + e_r2) * dt + 0.5 * rate * dt * dt
+        gap_tol, rel_tol = e_g + e_g2 + move, e_r + e_r2 + rate * dt
+        if abs(d_r - d_c) <= gap_tol and abs(r_r - r_c) <= rel_tol:
+            return None
+        detail = (f"LeadObject {d_r:.2f} m, {r_r:+.2f} m/s vs LeadCamera {d_c:.2f} m, "
+                  f"{r_c:+.2f} m/s ({dt * 1000.0:.0f} ms apart): more than +-{gap_tol:.2f} m, "
+                  f"+-{rel_tol:.2f} m/s")  # fmt: skip
+        found = Violation("second_disagree", detail)
+        self._note_violations(period, [found])
+        return max(d_r - (d_c - move), 0.0), max(r_r - (r_c - rate * dt), 0.0), found
+
     def _measurements(
-        self, lead: Frame, t_l: float, verdict: LeadVerdict, ego: Frame, t_e: float
+        self,
+        lead: Frame,
+        t_l: float,
+        verdict: LeadVerdict,
+        ego: Frame,
+        t_e: float,
+        gap_extra: float = 0.0,
+        lead_extra: float = 0.0,
     ) -> tuple[tuple[float, float, float, float], Observation]:
-        """Step 2: the decision's measurements, and the plain ones for the MPC."""
+        """Step 2: the decision's measurements, and the plain ones for the MPC
+        (``gap_extra`` [m] and ``lead_extra`` [m/s]: the cross-check's margins)."""
         ls, es = lead.signals, ego.signals
         speed, accel = float(es["Speed"]), float(es["Accel"])
         if int(ls["Valid"]) == 1:
@@ -542,10 +757,10 @@ class Monitor:
         lead_speed = max(speed + rel, 0.0)
         cap = verdict.lead_cap
         margins = glue.Margins(
-            gap=verdict.gap_margin,
+            gap=max(verdict.gap_margin, gap_extra),
             speed=speed_margin,
             accel=accel_margin,
-            lead_speed=max(lead_speed - cap, 0.0) if cap is not None else 0.0,
+            lead_speed=max(max(lead_speed - cap, 0.0) if cap is not None else 0.0, lead_extra),
         )
         offset = glue.offset_bounds(t_l, t_e, self._glue)
         slack = self._glue.resolution + 2.0 * self._glue.clock_error
@@ -569,7 +784,7 @@ class Monitor:
         for v in violations:
             log.warning(event("plausibility", period=period, check=v.check, detail=v.detail))
 
-    def _input_faults(self, snap: Snapshot, now: float, periods: int) -> set[str]:
+    def _input_faults(self, rejected: int, now: float, periods: int) -> set[str]:
         """Stale and rejected-frame bits (the advanced controller's are added later)."""
         limit = self.options.stale_periods * self._period_s
         faults: set[str] = set()
@@ -579,14 +794,11 @@ class Monitor:
         if self._ego_frame is None or now - self._ego_frame[1] > limit + 1e-9:
             faults.add("FaultEgoStale")
             self._count("ego_stale_periods")
-        if snap.rejected_total > self._rejected_seen:
+        if rejected > self._rejected_seen:
             faults.add("FaultRejected")
+        self._rejected_seen = rejected
         if self.options.advanced == "can":
-            fresh = bool(snap.since("AdvancedCommand", self._seen["AdvancedCommand"]))
-            latest = snap.latest("AdvancedCommand")
-            if latest is not None:
-                self._seen["AdvancedCommand"] = latest.seq
-            if fresh:
+            if self._advanced_fresh:
                 self._advanced_age = 0
             elif self._advanced_age is not None:
                 self._advanced_age += periods
@@ -596,18 +808,25 @@ class Monitor:
         return faults
 
     def _proposal(
-        self, obs: Observation, snap: Snapshot, withheld: bool, faults: set[str], start: float
+        self,
+        obs: Observation,
+        withheld: bool,
+        faults: set[str],
+        tick: Tick,
+        start: float,
     ) -> tuple[Proposal | None, float]:
         """Step 3: (the proposal, or None when not asked for; VAdvanced [m/s])."""
         if self.options.advanced == "can":
-            latest = snap.latest("AdvancedCommand")
+            latest = self._advanced_frame
             target = float(latest.signals["TargetSpeed"]) if latest is not None else 0.0
             if withheld or "FaultAdvancedStale" in faults:
                 return None, target
             return Proposal(self._advanced_plan(obs, target), "ok", 0.0), target
         if withheld or self._advanced is None:
             return None, 0.0
-        proposal = self._advanced.propose(obs, start + self.options.mpc_budget)
+        now = start if tick.wall else tick.time
+        proposal = self._advanced.propose(obs, now, self.options.mpc_budget)
+        previous, self._advanced_status = self._advanced_status, proposal.status
         if proposal.status == "ok":
             assert proposal.result is not None
             return proposal, max(proposal.result.v_mpc, 0.0)
@@ -618,23 +837,17 @@ class Monitor:
             "late": "deadline_misses",
         }.get(proposal.status, "advanced_busy")
         self._count(counter)
-        if proposal.status != "busy" or log.isEnabledFor(logging.DEBUG):
+        repeated = proposal.status == previous and proposal.status in ("busy", "starting", "dead")
+        if not repeated or log.isEnabledFor(logging.DEBUG):
             log.warning(event("advanced_" + proposal.status, detail=proposal.detail or "-"))
         return proposal, 0.0
 
-    def _advanced_plan(self, obs: Observation, target: float) -> MPCResult:
+    def _advanced_plan(self, obs: Observation, target: float) -> Plan:
         """The AdvancedCommand as a plan for ``decide`` (module docstring, step 3)."""
         gain = self.config.control.tracking_gain
         m = self.config.mpc
         u = float(track(target, obs.ego_speed, 0.0, gain, -m.min_accel, m.max_accel))
-        return MPCResult(
-            ok=True,
-            v_mpc=obs.ego_speed + u / gain,
-            u0=u,
-            status="advanced command",
-            iterations=0,
-            solve_time_s=0.0,
-        )
+        return CommandPlan(ok=True, v_mpc=obs.ego_speed + u / gain, u0=u)
 
     def _fault_output(self, faults: frozenset[str], rejected: int) -> Output:
         with self._lock:
@@ -720,12 +933,19 @@ class Monitor:
 
     def _transmit(self, name: str, signals: Mapping[str, float | int | str]) -> None:
         try:
-            self._bus.send(self._codec.encode(name, signals))
+            msg = self._codec.encode(name, signals)
+            self._bus.send(msg)
+            if self._record is not None:
+                msg.timestamp = time.time()
+                self._record.on_message_received(msg)
         except (can.CanError, OSError) as exc:
             self._count("send_errors")
             log.error(event("send_failed", message=name, error=repr(exc)))
 
     def _log_faults(self, period: int, faults: frozenset[str]) -> None:
+        with self._lock:
+            for bit in faults - self._faults:
+                self._stats.fault_sets[bit] = self._stats.fault_sets.get(bit, 0) + 1
         for bit in sorted(faults - self._faults):
             log.warning(event("fault_set", period=period, fault=bit))
         for bit in sorted(self._faults - faults):

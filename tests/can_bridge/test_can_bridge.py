@@ -27,6 +27,12 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "RelativeSpeed": ("m/s", -60, 60, 0.01),
         "SampleTime": ("ms", 0, 65535, 1),
     },
+    "LeadCamera": {
+        "Valid": ("-", 0, 1, 1),
+        "Distance": ("m", 0, 250, 0.01),
+        "RelativeSpeed": ("m/s", -60, 60, 0.01),
+        "SampleTime": ("ms", 0, 65535, 1),
+    },
     "EgoState": {
         "Speed": ("m/s", 0, 80, 0.01),
         "Accel": ("m/s^2", -20, 20, 0.01),
@@ -54,7 +60,9 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "FaultLatency": ("-", 0, 1, 1),
         "FaultLag": ("-", 0, 1, 1),
         "FaultBrake": ("-", 0, 1, 1),
-        "RejectedFrames": ("frames", 0, 4095, 1),
+        "FaultSender": ("-", 0, 1, 1),
+        "TakeOverRequest": ("-", 0, 1, 1),
+        "RejectedFrames": ("frames", 0, 255, 1),
     },
     # The ACC's driver messages (issue 14, safeacc.monitor.driver).
     "DriverInput": {
@@ -83,6 +91,7 @@ EGO = {"Speed": 1.0, "Accel": 0.0, "SampleTime": 0.0}
 # One valid, physically plausible value set per message.
 SAMPLES: dict[str, dict[str, float | int | str]] = {
     "LeadObject": {"Valid": 1, "Distance": 42.17, "RelativeSpeed": -3.21, "SampleTime": 1234},
+    "LeadCamera": {"Valid": 1, "Distance": 42.17, "RelativeSpeed": -3.21, "SampleTime": 1234},
     "EgoState": {"Speed": 27.78, "Accel": -1.5, "SampleTime": 65535},
     "AdvancedCommand": {"TargetSpeed": 60.0},
     "SpeedCommand": {"TargetSpeed": 25.0, "AccelRequest": -2.25, "Mode": "SAFE"},
@@ -100,6 +109,8 @@ SAMPLES: dict[str, dict[str, float | int | str]] = {
         "FaultLatency": 0,
         "FaultLag": 1,
         "FaultBrake": 0,
+        "FaultSender": 1,
+        "TakeOverRequest": 0,
         "RejectedFrames": 3,
     },
     "DriverInput": {
@@ -148,8 +159,23 @@ def test_database_is_cached_and_matches_dbc_path():
     assert [m.name for m in from_file.messages] == [m.name for m in db.messages]
 
 
+MAC_MESSAGES = {"LeadObjectMac": "LeadObject", "EgoStateMac": "EgoState"}
+"""The SecOC MAC messages and the message each authenticates (no E2E of their own)."""
+
+
+def e2e_messages() -> list[cantools.database.can.Message]:
+    return [m for m in database().messages if m.name not in MAC_MESSAGES]
+
+
 def test_dbc_has_exactly_the_required_messages():
-    assert {m.name for m in database().messages} == set(REQUIRED)
+    assert {m.name for m in e2e_messages()} == set(REQUIRED)
+    for mac, target in MAC_MESSAGES.items():
+        m = msg_of(mac)
+        assert can_bridge.dbc.authenticates(m) == target
+        assert m.frame_id == msg_of(target).frame_id + 1 and m.length == 8
+        assert [(s.name, s.start, s.length) for s in m.signals] == [
+            ("Link", 0, 16), ("Mac", 16, 48),
+        ]  # fmt: skip
 
 
 @pytest.mark.parametrize("name", sorted(REQUIRED))
@@ -176,8 +202,8 @@ def test_dbc_message_contract(name):
 
 
 def test_dbc_ids_and_data_ids_are_unique():
-    messages = database().messages
-    assert len({m.frame_id for m in messages}) == len(messages)
+    messages = e2e_messages()
+    assert len({m.frame_id for m in database().messages}) == len(database().messages)
     assert len({can_bridge.data_id(m) for m in messages}) == len(messages)
 
 
@@ -379,11 +405,11 @@ def reason_of(codec: Codec, frame: can.Message) -> Reason:
 
 def test_unknown_id():
     frame = good_frame()
-    frame.arbitration_id = 0x121
+    frame.arbitration_id = 0x123
     with pytest.raises(FrameError) as info:
         Codec().decode(frame)
     assert info.value.reason is Reason.UNKNOWN_ID and info.value.message_name is None
-    assert "0x121" in str(info.value) and "UNKNOWN_ID" in str(info.value)
+    assert "0x123" in str(info.value) and "UNKNOWN_ID" in str(info.value)
 
 
 @pytest.mark.parametrize("length", [0, 1, 7, 9, 64])
@@ -438,7 +464,10 @@ def test_lost_frames_up_to_max_delta_are_accepted():
     assert rx.decode(frames[5])["Counter"] == 5  # 2 lost
     assert rx.lost() == {"EgoState": 3}
     assert reason_of(rx, frames[9]) is Reason.COUNTER_SKIPPED  # 3 lost: too many
-    assert rx.decode(frames[10])["Counter"] == 10  # ... but 9, 10 are a sequence: resync
+    assert reason_of(rx, frames[10]) is Reason.COUNTER_SKIPPED  # refused frames move nothing
+    assert rx.decode(frames[7])["Counter"] == 7  # the reference is still 5
+    rx.reset("EgoState")  # the owner's timeout: any counter again
+    assert rx.decode(frames[11])["Counter"] == 11
 
 
 def test_a_stray_frame_does_not_poison_the_genuine_stream():
@@ -452,12 +481,25 @@ def test_a_stray_frame_does_not_poison_the_genuine_stream():
         assert reason_of(rx, stray) is Reason.COUNTER_SKIPPED
 
 
-def test_a_long_loss_resynchronises_after_two_frames_even_on_a_wrapped_counter():
+def test_two_stray_frames_in_sequence_do_not_resynchronise_the_receiver():
+    """Junk that continues its own sequence (the old rule took two such frames as a sender
+    restart) never moves the reference: the genuine stream goes on being accepted."""
     tx, rx = Codec(), Codec()
-    frames = [tx.encode("EgoState", SAMPLES["EgoState"]) for _ in range(40)]
-    rx.decode(frames[0])
-    assert reason_of(rx, frames[31]) is Reason.COUNTER_SKIPPED  # 30 lost: counter 15
-    assert rx.decode(frames[32])["Counter"] == 0  # equal to the old reference, but new
+    for i in range(20):
+        assert rx.decode(tx.encode("EgoState", SAMPLES["EgoState"]))["Counter"] == i % 16
+        for k in (8, 9):
+            stray = raw_frame("EgoState", (i + k) % 16, Speed=1.0)
+            assert reason_of(rx, stray) is Reason.COUNTER_SKIPPED
+
+
+def test_a_value_refused_frame_with_the_next_counter_does_not_move_the_reference():
+    """The collision of issue 15: CRC-valid junk with out-of-range values carrying the
+    genuine sender's next counter; the genuine frame with that counter is still accepted."""
+    tx, rx = Codec(), Codec()
+    for i in range(40):
+        junk = raw_frame("LeadObject", i % 16, Valid=1, Distance=300.0)
+        assert reason_of(rx, junk) is Reason.OUT_OF_RANGE
+        assert rx.decode(tx.encode("LeadObject", SAMPLES["LeadObject"]))["Counter"] == i % 16
 
 
 def test_first_frame_accepted_with_any_counter():
@@ -591,9 +633,9 @@ def test_codec_refuses_databases_off_the_layout(edit, needle):
 
 # --------------------------------------------------------------------------------- hypothesis
 
-KNOWN_IDS = [m.frame_id for m in database().messages]
-DATA_IDS = {m.frame_id: can_bridge.data_id(m) for m in database().messages}
-NAMES = {m.frame_id: m.name for m in database().messages}
+KNOWN_IDS = [m.frame_id for m in e2e_messages()]
+DATA_IDS = {m.frame_id: can_bridge.data_id(m) for m in e2e_messages()}
+NAMES = {m.frame_id: m.name for m in e2e_messages()}
 
 
 def signal_values(name: str) -> st.SearchStrategy[dict[str, float | int | str]]:
@@ -701,23 +743,20 @@ def test_encode_of_random_in_range_values_round_trips(case):
 @SETTINGS
 @given(st.lists(st.integers(0, 15), min_size=1, max_size=40))
 def test_counter_supervision_matches_the_model(counters):
-    """The model: accept an advance of 1..3 from the reference, or of 1..3 from the last
-    refused frame (a new sequence); refuse 0 as repeated, anything else as skipped; a
-    refused frame never becomes the reference."""
+    """The model: accept an advance of 1..3 from the reference; refuse 0 as repeated,
+    anything else as skipped; a refused frame never becomes the reference."""
     rx = Codec()
-    last = candidate = None
+    last = None
     for counter in counters:
         frame = raw_frame("EgoState", counter, Speed=10.0)
         delta = None if last is None else (counter - last) % 16
-        new_sequence = candidate is not None and 1 <= (counter - candidate) % 16 <= 3
-        if last is None or 1 <= delta <= 3 or new_sequence:
+        if last is None or 1 <= delta <= 3:
             expected = None
-            last, candidate = counter, None
+            last = counter
         elif delta == 0:
             expected = Reason.COUNTER_REPEATED
         else:
             expected = Reason.COUNTER_SKIPPED
-            candidate = counter
         try:
             rx.decode(frame)
             outcome = None
@@ -820,40 +859,3 @@ def test_stamps_round_down_to_a_millisecond_and_wrap():
 def test_instant_recovers_the_sample_instant(sample: float, age: float):
     at = can_bridge.instant(can_bridge.stamp(sample), sample + age)
     assert sample - 1e-3 - 1e-6 <= at <= sample + 1e-6  # the start of its millisecond
-
-
-def test_freshness_refuses_replayed_and_future_frames_and_survives_silence():
-    fresh = can_bridge.Freshness(clock_error=0.0005)
-    stamp = can_bridge.stamp
-    assert fresh.check("LeadObject", stamp(10.0), 10.02) == pytest.approx(10.0)
-    with pytest.raises(FrameError) as info:
-        fresh.check("LeadObject", stamp(10.0), 10.1)  # the same frame again
-    assert info.value.reason is Reason.NOT_FRESH and info.value.signal == "SampleTime"
-    with pytest.raises(FrameError) as info:
-        fresh.check("LeadObject", stamp(9.5), 10.1)  # an older one (a replay)
-    assert info.value.reason is Reason.NOT_FRESH
-    with pytest.raises(FrameError) as info:
-        fresh.check("LeadObject", stamp(10.2), 10.1)  # 100 ms ahead of the clock
-    assert info.value.reason is Reason.FROM_FUTURE
-    assert fresh.check("LeadObject", stamp(10.1004), 10.1) == pytest.approx(10.1)
-    assert fresh.check("EgoState", stamp(9.0), 10.1) == pytest.approx(9.0)  # per message
-    # 40 s of silence: longer than half the wrap between the two stamps, still in order
-    assert fresh.check("LeadObject", stamp(50.2), 50.21) == pytest.approx(50.2)
-
-
-def test_replaying_the_last_16_frames_continues_the_counter_but_not_the_time():
-    """The counter alone cannot tell a replay of the last 16 frames; SampleTime can."""
-    tx, rx = Codec(), Codec()
-    fresh = can_bridge.Freshness(clock_error=0.0005)
-    frames = [
-        tx.encode("LeadObject", {**SAMPLES["LeadObject"], "SampleTime": can_bridge.stamp(k / 10)})
-        for k in range(32)
-    ]
-    for k in range(16, 32):
-        signals = rx.decode(frames[k])
-        fresh.check("LeadObject", signals["SampleTime"], k / 10)
-    for j, frame in enumerate(frames[16:32]):  # replayed: every counter in sequence
-        signals = rx.decode(frame)
-        with pytest.raises(FrameError) as info:
-            fresh.check("LeadObject", signals["SampleTime"], (32 + j) / 10)
-        assert info.value.reason is Reason.NOT_FRESH

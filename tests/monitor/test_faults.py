@@ -6,8 +6,8 @@ the row is about them.  Each ends without a collision, with every SpeedCommand a
 its period's v_max and one per period (:func:`test_monitor_loop.check_invariants`), and,
 on a free road, without braking.  Where the row's wrong belief made the old monitor
 command more than the true gap allowed, the test checks the commanded speed against the
-true gap: never above sqrt(2 b d_true).  Timing rows (a slow or hung MPC) run paced: the
-periods are a period of wall time apart, so a 0.45 s solve lasts 4.5 periods.
+true gap: never above sqrt(2 b d_true).  Timing rows (a slow or hung MPC) run on the
+run's virtual time: a 0.45 s solve costs 4.5 periods, whatever the machine's load.
 """
 
 from __future__ import annotations
@@ -162,12 +162,20 @@ def test_every_second_leadobject_lost(nominal: Run) -> None:
 
 def test_a_stray_frame_every_period(nominal: Run) -> None:
     """Row 9: one extra CRC-valid LeadObject per period with a stray counter.  Old: all 200
-    genuine frames refused.  Now only the strays are refused; the drive is the nominal
-    one, period by period."""
+    genuine frames refused.  The strays are refused and move nothing, but a CRC-valid
+    frame out of the sequence while the genuine stream is alive is a second sender on the
+    id (issue 15): from the second stray FaultSender holds, the lead frames are not used,
+    and the car brakes (the safe fallback); before it the drive is the nominal one."""
     r = run(SUDDEN_BRAKE, [F.parse(f"stray-lead:{ONSET}")])
     check_invariants(r)
+    never_above_the_true_gap(r)
     assert r.stats.rejected == {"COUNTER_SKIPPED": len(r.records) - ONSET}
-    assert [x.target_speed for x in r.records] == [x.target_speed for x in nominal.records]
+    assert r.stats.foreign_frames == {"LeadObject": len(r.records) - ONSET}
+    assert all("FaultSender" in x.faults for x in r.records[ONSET + 1 :])
+    upto = ONSET + 1
+    assert [x.target_speed for x in r.records[:upto]] == [
+        x.target_speed for x in nominal.records[:upto]
+    ]
 
 
 # ---------------------------------------------------------------------- the MPC
@@ -183,36 +191,34 @@ SHORT = sinusoid(12.0, 30.0, duration=10.0)
 def test_an_mpc_solve_of_0_45_s() -> None:
     """Row 10: old: 0.55 s without any SpeedCommand, the last one on the bus MPC +3.0.  Now
     the safety loop sends every period; the proposal is late, then the worker is busy for
-    the rest of the solve (paced: 0.45 s is 4-5 periods), then the MPC is back."""
-    r = run(SHORT, solver=mpc("mpc-slow=0.45:40:40"), pace=True)
+    the rest of the solve (4.5 periods of virtual time), then the MPC is back."""
+    r = run(SHORT, solver=mpc("mpc-slow=0.45:40:40"))
     check_invariants(r)
     without = [x for x in r.records if x.advanced != "ok"]
-    assert without[0].advanced == "late"
-    assert 4 <= len(without) <= 7 and all("FaultMpc" in x.faults for x in without)
-    assert r.records[-1].advanced == "ok"
+    assert [x.advanced for x in without] == ["late"] + ["busy"] * 4
+    assert [x.index for x in without] == list(range(40, 45))
+    assert all("FaultMpc" in x.faults and x.mode != "MPC" for x in without)
 
 
 def test_an_mpc_hang_of_8_s() -> None:
     """Row 11: old: 6 s of silence, stop() took 5 s and the loop thread still sent SAFE
     -2.41 after the final EMERGENCY.  Now the loop never waits: after advanced_restart
     (1 s) the hung worker is killed and a new one started; every period is commanded."""
-    r = run(sinusoid(12.0, 30.0, duration=12.0), solver=mpc("mpc-hang=8:30:30"), pace=True)
+    r = run(sinusoid(12.0, 30.0, duration=12.0), solver=mpc("mpc-hang=8:30:30"))
     check_invariants(r)
     statuses = [x.advanced for x in r.records]
-    first = statuses.index("late")
-    assert "restarting" in statuses and r.stats.advanced_restarts == 1
-    back = next(i for i in range(first, len(statuses)) if statuses[i] == "ok")
-    assert back - first <= 10 + 10  # the restart after 1 s, the new worker in < 1 s
-    assert all(s == "ok" for s in statuses[back:])
+    assert statuses[:30] == ["ok"] * 30
+    assert statuses[30:43] == ["late"] + ["busy"] * 10 + ["restarting", "ok"]
+    assert all(s == "ok" for s in statuses[42:]) and r.stats.advanced_restarts == 1
 
 
-def test_a_solver_holding_the_gil_does_not_stop_the_safety_loop() -> None:
-    """The solver's C code holds the interpreter lock for about 0.3 s: in a thread it
-    would stop the safety loop; in the worker process it costs only its proposals."""
-    r = run(SHORT, solver=mpc("mpc-gil=0.3:40:40"), pace=True)
+def test_a_solver_holding_the_gil_costs_only_its_proposals() -> None:
+    """The solver's C code holds the interpreter lock for 0.3 s: in a thread it would
+    stop the safety loop; in the worker process it costs its proposals (here on virtual
+    time: late, busy until 4.3 s); the real-time path is the vcan guest's."""
+    r = run(SHORT, solver=mpc("mpc-gil=0.3:40:40"))
     check_invariants(r)
-    assert r.records[40].advanced == "late"
-    assert max(x.send_time for x in r.records) < 0.1  # the loop kept its pace
+    assert [x.advanced for x in r.records[40:44]] == ["late", "busy", "busy", "ok"]
 
 
 # ---------------------------------------------------------------------- fault reactions
@@ -283,6 +289,8 @@ def test_a_vehicle_slower_than_the_declared_lag() -> None:
     assert "lag_slow" in r.stats.violations_by_check
     first = next(x.index for x in r.records if "FaultLag" in x.faults)
     assert all("FaultLag" in x.faults and x.mode != "MPC" for x in r.records[first:])
+    assert all("TakeOverRequest" in x.faults for x in r.records[first:])  # permanent
+    assert all("TakeOverRequest" not in x.faults for x in r.records[:first])
     assert r.monitor._ego.lag_estimate > CONFIG.uncertainty.actuator_lag_max
 
 
@@ -297,5 +305,6 @@ def test_a_brake_weaker_than_the_emergency_rate() -> None:
     assert "brake_weak" in r.stats.violations_by_check
     first = next(x.index for x in r.records if "FaultBrake" in x.faults)
     assert all("FaultBrake" in x.faults for x in r.records[first:])
+    assert all("TakeOverRequest" in x.faults for x in r.records[first:])
     estimate = r.monitor._ego.brake_estimate
     assert estimate is not None and 6.0 < estimate <= 8.0
