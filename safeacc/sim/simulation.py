@@ -24,7 +24,7 @@ import numpy as np
 
 from safeacc.control.baselines import BASELINES
 from safeacc.control.controllers import HybridController, MPCController, SafeController
-from safeacc.control.interface import Controller, Observation
+from safeacc.control.interface import Command, Controller, Observation
 from safeacc.core.config import Config, validate
 from safeacc.core.model import Plant
 from safeacc.sim.scenarios import Scenario
@@ -127,6 +127,141 @@ def _first_contact(
     return None
 
 
+class ClosedLoop:
+    """One run's world, one control period at a time: the stepper :func:`simulate` uses.
+
+    The plant, the sensors, the actuation (latency) and the collision check of one run
+    of ``scenario`` in ``world``, and the trace's columns.  :meth:`sense` records the
+    state at the start of the period and returns what the controller observes (None
+    when the run is over: a collision, or the scenario's duration reached); :meth:`act`
+    records the command and advances the world through the period.  A controller of any
+    kind (a gymnasium agent, a learned policy) drives the very loop :func:`simulate`
+    runs::
+
+        loop = ClosedLoop(scenario, config, world)
+        while (obs := loop.sense()) is not None:
+            loop.act(controller.step(obs))
+        trace = loop.trace(name)
+    """
+
+    def __init__(self, scenario: Scenario, config: Config, world: World | None = None) -> None:
+        self.scenario = scenario
+        self.config = config
+        self.world = world = world or World()
+        v = config.vehicle
+        self.dt = config.control.period
+        self.plant = Plant(
+            tau=world.actuator_lag or v.actuator_lag,
+            max_accel=v.max_accel,
+            max_brake=v.max_brake,
+            speed=scenario.initial_ego_speed,
+            actuator=scenario.initial_ego_accel,
+        )
+        self._sensors = Sensors(world.sensor)
+        first = (
+            scenario.initial_ego_accel if world.initial_request is None else world.initial_request
+        )
+        self._actuation = Actuation(world, self.dt, first)
+        self.steps = round(scenario.duration / self.dt)
+        """Control periods of a run that does not collide."""
+        self.k = 0
+        """The period that :meth:`sense` starts next."""
+        self.cols: dict[str, list[Any]] = {name: [] for name in Trace.COLUMNS}
+        self.measured_gap: list[float] = []
+        self.collided = False
+        self.collision_time: float | None = None
+        self.done = False
+        """True once :meth:`sense` returned None."""
+
+    def _record_state(self, t: float, gap: float, lead_speed: float) -> None:
+        cols, plant = self.cols, self.plant
+        cols["t"].append(t)
+        cols["gap"].append(gap)
+        cols["ego_speed"].append(plant.speed)
+        cols["ego_accel"].append(plant.accel)
+        cols["lead_speed"].append(lead_speed)
+
+    def _record_none(self) -> None:
+        cols = self.cols
+        for key in ("target_speed", "accel_request", "v_max", "v_safe", "v_mpc"):
+            cols[key].append(math.nan)
+        cols["mode"].append("")
+        cols["emergency"].append(False)
+        cols["solver_ok"].append(True)
+
+    def sense(self) -> Observation | None:
+        """Record the state at the start of period ``k``; return the observation, or None
+        when the run is over (the gap is <= 0, or ``k`` is the last sample)."""
+        if self.done:
+            return None
+        k, plant, scenario = self.k, self.plant, self.scenario
+        t = k * self.dt
+        lead_pos, lead_speed, lead_accel = scenario.lead(t)
+        gap = scenario.initial_gap + lead_pos - plant.position
+        self._record_state(t, gap, lead_speed)
+        if gap <= 0.0:
+            self.collided, self.collision_time = True, t
+        if gap <= 0.0 or k == self.steps:
+            self._record_none()
+            self.done = True
+            return None
+        seen = self._sensors.measure(
+            t, {"gap": gap, "ego_speed": plant.speed, "ego_accel": plant.accel,
+                "lead_speed": lead_speed},
+        )  # fmt: skip
+        self.measured_gap.append(seen["gap"])
+        return Observation(
+            seen["gap"], seen["ego_speed"], seen["ego_accel"], seen["lead_speed"], lead_accel
+        )
+
+    def act(self, cmd: Command) -> None:
+        """Record ``cmd`` (the command for the period :meth:`sense` just observed) and
+        advance the world through the period, stopping at a contact."""
+        if self.done or len(self.cols["accel_request"]) != len(self.cols["t"]) - 1:
+            raise RuntimeError("ClosedLoop.act: call sense() first (and only while it observes)")
+        cols, plant, scenario = self.cols, self.plant, self.scenario
+        t = self.k * self.dt
+        cols["target_speed"].append(cmd.target_speed)
+        cols["accel_request"].append(cmd.accel_request)
+        cols["v_max"].append(cmd.v_max)
+        cols["v_safe"].append(cmd.v_safe)
+        cols["v_mpc"].append(cmd.v_mpc)
+        cols["mode"].append(cmd.mode)
+        cols["emergency"].append(cmd.emergency)
+        cols["solver_ok"].append(cmd.solver_ok)
+        offset = 0.0
+        for u, length in self._actuation.period(cmd.accel_request):
+            contact = _first_contact(plant, scenario, t + offset, u, length)
+            if contact is not None:
+                s, gap_c, speed_c, act_c = contact
+                plant.position = plant.preview(u, s)[0]
+                plant.speed, plant.actuator = speed_c, act_c
+                self.collided, self.collision_time = True, t + offset + s
+                self._record_state(t + offset + s, gap_c, scenario.lead(t + offset + s)[1])
+                self._record_none()
+                self.done = True
+                return
+            plant.step(u, length)
+            offset += length
+        self.k += 1
+
+    def trace(self, controller: str) -> Trace:
+        """The run so far as a :class:`Trace` of ``controller`` (its name)."""
+        arrays = {
+            key: np.asarray(val, dtype=str if key == "mode" else None)
+            for key, val in self.cols.items()
+        }
+        return Trace(
+            controller=controller,
+            scenario=self.scenario,
+            config=self.config,
+            collided=self.collided,
+            collision_time=self.collision_time,
+            extra={"world": self.world.describe(), "measured_gap": np.asarray(self.measured_gap)},
+            **arrays,
+        )
+
+
 def simulate(
     controller: str | Controller,
     scenario: Scenario,
@@ -137,100 +272,15 @@ def simulate(
 
     A controller object is reset first.  ``config`` defaults to the package defaults;
     the plant uses its ``[vehicle]`` section and the control period, and ``world``
-    (default: the model itself) what differs from it.
+    (default: the model itself) what differs from it.  The loop is :class:`ClosedLoop`.
     """
     config = validate(config or Config())
-    world = world or World()
     if isinstance(controller, str):
         name, ctrl = controller, make_controller(controller, config)
     else:
         name, ctrl = type(controller).__name__, controller
     ctrl.reset()
-    v = config.vehicle
-    dt = config.control.period
-    plant = Plant(
-        tau=world.actuator_lag or v.actuator_lag,
-        max_accel=v.max_accel,
-        max_brake=v.max_brake,
-        speed=scenario.initial_ego_speed,
-        actuator=scenario.initial_ego_accel,
-    )
-    sensors = Sensors(world.sensor)
-    first = scenario.initial_ego_accel if world.initial_request is None else world.initial_request
-    actuation = Actuation(world, dt, first)
-    steps = round(scenario.duration / dt)
-    cols: dict[str, list[Any]] = {name: [] for name in Trace.COLUMNS}
-    measured_gap: list[float] = []
-    collided, collision_time = False, None
-
-    def record_state(t: float, gap: float, lead_speed: float) -> None:
-        cols["t"].append(t)
-        cols["gap"].append(gap)
-        cols["ego_speed"].append(plant.speed)
-        cols["ego_accel"].append(plant.accel)
-        cols["lead_speed"].append(lead_speed)
-
-    def record_none() -> None:
-        for key in ("target_speed", "accel_request", "v_max", "v_safe", "v_mpc"):
-            cols[key].append(math.nan)
-        cols["mode"].append("")
-        cols["emergency"].append(False)
-        cols["solver_ok"].append(True)
-
-    for k in range(steps + 1):
-        t = k * dt
-        lead_pos, lead_speed, lead_accel = scenario.lead(t)
-        gap = scenario.initial_gap + lead_pos - plant.position
-        record_state(t, gap, lead_speed)
-        if gap <= 0.0:
-            collided, collision_time = True, t
-            record_none()
-            break
-        if k == steps:
-            record_none()
-            break
-        seen = sensors.measure(
-            t, {"gap": gap, "ego_speed": plant.speed, "ego_accel": plant.accel,
-                "lead_speed": lead_speed},
-        )  # fmt: skip
-        measured_gap.append(seen["gap"])
-        cmd = ctrl.step(
-            Observation(seen["gap"], seen["ego_speed"], seen["ego_accel"], seen["lead_speed"],
-                        lead_accel)
-        )  # fmt: skip
-        cols["target_speed"].append(cmd.target_speed)
-        cols["accel_request"].append(cmd.accel_request)
-        cols["v_max"].append(cmd.v_max)
-        cols["v_safe"].append(cmd.v_safe)
-        cols["v_mpc"].append(cmd.v_mpc)
-        cols["mode"].append(cmd.mode)
-        cols["emergency"].append(cmd.emergency)
-        cols["solver_ok"].append(cmd.solver_ok)
-        offset = 0.0
-        for u, length in actuation.period(cmd.accel_request):
-            contact = _first_contact(plant, scenario, t + offset, u, length)
-            if contact is not None:
-                s, gap_c, speed_c, act_c = contact
-                plant.position = plant.preview(u, s)[0]
-                plant.speed, plant.actuator = speed_c, act_c
-                collided, collision_time = True, t + offset + s
-                record_state(t + offset + s, gap_c, scenario.lead(t + offset + s)[1])
-                record_none()
-                break
-            plant.step(u, length)
-            offset += length
-        if collided:
-            break
-
-    arrays = {
-        key: np.asarray(val, dtype=str if key == "mode" else None) for key, val in cols.items()
-    }
-    return Trace(
-        controller=name,
-        scenario=scenario,
-        config=config,
-        collided=collided,
-        collision_time=collision_time,
-        extra={"world": world.describe(), "measured_gap": np.asarray(measured_gap)},
-        **arrays,
-    )
+    loop = ClosedLoop(scenario, config, world)
+    while (obs := loop.sense()) is not None:
+        loop.act(ctrl.step(obs))
+    return loop.trace(name)

@@ -226,3 +226,26 @@ def test_every_drive_cycle_with_instant_stops(drive_cycles: Path) -> None:
     with ProcessPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         problems = [p for p in pool.map(_cycle_problem, jobs, chunksize=2) if p]
     assert not problems
+
+
+def test_closed_loop_driven_by_hand_is_simulate() -> None:
+    """ClosedLoop stepped from outside gives simulate's trace, column for column, and
+    refuses a command without an observation."""
+    from safeacc.control.controllers import HybridController
+    from safeacc.sim.simulation import ClosedLoop
+    from safeacc.sim.world import World
+
+    scenario = sudden_brake(12, 10, 12)
+    world = World.inside(CONFIG, sensor="adversarial", seed=3)
+    expected = simulate("hybrid", scenario, CONFIG, world)
+    ctrl = HybridController(CONFIG)
+    loop = ClosedLoop(scenario, CONFIG, world)
+    while (obs := loop.sense()) is not None:
+        loop.act(ctrl.step(obs))
+    got = loop.trace("hybrid")
+    for name in got.COLUMNS:
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+    assert got.collided == expected.collided
+    assert loop.sense() is None
+    with pytest.raises(RuntimeError, match="sense"):
+        loop.act(ctrl.step(Observation(10.0, 0.0, 0.0, 12.0)))
