@@ -25,6 +25,7 @@ import numpy as np
 from safeacc.control.baselines import BASELINES
 from safeacc.control.controllers import HybridController, MPCController, SafeController
 from safeacc.control.interface import Command, Controller, Observation
+from safeacc.control.learned import LEARNED
 from safeacc.core.config import Config, validate
 from safeacc.core.model import Plant
 from safeacc.sim.scenarios import Scenario
@@ -35,9 +36,11 @@ CONTROLLERS = {
     "safe": SafeController,
     "hybrid": HybridController,
     **BASELINES,
+    **LEARNED,
 }
 """Controller names accepted by :func:`simulate`: name -> factory taking a Config
-(the baselines and their Simplex variants are in :mod:`safeacc.control.baselines`)."""
+(the baselines and their Simplex variants are in :mod:`safeacc.control.baselines`, the
+learned policy alone and behind the Switch in :mod:`safeacc.control.learned`)."""
 
 _INTRA_PERIOD_CHECKS = 20
 
