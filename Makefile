@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 CYCLES ?= ../shared/data/drive-cycles
 EXAMPLES := $(wildcard examples/*.toml)
 
-.PHONY: evaluate test test-slow test-vcan mutants ci bench lint clean
+.PHONY: evaluate test test-slow test-vcan mutants ci bench lint clean train learn-study
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,6 +18,16 @@ $(STAMP): pyproject.toml
 ## The main job: the paper's whole evaluation (plus the drive cycles when present).
 evaluate: $(STAMP)
 	$(BIN)/safeacc evaluate --config examples/paper.toml --out results $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
+
+## The learned controller (issue 18): the shipped weights safeacc/control/learned.npz by
+## `safeacc train` (seed 0; imitation of the MPC, numpy only), then the held-out study.
+train: $(STAMP)
+	$(BIN)/safeacc train --out safeacc/control/learned.npz $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
+	$(MAKE) learn-study
+
+## The learned controllers against the MPC and the Hybrid on held-out scenarios.
+learn-study: $(STAMP)
+	$(BIN)/safeacc learn-study --out results/learn $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
 
 ## The tests: proofs for the default and every example configuration, lint, fast tests.
 test: $(STAMP)

@@ -21,12 +21,14 @@ solver's modules, so a worker starts in milliseconds), and talks to the loop ove
 
 The solver is built in the worker by a *factory*: a picklable callable without arguments
 that returns an object with ``solve(Observation) -> MPCResult`` (default
-``functools.partial(MPCController, config)``); a factory of fault injection
+``functools.partial(MPCController, config)``, or the learned policy's for ``advanced =
+"learned"``: :func:`default_factory`); a factory of fault injection
 (:mod:`safeacc.monitor.faults`) wraps it.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import multiprocessing
 import threading
@@ -38,11 +40,12 @@ from typing import Any, Protocol
 
 from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
+from safeacc.core.config import Config
 from safeacc.monitor.logfmt import event
 
 log = logging.getLogger("monitor.advanced")
 
-PRELOAD = ["safeacc.monitor.advanced", "safeacc.control.controllers"]
+PRELOAD = ["safeacc.monitor.advanced", "safeacc.control.controllers", "safeacc.control.learned"]
 """Modules the forkserver imports once, before it forks any worker."""
 START_TIMEOUT = 120.0
 """[s]: how long :meth:`AdvancedWorker.start` waits for the first worker (imports under
@@ -57,6 +60,18 @@ class Solver(Protocol):
 
 
 Factory = Callable[[], Solver]
+
+
+def default_factory(advanced: str, config: Config) -> Factory:
+    """The worker's solver for ``[monitor] advanced``: the MPC, or for "learned" the
+    learned policy (:class:`safeacc.control.learned.LearnedAdvanced`)."""
+    if advanced == "learned":
+        from safeacc.control.learned import LearnedAdvanced
+
+        return functools.partial(LearnedAdvanced, config)
+    from safeacc.control.controllers import MPCController
+
+    return functools.partial(MPCController, config)
 
 
 @dataclass(frozen=True)

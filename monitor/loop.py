@@ -50,7 +50,6 @@ period whatever the advanced controller does.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import math
 import threading
@@ -62,13 +61,13 @@ from dataclasses import dataclass, field
 import can
 
 from safeacc.can_bridge import Codec, FrameError, Freshness, Reason
-from safeacc.control.controllers import MPCController, SafeController
+from safeacc.control.controllers import SafeController
 from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
 from safeacc.core.config import Config, validate
 from safeacc.core.tracking import track
 from safeacc.monitor import glue
-from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal
+from safeacc.monitor.advanced import AdvancedWorker, Factory, Proposal, default_factory
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
 from safeacc.monitor.inputs import Frame, InputStore, Snapshot
 from safeacc.monitor.logfmt import event
@@ -189,7 +188,8 @@ class Monitor:
         clock: when periods run; default a :class:`safeacc.monitor.clock.WallClock` at
             ``control.period``; a :class:`safeacc.monitor.clock.LockstepClock` for simulation.
         solver: for ``advanced = "mpc"``, a picklable factory of the solver run in the
-            worker process (default ``functools.partial(MPCController, config)``).
+            worker process (default :func:`safeacc.monitor.advanced.default_factory`: the MPC,
+            or the learned policy for ``advanced = "learned"``).
 
     Raises:
         safeacc.ConfigError: invalid configuration or options.
@@ -209,7 +209,7 @@ class Monitor:
         self._bus = bus
         self._period_s = self.config.control.period
         self._clock: PeriodClock = clock or WallClock(self._period_s)
-        self._factory: Factory = solver or functools.partial(MPCController, self.config)
+        self._factory: Factory = solver or default_factory(self.options.advanced, self.config)
         self._advanced: AdvancedWorker | None = None
         self._glue = glue.GlueParams.from_config(self.config, self.options)
         self._safe = SafeController(self.config)
@@ -255,7 +255,7 @@ class Monitor:
             raise RuntimeError("monitor already started")
         self._stop.clear()
         self._closed = False
-        if self.options.advanced == "mpc":
+        if self.options.advanced in ("mpc", "learned"):
             self._advanced = AdvancedWorker(self._factory, self.options.advanced_restart)
             self._advanced.start()
         log.info(

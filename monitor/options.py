@@ -4,6 +4,7 @@ Every key, its unit and its default::
 
     [monitor]
     advanced = "mpc"            # "mpc": the built-in MPC (own process); "can": AdvancedCommand
+                                #    "learned": the learned policy (own process, as the MPC)
     mpc_budget = 0.03           # s, deadline of the advanced proposal after the tick
     send_budget = 0.04          # s, tick -> SpeedCommand handed to the bus (measured)
     actuation_delay = 0.01      # s, vehicle: SpeedCommand on the bus -> applied by the actuator
@@ -62,7 +63,7 @@ from typing import Any
 from safeacc.can_bridge import signal
 from safeacc.core.config import Config, ConfigError, config_from_dict, read_toml
 
-ADVANCED = ("mpc", "can")
+ADVANCED = ("mpc", "can", "learned")
 COMMAND_JITTER = 0.01
 """[s]: the default command timeout is one control period plus this."""
 SENSOR_RANGE_MAX = float(signal("LeadObject", "Distance").maximum)
@@ -79,7 +80,8 @@ class MonitorOptions:
     """Settings of :class:`monitor.Monitor` (SI units; see the module docstring)."""
 
     advanced: str = "mpc"
-    """"mpc" (built-in MPC in a worker process) or "can" (``AdvancedCommand`` frames)."""
+    """"mpc" (built-in MPC in a worker process), "can" (``AdvancedCommand`` frames) or
+    "learned" (:class:`safeacc.control.learned.LearnedAdvanced` in the MPC's worker)."""
     mpc_budget: float = 0.03
     """[s]: the advanced proposal must be back this long after the tick, else the period
     goes without it (FaultMpc)."""

@@ -8,6 +8,10 @@ SI units throughout: m, s, m/s, m/s^2.
 The names below are imported on first use (PEP 562), so ``import safeacc.core.vmax``
 (the prover, the monitor) loads the proved core alone, not the simulator and its
 solvers.
+
+The gymnasium environment ``safeacc/CarFollowing-v0`` (:mod:`safeacc.learn`) is
+registered here if gymnasium is imported, else right after gymnasium is; ``import
+safeacc`` itself never imports gymnasium (:mod:`safeacc.learn.registration`).
 """
 
 from __future__ import annotations
@@ -72,3 +76,6 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted({*globals(), *__all__})
+
+
+importlib.import_module("safeacc.learn.registration").when_gymnasium()

@@ -74,7 +74,7 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
     world = world_from_args(args, config)
     try:
         injected = [faults.parse(spec, config.control.period) for spec in args.fault]
-        solver = solver_factory(args, config)
+        solver = solver_factory(args, config, options.advanced)
     except ValueError as exc:
         print(f"safeacc bus-sim: error: {exc}", file=sys.stderr)
         return 2

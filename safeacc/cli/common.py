@@ -171,14 +171,13 @@ def mpc_fault_flag(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def solver_factory(args: argparse.Namespace, config: Any) -> Any:
-    """The monitor's solver factory with the ``--mpc-fault`` wrappers (ValueError if bad)."""
-    import functools
-
-    from safeacc.control.controllers import MPCController
+def solver_factory(args: argparse.Namespace, config: Any, advanced: str = "mpc") -> Any:
+    """The monitor's solver factory (the MPC, or the learned policy for ``advanced`` =
+    "learned") with the ``--mpc-fault`` wrappers (ValueError if bad)."""
+    from safeacc.monitor.advanced import default_factory
     from safeacc.monitor.faults import parse_solver
 
-    factory: Any = functools.partial(MPCController, config)
+    factory: Any = default_factory(advanced, config)
     for spec in args.mpc_fault:
         factory = parse_solver(spec, factory)
     return factory

@@ -11,12 +11,13 @@ import sys
 from collections.abc import Callable, Sequence
 
 from safeacc.cli import bus_sim, evaluate, falsify, monitor, prove, simulate
+from safeacc.cli import train as train_cmd
 from safeacc.core.config import ConfigError
 from safeacc.sim.scenarios import ScenarioError
 
 Handler = Callable[[argparse.Namespace], int]
 
-COMMANDS = (simulate, evaluate, prove, monitor, bus_sim, falsify)
+COMMANDS = (simulate, evaluate, prove, monitor, bus_sim, falsify, train_cmd)
 """The command modules, in the order ``--help`` lists them."""
 
 

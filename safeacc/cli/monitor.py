@@ -35,9 +35,9 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     bus_flags(p)
     p.add_argument(
         "--advanced",
-        choices=("mpc", "can"),
+        choices=("mpc", "can", "learned"),
         default=None,
-        help="advanced controller: built-in MPC, or AdvancedCommand frames "
+        help="advanced controller: built-in MPC, AdvancedCommand frames, or the learned policy "
         "(default: [monitor] advanced of the config, else mpc)",
     )
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
@@ -69,7 +69,7 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     if args.advanced is not None:
         options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
     try:
-        solver = solver_factory(args, config)
+        solver = solver_factory(args, config, options.advanced)
     except ValueError as exc:
         print(f"safeacc monitor: error: {exc}", file=sys.stderr)
         return 2

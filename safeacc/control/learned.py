@@ -20,9 +20,9 @@ compares the learned proposal with v_safe and v_max exactly as it compares the M
 
 Inference is written by hand in numpy (two tanh layers and a linear output) because it
 is a few matrix products: onnxruntime or torch would add a dependency of tens to
-hundreds of MB and a per-call overhead larger than the whole forward pass (benchmark:
-``benchmarks/learned.py``).  The input normalisation is folded into the first layer
-when the weights are loaded.
+hundreds of MB and a per-call overhead larger than the whole forward pass (measured by
+:func:`safeacc.learn.study.inference_time`, in ``safeacc learn-study``'s output).  The
+input normalisation is folded into the first layer when the weights are loaded.
 """
 
 from __future__ import annotations
@@ -110,26 +110,31 @@ class Policy:
         w0, b0 = self.layers[0]
         w0f = w0 / self.obs_scale
         self._folded = [(w0f, b0 - w0f @ self.obs_mean), *self.layers[1:]]
-        self._x = np.zeros(n_in)
-        self._h = [np.zeros(w.shape[0]) for w, _ in self._folded[:-1]]
+        # For act(): each layer as one product with its bias appended, [W b] [h; 1], on
+        # buffers whose last entry stays 1, so a layer is two numpy calls (dot, tanh).
+        self._aug = [np.hstack([w, b[:, None]]) for w, b in self._folded]
+        self._bufs = [np.ones(n_in + 1), *(np.ones(w.shape[0] + 1) for w in self._aug[:-1])]
+        self._views = [buf[:-1] for buf in self._bufs]
+        self._bounds = tuple(zip(self.obs_low.tolist(), self.obs_high.tolist(), strict=True))
 
     # ------------------------------------------------------------------ inference
 
     def act(self, obs: Observation) -> float:
         """The request [m/s^2] for one observation (preallocated buffers, no arrays made)."""
-        x = self._x
-        x[0], x[1], x[2], x[3], x[4] = (
-            obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed, obs.lead_accel,
-        )  # fmt: skip
-        np.clip(x, self.obs_low, self.obs_high, out=x)
-        h = x
-        for (w, b), out in zip(self._folded[:-1], self._h, strict=True):
-            np.dot(w, h, out=out)
-            out += b
+        (g0, g1), (v0, v1), (a0, a1), (l0, l1), (c0, c1) = self._bounds
+        self._views[0][:] = (
+            min(max(obs.gap, g0), g1),
+            min(max(obs.ego_speed, v0), v1),
+            min(max(obs.ego_accel, a0), a1),
+            min(max(obs.lead_speed, l0), l1),
+            min(max(obs.lead_accel, c0), c1),
+        )
+        bufs, views, aug = self._bufs, self._views, self._aug
+        for k in range(len(aug) - 1):
+            out = views[k + 1]
+            np.dot(aug[k], bufs[k], out=out)
             np.tanh(out, out=out)
-            h = out
-        w_out, b_out = self._folded[-1]
-        u = float(w_out[0] @ h) + float(b_out[0])
+        u = float(np.dot(aug[-1][0], bufs[-1]))
         return min(max(u, self.u_min), self.u_max)
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:

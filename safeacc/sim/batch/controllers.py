@@ -11,7 +11,9 @@ period for all of them:
   :class:`safeacc.control.controllers.MPCController`;
 * ``"safe"``: :func:`safeacc.core.hybrid.decide` with no MPC result;
 * ``"hybrid"``: the MPC's result passed to :func:`safeacc.core.hybrid.decide` (a failed row
-  passes ``mpc_ok`` False, so the Switch takes v_safe).
+  passes ``mpc_ok`` False, so the Switch takes v_safe);
+* ``"learned"``, ``"learned-hybrid"``: the same with the learned policy's proposal
+  (:class:`safeacc.control.learned.LearnedAdvanced`) in the MPC's place.
 
 The decision is :func:`safeacc.core.hybrid.decide` itself, run on arrays through
 :data:`safeacc.core.numpy_ops.NUMPY`.
@@ -23,6 +25,7 @@ import math
 
 import numpy as np
 
+from safeacc.control.learned import LearnedAdvanced
 from safeacc.core import hybrid, switch, vmax
 from safeacc.core.config import Config
 from safeacc.core.hybrid import DecisionParams, state_bounds
@@ -31,7 +34,7 @@ from safeacc.core.uncertainty import Measured
 from safeacc.sim.batch.mpc import BatchMPC
 from safeacc.sim.batch.qp import QPStats
 
-CONTROLLERS = ("mpc", "safe", "hybrid")
+CONTROLLERS = ("mpc", "safe", "hybrid", "learned", "learned-hybrid")
 """Controller names."""
 
 COMMAND_FIELDS = (
@@ -55,6 +58,7 @@ class BatchController:
         self.config = config
         self.params = DecisionParams.from_config(config)
         self.mpc = BatchMPC(config) if controller in ("mpc", "hybrid") else None
+        self.learned = LearnedAdvanced(config) if controller.startswith("learned") else None
         self.qp = QPStats()
         """How the MPC's programs were solved so far."""
         self.level = np.zeros(count, dtype=np.int64)
@@ -80,8 +84,12 @@ class BatchController:
                 m.gap, m.ego_speed, m.ego_accel, m.lead_speed, lead_accel, self.sides
             )
             self.qp.add(stats)
+        if self.learned is not None:
+            v_mpc, u0 = self.learned.solve_batch(
+                m.gap, m.ego_speed, m.ego_accel, m.lead_speed, lead_accel
+            )
         p = self.params
-        if self.controller == "mpc":
+        if self.controller in ("mpc", "learned"):
             accel = np.where(ok, u0, self.fallback)
             self.fallback = accel
             period = self.config.control.period
@@ -95,7 +103,8 @@ class BatchController:
                 "emergency": np.zeros(n, dtype=bool),
                 "solver_ok": ok,
             }
-        use = ok if self.controller == "hybrid" else np.zeros(n, dtype=bool)
+        advanced = self.controller in ("hybrid", "learned-hybrid")
+        use = ok if advanced else np.zeros(n, dtype=bool)
         pending = tuple(self.pending[:, j] for j in range(self.pending.shape[1]))
         d = hybrid.decide(
             p, self.level, pending, m, np.where(use, v_mpc, 0.0), np.where(use, u0, 0.0), use,
@@ -110,7 +119,7 @@ class BatchController:
             "accel_request": accel,
             "v_max": np.asarray(d.v_max, dtype=float),
             "v_safe": np.asarray(d.v_safe, dtype=float),
-            "v_mpc": v_mpc if self.controller == "hybrid" else nan,
+            "v_mpc": v_mpc if advanced else nan,
             "mode": np.asarray(d.mode, dtype=np.int8),
             "emergency": np.asarray(d.emergency, dtype=bool),
             "solver_ok": ok,
