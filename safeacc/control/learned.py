@@ -117,6 +117,13 @@ class Policy:
         self._views = [buf[:-1] for buf in self._bufs]
         self._bounds = tuple(zip(self.obs_low.tolist(), self.obs_high.tolist(), strict=True))
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as its constructor's arguments: the buffers of :meth:`act` are views of
+        each other, which pickling would turn into separate copies."""
+        args = (self.layers, self.obs_mean, self.obs_scale, self.obs_low, self.obs_high,
+                self.u_min, self.u_max, self.meta)  # fmt: skip
+        return (Policy, args)
+
     # ------------------------------------------------------------------ inference
 
     def act(self, obs: Observation) -> float:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import pickle
 import time
 from pathlib import Path
 
@@ -75,6 +76,13 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     assert back.meta == {"made": "test"}
     obs = Observation(30.0, 12.0, 0.5, 10.0, -1.0)
     assert back.act(obs) == POLICY.act(obs)
+
+
+def test_a_pickled_policy_acts_the_same() -> None:
+    """Workers (training, the study) get the policy pickled; act()'s buffers must survive."""
+    back = pickle.loads(pickle.dumps(POLICY))
+    for obs in (Observation(30.0, 12.0, 0.5, 10.0, -1.0), Observation(5.0, 20.0, -3.0, 0.0, -8.0)):
+        assert back.act(obs) == POLICY.act(obs) == pytest.approx(_reference(POLICY, obs))
 
 
 def test_missing_and_malformed_weights_name_the_file(tmp_path: Path) -> None:
