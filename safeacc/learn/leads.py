@@ -19,7 +19,7 @@ The split (what the study tests on, :mod:`safeacc.learn.study`):
   ``cmap_<vehicle>_<n>_<date>_tripK`` is ``cmap_<vehicle>_<n>``, every other cycle is
   its own group, and a group is held out when crc32(group) % 3 == 0 (a hash, so adding
   cycles never moves another between the sets).  On the 55 cycles: 13 held out
-  (two drivers' 9 trips, hwfet, us06), 42 for training;
+  (two drivers' 11 trips, hwfet, us06), 42 for training;
 * the falsifier's families: training draws its points from
   ``numpy.random.default_rng([TRAIN_STREAM, seed, episode])``; the study uses the
   campaign's own ``families.sample(TEST_SEED, i)`` (``default_rng([TEST_SEED, i])``),

@@ -83,3 +83,12 @@ def test_a_small_study_runs_and_the_switch_keeps_learned_hybrid_safe(tmp_path: P
     bad = study.compare(summary, worse)
     assert any("learned: collisions" in b for b in bad)
     assert any("inside the invariant" in b for b in bad)
+
+
+def test_cli_learn_study_refuses_missing_weights(tmp_path: Path, capsys) -> None:
+    from safeacc.cli.main import main
+
+    assert main(["learn-study", "--weights", str(tmp_path / "none.npz"), "--out",
+                 str(tmp_path / "out")]) == 2  # fmt: skip
+    assert "no trained weights" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
