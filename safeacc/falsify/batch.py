@@ -1,7 +1,7 @@
 """The batched backend of ``safeacc falsify``, and a campaign's records as columns.
 
 With ``backend="batch"`` (the default) the controllers the batched simulator runs
-(:data:`BATCHABLE`: mpc, safe, hybrid) are simulated by
+(:data:`BATCHABLE`: mpc, safe, hybrid, learned, learned-hybrid) are simulated by
 :func:`safeacc.sim.batch.simulation.simulate_batch`; the baselines (cth, idm, rss,
 simplex-*) stay on the one-by-one :func:`safeacc.simulate`.
 
