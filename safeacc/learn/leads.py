@@ -41,15 +41,15 @@ from safeacc.falsify import families
 from safeacc.falsify.families import Context, Cycle
 from safeacc.sim import scenarios
 from safeacc.sim.scenarios import Scenario, ScenarioError
-from safeacc.sim.world import SENSOR_KINDS, World
+from safeacc.sim.world import SENSOR_KINDS, Road, World
 
 FAMILY_LEADS = tuple(families.FAMILIES)
 """The falsifier's families, as lead sources."""
 LEADS = ("paper", *FAMILY_LEADS, "mixed")
 WORLDS = ("model", "inside", "random")
-"""``model``: the world is the controller's model; ``inside``: :meth:`World.inside` (every
+"""``model``: the world is the controller's model; ``inside``: :func:`declared` (every
 declared bound at once, a random sensor kind and the largest or smallest lag);
-``random``: :meth:`World.inside` with the lag drawn in the declared range, the latency
+``random``: :func:`declared` with the lag drawn in the declared range, the latency
 in [0, uncertainty.latency] and the sensor kind drawn (none, uniform, bias,
 adversarial)."""
 TRAIN_STREAM = 18_001
@@ -101,6 +101,17 @@ def draw_lead(lead: str, rng: np.random.Generator, ctx: Context) -> Scenario:
     return families.decode(lead, rng.random(n).tolist(), ctx).scenario()
 
 
+def declared(config: Config, sensor: str, lag: str, seed: int = 0) -> World:
+    """:meth:`World.inside` with a constant lag (``lag`` "max" or "min") on a flat road with
+    unlimited friction: the declared worlds the shipped weights were trained and studied
+    in.  The changing lag, the grade and the friction bound that :meth:`World.inside`
+    also sets (issue 13) came after; they are not in the training distribution (the
+    Switch's proof covers them for any proposal, the policy's behaviour there is not
+    studied)."""
+    return dataclasses.replace(World.inside(config, sensor=sensor, lag=lag, seed=seed),
+                               road=Road())  # fmt: skip
+
+
 def draw_world(world: str, rng: np.random.Generator, config: Config) -> World:
     """One episode's world of kind ``world`` (:data:`WORLDS`)."""
     if world == "model":
@@ -108,13 +119,11 @@ def draw_world(world: str, rng: np.random.Generator, config: Config) -> World:
     seed = int(rng.integers(2**31))
     if world == "inside":
         kind = SENSOR_KINDS[1 + int(rng.integers(len(SENSOR_KINDS) - 1))]
-        return World.inside(config, sensor=kind, lag="max" if rng.random() < 0.5 else "min",
-                            seed=seed)  # fmt: skip
+        return declared(config, kind, "max" if rng.random() < 0.5 else "min", seed)
     if world != "random":
         raise ValueError(f"world must be one of {', '.join(WORLDS)}, got {world!r}")
     u = config.uncertainty
-    base = World.inside(config, sensor=SENSOR_KINDS[int(rng.integers(len(SENSOR_KINDS)))],
-                        seed=seed)  # fmt: skip
+    base = declared(config, SENSOR_KINDS[int(rng.integers(len(SENSOR_KINDS)))], "max", seed)
     return dataclasses.replace(
         base,
         actuator_lag=float(rng.uniform(u.actuator_lag_min, u.actuator_lag_max)),

@@ -13,8 +13,8 @@ alone), ``learned-hybrid`` (behind the Switch), ``mpc`` and ``hybrid``:
   inside the invariant;
 
 each in two worlds: ``model`` (the plant is the controllers' model) and ``declared``
-(:meth:`World.inside`: every declared bound at once, the largest lag, a bias sensor
-error), where the proofs still claim safety.
+(:func:`safeacc.learn.leads.declared`: every declared bound at once, the largest lag, a
+bias sensor error, on a flat road), where the proofs still claim safety.
 
 Per (set, world, controller): the runs, the collisions, those *inside the invariant*
 (the start inside it and, for a cut-in, the ego still inside it at the cut-in,
@@ -84,7 +84,7 @@ class Case:
 
 
 def _world(name: str, config: Config) -> World:
-    return World() if name == "model" else World.inside(config, sensor="bias", lag="max")
+    return World() if name == "model" else leads.declared(config, "bias", "max")
 
 
 def cases(

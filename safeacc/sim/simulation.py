@@ -5,8 +5,10 @@ This replaces the paper's CARLA set-up by an exact simulation of the lag model
 (gap, ego speed and acceleration, lead speed and acceleration) and its acceleration
 request is held until the next one arrives.  A :class:`safeacc.sim.world.World` makes the
 world differ from the controller's model: the plant's true lag, the latency before a
-request reaches the actuator (the previous request acting meanwhile), and bounded
-sensor error on the observation; by default the world is the model.  A collision is
+request reaches the actuator (the previous request acting meanwhile), bounded
+sensor error on the observation, a lag that changes while the car drives (set per piece
+of constant input: by the direction the actuator moves, or per period), the road's
+grade (set per period) and the tyres' friction; by default the world is the model.  A collision is
 any instant with gap <= 0; within each piece of constant input it is found exactly
 enough by the bound gap(t) >= lead(t_0) - ego(t_1) (both cars only move forward) and,
 where that bound is not positive, by checking 20 instants inside the piece.  The run
@@ -29,7 +31,7 @@ from safeacc.control.learned import LEARNED
 from safeacc.core.config import Config, validate
 from safeacc.core.model import Plant
 from safeacc.sim.scenarios import Scenario
-from safeacc.sim.world import Actuation, Sensors, World
+from safeacc.sim.world import Actuation, Grades, Lags, Sensors, World
 
 CONTROLLERS = {
     "mpc": MPCController,
@@ -153,12 +155,15 @@ class ClosedLoop:
         self.world = world = world or World()
         v = config.vehicle
         self.dt = config.control.period
+        self._lags = Lags(world, v.actuator_lag)
+        self._grades = Grades(world.road)
         self.plant = Plant(
-            tau=world.actuator_lag or v.actuator_lag,
+            tau=self._lags.tau(0, scenario.initial_ego_accel, scenario.initial_ego_accel),
             max_accel=v.max_accel,
             max_brake=v.max_brake,
             speed=scenario.initial_ego_speed,
             actuator=scenario.initial_ego_accel,
+            friction=world.road.friction,
         )
         self._sensors = Sensors(world.sensor)
         first = (
@@ -233,7 +238,9 @@ class ClosedLoop:
         cols["emergency"].append(cmd.emergency)
         cols["solver_ok"].append(cmd.solver_ok)
         offset = 0.0
+        plant.grade = self._grades.accel(t)
         for u, length in self._actuation.period(cmd.accel_request):
+            plant.tau = self._lags.tau(self.k, plant.actuator, plant.limit(u))
             contact = _first_contact(plant, scenario, t + offset, u, length)
             if contact is not None:
                 s, gap_c, speed_c, act_c = contact
