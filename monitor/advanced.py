@@ -30,7 +30,8 @@ lock-step run gives the same statuses whatever the machine's load.
 
 The solver is built in the worker by a *factory*: a picklable callable without arguments
 that returns an object with ``solve(Observation) -> MPCResult`` (default
-``functools.partial(MPCController, config)``); a factory of fault injection
+``functools.partial(MPCController, config)``, or the learned policy's for ``advanced =
+"learned"``: :func:`default_factory`); a factory of fault injection
 (:mod:`safeacc.monitor.faults`) wraps it.
 """
 
@@ -55,7 +56,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("monitor.advanced")
 
-PRELOAD = ["safeacc.monitor.advanced", "safeacc.control.controllers"]
+PRELOAD = ["safeacc.monitor.advanced", "safeacc.control.controllers", "safeacc.control.learned"]
 """Modules the forkserver imports once, before it forks any worker (the monitor's own
 process never imports the MPC: its first command does not wait for it)."""
 
@@ -75,10 +76,22 @@ def _build_mpc(config: Config) -> Solver:
     return MPCController(config)
 
 
-def default_factory(config: Config) -> Factory:
-    """The default solver factory: ``MPCController(config)``, imported where it is built
-    (in the worker), so the monitor's process does not load the MPC (picklable)."""
+def _build_learned(config: Config) -> Solver:
+    from safeacc.control.learned import LearnedAdvanced
+
+    return LearnedAdvanced(config)
+
+
+def default_factory(advanced: str, config: Config) -> Factory:
+    """The worker's solver for ``[monitor] advanced``: ``MPCController(config)``, or for
+    "learned" the learned policy (:class:`safeacc.control.learned.LearnedAdvanced`),
+    imported where it is built (in the worker), so the monitor's process does not load
+    it (picklable)."""
+    if advanced == "learned":
+        return functools.partial(_build_learned, config)
     return functools.partial(_build_mpc, config)
+
+
 START_TIMEOUT = 120.0
 """[s]: how long :meth:`AdvancedWorker.start` waits for the first worker (imports under
 software emulation are slow); a timeout only."""

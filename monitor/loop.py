@@ -258,8 +258,8 @@ class Monitor:
         clock: when periods run; default a :class:`safeacc.monitor.clock.WallClock` at
             ``control.period``; a :class:`safeacc.monitor.clock.LockstepClock` for simulation.
         solver: for ``advanced = "mpc"``, a picklable factory of the solver run in the
-            worker process (default :func:`safeacc.monitor.advanced.default_factory`:
-            ``MPCController(config)``, imported in the worker only).
+            worker process (default :func:`safeacc.monitor.advanced.default_factory`: the MPC,
+            or the learned policy for ``advanced = "learned"``, imported in the worker only).
         acc: run the ACC (:mod:`safeacc.monitor.driver`): read DriverInput, send AccStatus,
             ask the advanced controller with the driver's references only while the ACC
             is active, pass the driver's admissible demand otherwise.
@@ -288,7 +288,7 @@ class Monitor:
         self._period_s = self.config.control.period
         self._clock: PeriodClock = clock or WallClock(self._period_s)
         mpc_config = acc_mpc_config(self.config) if acc else self.config
-        self._factory: Factory = solver or default_factory(mpc_config)
+        self._factory: Factory = solver or default_factory(self.options.advanced, mpc_config)
         self._advanced: AdvancedWorker | None = None
         self._glue = glue.GlueParams.from_config(self.config, self.options)
         self._safe = SafeLayer(self.config)
@@ -350,7 +350,7 @@ class Monitor:
             raise RuntimeError("monitor already started")
         self._stop.clear()
         self._closed = False
-        if self.options.advanced == "mpc":  # the proved layer runs while the worker starts
+        if self.options.advanced in ("mpc", "learned"):  # the proved layer runs meanwhile
             self._advanced = AdvancedWorker(
                 self._factory, self.options.advanced_restart, virtual=not self._clock.wall
             )

@@ -23,6 +23,7 @@ COMMAND_MODULES = {
     "monitor": "monitor",
     "bus-sim": "bus_sim",
     "falsify": "falsify",
+    "train": "train",  # also registers learn-study
 }
 """Each command's module of this package, in the order ``--help`` lists them.  Only the
 command that runs is imported (``safeacc prove`` does not load the falsifier, the

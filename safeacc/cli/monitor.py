@@ -35,9 +35,9 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     bus_flags(p)
     p.add_argument(
         "--advanced",
-        choices=("mpc", "can"),
+        choices=("mpc", "can", "learned"),
         default=None,
-        help="advanced controller: built-in MPC, or AdvancedCommand frames "
+        help="advanced controller: built-in MPC, AdvancedCommand frames, or the learned policy "
         "(default: [monitor] advanced of the config, else mpc)",
     )
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
@@ -87,7 +87,7 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     if args.advanced is not None:
         options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
     try:
-        solver = _solver(args, config)
+        solver = _solver(args, config, options.advanced)
     except ValueError as exc:
         print(f"safeacc monitor: error: {exc}", file=sys.stderr)
         return 2
@@ -112,12 +112,13 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     return 0
 
 
-def _solver(args: argparse.Namespace, config: Any) -> Any:
-    """The worker's solver factory (the MPC, imported in the worker only), wrapped by the
-    ``--mpc-fault`` faults (ValueError if one is bad)."""
+def _solver(args: argparse.Namespace, config: Any, advanced: str = "mpc") -> Any:
+    """The worker's solver factory (the MPC, or the learned policy for ``advanced`` =
+    "learned", imported in the worker only), wrapped by the ``--mpc-fault`` faults
+    (ValueError if one is bad)."""
     from safeacc.monitor.advanced import default_factory
 
-    factory: Any = default_factory(config)
+    factory: Any = default_factory(advanced, config)
     if args.mpc_fault:
         from safeacc.monitor.faults import parse_solver
 
