@@ -19,10 +19,13 @@ configuration, then on :data:`EXAMPLES` while it survives).  A mutant is
 *killed* when ``prove`` fails (a counterexample, unknown or a timeout are all failures,
 as they are in CI) or crashes; it *survives* when every configuration is proved.
 
-A survivor must be harmless: :data:`HARMLESS` (``tools/mutants_harmless.toml``) lists
-each survivor's identity with the reason (for instance: it only makes the controller
-more conservative).  The script exits 1 when a survivor is not listed there, so a new
-hole in the proofs fails CI, and prints the kill rate and every survivor.  Written by
+A survivor is also run on a small driving study (:data:`DRIVE_SCRIPT`): one that drives
+differently from the unmutated code (mean speed, emergency periods, modes, smallest
+gap) is marked DRIVES DIFFERENTLY, whatever its written reason says: the proofs miss a
+behaviour the car shows (reported; the README counts them).  Every survivor must be
+listed in :data:`HARMLESS` (``tools/mutants_harmless.toml``) with its reason.  The
+script exits 1 when a survivor is not listed, so a new hole in the proofs fails CI, and
+prints the kill rate and every survivor.  Written by
 hand because the maintained mutation tools (mutmut, cosmic-ray) mutate whole files and
 judge by a test suite, whereas here the judge is the prover and the sites are chosen
 among the functions it covers.
@@ -81,9 +84,41 @@ JUDGE_TESTS = (
 )
 """A second judge for the prover's survivors: the fast tests of the core (a survivor they
 kill changes behaviour the proofs do not claim, such as efficiency)."""
-EXAMPLES = [ROOT / "examples" / "paper.toml"]
+DRIVE_SCRIPT = """
+import json
+import numpy as np
+from safeacc.core.config import Config, load_config
+from safeacc.sim import scenarios
+from safeacc.sim.simulation import simulate
+from safeacc.sim.world import World
+out = []
+for cfg in (Config(), load_config("examples/paper.toml")):
+    world = World.inside(cfg)
+    leads = [
+        scenarios.sinusoid(6.0, 20.0, duration=40.0),
+        scenarios.with_instant_stop(scenarios.sinusoid(12.0, 10.0, duration=40.0), 20.0),
+        scenarios.sudden_brake(12.0, 30.0, 8.0),
+    ]
+    for lead in leads:
+        for controller in ("hybrid", "safe"):
+            t = simulate(controller, lead, cfg, world)
+            modes = {m: int(np.sum(t.mode == m)) for m in ("mpc", "safe", "vmax")}
+            speed, gap = round(float(np.mean(t.ego_speed)), 6), round(float(np.min(t.gap)), 6)
+            row = [controller, lead.name, bool(t.collided), speed, int(np.sum(t.emergency))]
+            out.append([*row, modes, gap])
+print(json.dumps(out))
+"""
+"""How the car drives, for the behaviour judge of the prover's survivors: the Hybrid and
+the Safe Controller on three leads (a sinusoid, one with an instant stop, a sudden
+brake), on the defaults in the declared world and on the paper's idealisation: collided,
+mean speed [m/s], emergency periods, periods per mode, smallest gap [m] (rounded to
+1e-6).  A survivor whose summary differs from the unmutated code's drives differently:
+the proofs miss a behaviour, and the survivor cannot be listed as harmless."""
+EXAMPLES = [ROOT / "examples" / "paper.toml", ROOT / "examples" / "realistic_brakes.toml"]
 """Configurations a surviving mutant is also proved on: the idealisation (no latency, a
-point lag, the out-of-nominal reach without lag terms).  ``examples/relative_reading.toml``
+point lag, the out-of-nominal reach without lag terms) and the declared passenger car
+(brakes of 8 m/s^2, a 6 % downhill: the grade's terms, which the flat defaults do not
+reach).  ``examples/relative_reading.toml``
 (the relative reading, a two-request latency) takes 60-100 s to prove, too long for every
 survivor in CI: ``--examples all`` adds it and every other example."""
 
@@ -250,6 +285,17 @@ def _prove(workdir: Path, config: Path | None, timeout: float) -> tuple[bool, st
     return False, (proc.stderr.strip().splitlines() or ["crashed"])[-1][:160]
 
 
+def _drives(workdir: Path) -> str:
+    """:data:`DRIVE_SCRIPT`'s summary (JSON) for the code in ``workdir``, or the error."""
+    env = dict(os.environ, PYTHONPATH=str(workdir))
+    proc = subprocess.run(
+        [sys.executable, "-c", DRIVE_SCRIPT], cwd=workdir, env=env, capture_output=True, text=True
+    )
+    if proc.returncode != 0:
+        return "crashed: " + (proc.stderr.strip().splitlines() or ["?"])[-1][:160]
+    return proc.stdout.strip()
+
+
 def _tests(workdir: Path) -> bool:
     """True when the judge tests pass on the mutant."""
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *JUDGE_TESTS]
@@ -258,22 +304,39 @@ def _tests(workdir: Path) -> bool:
     return proc.returncode == 0
 
 
+def _copy_tree(work: Path) -> None:
+    for folder in ("safeacc", "proofs", "tests", "examples", "monitor", "can_bridge"):
+        shutil.copytree(
+            ROOT / folder,
+            work / folder,
+            symlinks=True,  # safeacc/proofs, monitor, can_bridge link to the folders
+            ignore=shutil.ignore_patterns("__pycache__"),
+        )
+    shutil.copy(ROOT / "pyproject.toml", work / "pyproject.toml")
+
+
+def baseline_drive() -> str:
+    """:data:`DRIVE_SCRIPT`'s summary for the unmutated code."""
+    with tempfile.TemporaryDirectory(prefix="safeacc-baseline-") as tmp:
+        _copy_tree(Path(tmp))
+        return _drives(Path(tmp))
+
+
 def run_one(
-    mutant: Mutant, source: str, timeout: float, examples: list[Path], judge_tests: bool
+    mutant: Mutant,
+    source: str,
+    timeout: float,
+    examples: list[Path],
+    judge_tests: bool,
+    baseline: str,
 ) -> dict[str, object]:
-    """Prove one mutant on the default configuration and ``examples``; with
-    ``judge_tests``, a survivor is then judged by :data:`JUDGE_TESTS` too."""
+    """Prove one mutant on the default configuration and ``examples``; a survivor is then
+    judged by how it drives (:data:`DRIVE_SCRIPT` against ``baseline``) and, with
+    ``judge_tests``, by :data:`JUDGE_TESTS` too."""
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="safeacc-mutant-") as tmp:
         work = Path(tmp)
-        for folder in ("safeacc", "proofs", "tests", "examples", "monitor", "can_bridge"):
-            shutil.copytree(
-                ROOT / folder,
-                work / folder,
-                symlinks=True,  # safeacc/proofs, monitor, can_bridge link to the folders
-                ignore=shutil.ignore_patterns("__pycache__"),
-            )
-        shutil.copy(ROOT / "pyproject.toml", work / "pyproject.toml")
+        _copy_tree(work)
         (work / mutant.path).write_text(source)
         verdict = "survived"
         detail = ""
@@ -287,12 +350,14 @@ def run_one(
                 verdict, detail = "killed", f"{name}: {detail}"
                 break
         tests_kill = None if verdict == "killed" or not judge_tests else not _tests(work)
+        drives_differently = None if verdict == "killed" else _drives(work) != baseline
     return {
         **asdict(mutant),
         "id": mutant.ident,
         "verdict": verdict,
         "detail": detail,
         "killed_by_tests": tests_kill,
+        "drives_differently": drives_differently,
         "seconds": round(time.perf_counter() - start, 1),
     }
 
@@ -334,16 +399,24 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     harmless = tomllib.loads(HARMLESS.read_text()).get("survivor", {}) if HARMLESS.exists() else {}
     start = time.perf_counter()
+    baseline = baseline_drive()
+    if not baseline.startswith("["):
+        print(f"the unmutated code's drive summary failed: {baseline}")
+        return 1
     with ThreadPoolExecutor(max_workers=args.workers) as pool:
         examples = EXAMPLES if args.examples == "paper" else sorted(ROOT.glob("examples/*.toml"))
         results = list(
             pool.map(
-                lambda ms: run_one(ms[0], ms[1], args.timeout, examples, args.judge_tests), todo
+                lambda ms: run_one(
+                    ms[0], ms[1], args.timeout, examples, args.judge_tests, baseline
+                ),
+                todo,
             )
         )
     killed = [r for r in results if r["verdict"] == "killed"]
     survivors = [r for r in results if r["verdict"] == "survived"]
     unexplained = [r for r in survivors if r["id"] not in harmless]
+    driving = [r for r in survivors if r["drives_differently"]]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "mutants.json").write_text(json.dumps(results, indent=1))
     rate = len(killed) / len(results) if results else 1.0
@@ -355,12 +428,17 @@ def main(argv: list[str] | None = None) -> int:
     for r in survivors:
         reason = harmless.get(r["id"], "NOT EXPLAINED")
         tested = {None: "", True: " (killed by the tests)", False: " (not killed by the tests)"}
-        print(f"  survivor {r['path']}:{r['line']} {r['id']}{tested[r['killed_by_tests']]}")
+        drives = " DRIVES DIFFERENTLY" if r["drives_differently"] else ""
+        print(f"  survivor {r['path']}:{r['line']} {r['id']}{tested[r['killed_by_tests']]}{drives}")
         print(f"    {reason}")
+    failed = False
     if unexplained:
         print(f"{len(unexplained)} survivor(s) not in {HARMLESS.relative_to(ROOT)}: a hole?")
-        return 1
-    return 0
+        failed = True
+    if driving:
+        print(f"{len(driving)} survivor(s) drive differently from the code: the proofs miss"
+              " a behaviour they show (reported, and listed in the README)")  # fmt: skip
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
