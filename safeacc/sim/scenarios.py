@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import bisect
 import csv
+import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -23,13 +24,21 @@ from pathlib import Path
 
 import numpy as np
 
+from safeacc.sim.files import MIB, InputError, read_text
+
 INITIAL_GAP = 10.0
 """[m], paper section 3."""
 BASE_SPEED = 12.0
 """[m/s], the sinusoid's mean."""
+MAX_DURATION = 86_400.0
+"""[s]: the longest scenario accepted (a day; a run keeps one row per control period)."""
+MAX_CSV_BYTES = 4 * MIB
+"""The largest lead-profile CSV read (the longest shipped drive cycle is 28 kB)."""
+MAX_PROFILE_SAMPLES = 100_000
+"""The most samples a lead profile may have (27.8 hours at 1 Hz)."""
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario's parameters or profile are invalid; the message says which."""
 
 
@@ -77,6 +86,13 @@ class Scenario:
 def _check_positive(name: str, value: float) -> float:
     if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
         raise ScenarioError(f"{name} must be a positive number, got {value!r}")
+    return float(value)
+
+
+def _check_duration(name: str, value: float) -> float:
+    """``value`` [s] if it is positive and at most :data:`MAX_DURATION`."""
+    if _check_positive(name, value) > MAX_DURATION:
+        raise ScenarioError(f"{name}: {value!r} s is over the limit of {MAX_DURATION:g} s")
     return float(value)
 
 
@@ -161,7 +177,7 @@ def sinusoid(
 ) -> Sinusoid:
     """Nominal scenario: v_a = A sin(2 pi t / T) + base_speed [m/s], for ``duration`` s."""
     _check_positive("period", period)
-    _check_positive("duration", duration)
+    _check_duration("duration", duration)
     _check_start(initial_gap, initial_ego_speed)
     if not (math.isfinite(amplitude) and 0.0 <= amplitude <= base_speed):
         raise ScenarioError(
@@ -200,7 +216,7 @@ def sudden_brake(
     t_b = 1.25 * period if brake_time is None else brake_time
     if not (math.isfinite(t_b) and t_b >= 0.0):
         raise ScenarioError(f"brake_time must be >= 0, got {brake_time!r}")
-    total = t_b + 30.0 if duration is None else _check_positive("duration", duration)
+    total = _check_duration("duration", t_b + 30.0 if duration is None else duration)
     return SuddenBrake(
         name=f"sudden brake A={amplitude:g} T={period:g} rate={rate:g}",
         duration=float(total),
@@ -222,34 +238,53 @@ def from_profile(
     initial_ego_speed: float = 0.0,
     name: str = "profile",
     initial_ego_accel: float = 0.0,
+    origin: tuple[str, Sequence[int]] | None = None,
 ) -> Profile:
     """A scenario from any non-negative lead speed profile (times in s, speeds in m/s).
 
-    Times must be finite and strictly increasing (they are shifted to start at 0);
-    speeds finite and non-negative.  Raises :class:`ScenarioError` naming the sample.
+    Times must be finite and strictly increasing (they are shifted to start at 0), the
+    profile at most :data:`MAX_DURATION` long with at most :data:`MAX_PROFILE_SAMPLES`
+    samples; speeds finite and non-negative.  Raises :class:`ScenarioError` naming the
+    sample, or, with ``origin`` = (file, line of each sample), the file and line.
     """
     t = np.asarray(time_s, dtype=float).ravel()
     v = np.asarray(speed_mps, dtype=float).ravel()
+
+    def at(i: int, label: str) -> str:
+        if origin is None:
+            return f"{name}: {label}[{i}]"
+        return f"{origin[0]}:{origin[1][i]}: {label}"
+
+    where = name if origin is None else origin[0]
     if t.size != v.size:
-        raise ScenarioError(f"{name}: {t.size} times but {v.size} speeds")
+        raise ScenarioError(f"{where}: {t.size} times but {v.size} speeds")
     if t.size < 2:
-        raise ScenarioError(f"{name}: a profile needs at least 2 samples, got {t.size}")
+        raise ScenarioError(f"{where}: a profile needs at least 2 samples, got {t.size}")
+    if t.size > MAX_PROFILE_SAMPLES:
+        raise ScenarioError(
+            f"{where}: {t.size:,} samples, over the limit of {MAX_PROFILE_SAMPLES:,}"
+        )
     for label, arr in (("time_s", t), ("speed_mps", v)):
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
-            raise ScenarioError(f"{name}: {label}[{bad[0]}] is not finite ({arr[bad[0]]!r})")
+            raise ScenarioError(f"{at(bad[0], label)} is not finite ({float(arr[bad[0]])!r})")
     neg = np.flatnonzero(v < 0.0)
     if neg.size:
-        raise ScenarioError(f"{name}: speed_mps[{neg[0]}] = {v[neg[0]]!r} is negative")
+        raise ScenarioError(f"{at(neg[0], 'speed_mps')} = {float(v[neg[0]])!r} is negative")
     step = np.diff(t)
     nonincr = np.flatnonzero(step <= 0.0)
     if nonincr.size:
         i = nonincr[0] + 1
         raise ScenarioError(
-            f"{name}: time_s must be strictly increasing; time_s[{i}] = {t[i]!r} after {t[i - 1]!r}"
+            f"{at(i, 'time_s')} = {float(t[i])!r} after {float(t[i - 1])!r}: times must be "
+            "strictly increasing"
         )
     _check_start(initial_gap, initial_ego_speed)
     t = t - t[0]
+    if t[-1] > MAX_DURATION:
+        raise ScenarioError(
+            f"{where}: the profile lasts {t[-1]:g} s, over the limit of {MAX_DURATION:g} s"
+        )
     positions = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * step)])
     return Profile(
         name=name,
@@ -272,32 +307,51 @@ def from_csv(
 ) -> Profile:
     """A scenario from a CSV file with header ``time_s,speed_mps`` (SI units).
 
-    Raises :class:`ScenarioError` for a missing or wrong header, an empty file, a
-    malformed number (naming the line) or an invalid profile.
+    Raises :class:`ScenarioError` naming the file (and the line) for a missing file, a
+    folder, a file over :data:`MAX_CSV_BYTES` or with more than
+    :data:`MAX_PROFILE_SAMPLES` rows, a binary file, a missing or wrong header, an
+    empty file, a malformed number or an invalid profile.
     """
     path = Path(path)
+    try:
+        text = read_text(path, "a lead-profile CSV (time_s,speed_mps)", MAX_CSV_BYTES)
+    except InputError as exc:
+        raise ScenarioError(str(exc)) from None
     times: list[float] = []
     speeds: list[float] = []
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
+    lines: list[int] = []
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
         header = next(reader, None)
         if header is None:
             raise ScenarioError(f"{path}: the file is empty (expected header time_s,speed_mps)")
         if tuple(h.strip() for h in header) != CSV_HEADER:
-            raise ScenarioError(f"{path}: header must be time_s,speed_mps, got {','.join(header)}")
+            raise ScenarioError(
+                f"{path}:1: header must be time_s,speed_mps, got {','.join(header)[:80]!r}"
+            )
         for row in reader:
             if not row or all(not cell.strip() for cell in row):
                 continue
             if len(row) != 2:
                 raise ScenarioError(f"{path}:{reader.line_num}: expected 2 columns, got {len(row)}")
+            if len(times) == MAX_PROFILE_SAMPLES:
+                raise ScenarioError(
+                    f"{path}:{reader.line_num}: more than {MAX_PROFILE_SAMPLES:,} samples, the "
+                    "limit of a lead profile"
+                )
             try:
                 times.append(float(row[0]))
                 speeds.append(float(row[1]))
+                lines.append(reader.line_num)
             except ValueError as exc:
                 raise ScenarioError(f"{path}:{reader.line_num}: {exc}") from None
+    except csv.Error as exc:
+        raise ScenarioError(f"{path}:{reader.line_num}: not CSV ({exc})") from None
     if not times:
         raise ScenarioError(f"{path}: no data rows after the header")
-    return from_profile(times, speeds, initial_gap, initial_ego_speed, name=path.stem)
+    return from_profile(
+        times, speeds, initial_gap, initial_ego_speed, name=path.stem, origin=(str(path), lines)
+    )
 
 
 def with_instant_stop(scenario: Scenario, stop_time: float) -> InstantStop:

@@ -176,7 +176,7 @@ def test_from_csv_errors(tmp_path: Path, text: str, word: str) -> None:
 
 
 def test_from_csv_missing_file(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(ScenarioError, match=r"absent\.csv: no such file"):
         from_csv(tmp_path / "absent.csv")
 
 
@@ -215,3 +215,43 @@ def test_drive_cycles_load(drive_cycles: Path) -> None:
         sc = from_csv(path)
         assert sc.duration > 0.0 and min(sc.speeds) >= 0.0
         assert sc.initial_gap == 10.0 and sc.initial_ego_speed == 0.0
+
+
+def test_from_csv_refuses_what_is_not_a_profile_file(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="is a folder, not a lead-profile CSV"):
+        from_csv(tmp_path)
+    binary = tmp_path / "cycle.csv"
+    binary.write_bytes(b"time_s,speed_mps\n0,1\n\x00\x01\x02")
+    with pytest.raises(ScenarioError, match=r"cycle\.csv:3: a binary file"):
+        from_csv(binary)
+    binary.write_bytes(b"time_s,speed_mps\n\xff\xfe,1\n")
+    with pytest.raises(ScenarioError, match=r"cycle\.csv:2: not UTF-8 text"):
+        from_csv(binary)
+
+
+def test_from_csv_bounds_the_file_and_the_rows(tmp_path: Path) -> None:
+    big = tmp_path / "big.csv"
+    with big.open("w") as fh:  # over the byte limit: refused before it is read
+        fh.write("time_s,speed_mps\n")
+        fh.write("".join(f"{i},1\n" for i in range(scenarios.MAX_CSV_BYTES // 4)))
+    with pytest.raises(ScenarioError, match=r"big\.csv: .* bytes, over the limit of 4,194,304"):
+        from_csv(big)
+    rows = tmp_path / "rows.csv"  # under the byte limit, over the row limit
+    rows.write_text("time_s,speed_mps\n" + "".join(
+        f"{i},1\n" for i in range(scenarios.MAX_PROFILE_SAMPLES + 1)
+    ))  # fmt: skip
+    limit = f"{scenarios.MAX_PROFILE_SAMPLES:,}"
+    line = scenarios.MAX_PROFILE_SAMPLES + 2
+    with pytest.raises(ScenarioError, match=rf"rows\.csv:{line}: more than {limit} samples"):
+        from_csv(rows)
+
+
+def test_from_profile_names_the_file_and_line_of_a_bad_sample(tmp_path: Path) -> None:
+    path = tmp_path / "cycle.csv"
+    path.write_text("time_s,speed_mps\n0,1\n\n1,1\n1,2\n")
+    with pytest.raises(ScenarioError, match=r"cycle\.csv:5: time_s = 1\.0 after 1\.0"):
+        from_csv(path)
+    with pytest.raises(ScenarioError, match="over the limit of 86400 s"):
+        from_profile([0.0, scenarios.MAX_DURATION + 1.0], [1.0, 1.0])
+    with pytest.raises(ScenarioError, match=r"duration: .* over the limit"):
+        sinusoid(6.0, 10.0, duration=scenarios.MAX_DURATION * 2)
