@@ -1,7 +1,9 @@
-"""What the ``safeacc`` commands share: the configuration, scenario, world and bus flags.
+"""What the ``safeacc`` commands share: the configuration, scenario, world and bus flags,
+and the checks of the files they name.
 
-Heavy imports (python-can, the MPC, the scenarios' readers) happen inside the functions,
-so building the parser stays cheap.
+Building the parser imports the standard library and :mod:`safeacc.cli.choices` only;
+the scenarios, the world, python-can and the MPC are imported inside the functions that
+use them, so ``safeacc --help`` stays fast (``tests/cli/test_parser.py``).
 """
 
 from __future__ import annotations
@@ -9,19 +11,101 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from safeacc.core.config import Config, load_config
-from safeacc.sim import scenarios
-from safeacc.sim.scenarios import Scenario, ScenarioError
-from safeacc.sim.world import SensorError, World
+from safeacc.cli import choices
+from safeacc.sim import files
+
+if TYPE_CHECKING:
+    from safeacc.core.config import Config
+    from safeacc.sim.scenarios import Scenario
+    from safeacc.sim.world import World
 
 LOG_FORMAT = "ts=%(asctime)s level=%(levelname)s logger=%(name)s %(message)s"
+MAX_CONFIG_BYTES = files.MIB
+"""The largest configuration file read (the examples are 1-3 kB)."""
+CONFIG_HELP = (
+    "TOML configuration: a file, or the name of a shipped example (paper, fine_levels, "
+    "realistic_brakes, relative_reading; paper is the paper's idealisation). Default: the "
+    "built-in defaults, with the declared uncertainty"
+)
+"""The ``--config`` help of every command."""
+
+
+def _checked(check: Callable[[Path], Path]) -> Callable[[str], Path]:
+    """An argparse ``type`` running ``check``: its :class:`safeacc.sim.files.InputError`
+    becomes the parser's one-line error."""
+
+    def convert(text: str) -> Path:
+        try:
+            return check(Path(text))
+        except files.InputError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return convert
+
+
+def _config_file(path: Path) -> Path:
+    """``path`` if it names a readable configuration file, else the shipped example of
+    that name (:func:`safeacc.data.example`)."""
+    if not path.exists():
+        from safeacc import data
+
+        shipped = data.example(str(path))
+        if shipped is not None:
+            return shipped
+        raise files.InputError(
+            f"{path}: no such file, and no shipped example of that name (the examples: "
+            f"{', '.join(data.examples())})"
+        )
+    files.read_text(path, "a TOML configuration", MAX_CONFIG_BYTES)
+    return path
+
+
+config_file = _checked(_config_file)
+"""The ``type`` of ``--config``."""
+output_folder = _checked(files.check_output_folder)
+"""The ``type`` of ``--out FOLDER``: refuses an existing file (left as it is)."""
+output_file = _checked(files.check_output_file)
+"""The ``type`` of an output file flag (``prove --json OUT``)."""
+
+
+def input_folder(text: str) -> Path:
+    """The ``type`` of a folder to read (``--cycles``)."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{path}: no such folder")
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path}: is not a folder")
+    return path
+
+
+def count(minimum: int) -> Callable[[str], int]:
+    """The ``type`` of an integer flag of at least ``minimum`` (``--n``, ``--workers``)."""
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+
+    return convert
+
+
+def add_config_flag(p: argparse.ArgumentParser, help: str = CONFIG_HELP) -> None:
+    """``--config FILE|EXAMPLE`` (:func:`config_file`)."""
+    p.add_argument("--config", type=config_file, metavar="FILE|EXAMPLE", help=help)
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
     """``--config FILE``, or the built-in defaults."""
+    from safeacc.core.config import Config, load_config
+
     return load_config(args.config) if args.config else Config()
 
 
@@ -38,7 +122,7 @@ def add_scenario_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--duration", type=float, default=None, help="[s] (scenario default)")
     g.add_argument(
         "--csv", type=Path, help="lead speed profile (time_s,speed_mps) for --scenario csv"
-    )
+    )  # checked by safeacc.sim.scenarios.from_csv: bounded, errors name the file and line
     g.add_argument(
         "--instant-stop",
         type=float,
@@ -47,8 +131,9 @@ def add_scenario_flags(p: argparse.ArgumentParser) -> None:
         help="the lead stops dead at T seconds (an accident)",
     )
     g.add_argument(
-        "--initial-gap", type=float, default=scenarios.INITIAL_GAP, help="[m] (default 10)"
-    )
+        "--initial-gap", type=float, default=choices.INITIAL_GAP,
+        help=f"[m] (default {choices.INITIAL_GAP:g})",
+    )  # fmt: skip
     g.add_argument("--initial-speed", type=float, default=0.0, help="ego speed at start [m/s]")
     g.add_argument(
         "--scenario-file",
@@ -85,6 +170,9 @@ def add_world_flags(p: argparse.ArgumentParser) -> None:
 def world_from_args(args: argparse.Namespace, config: Config) -> World:
     """The world the flags of :func:`add_world_flags` describe; ``ScenarioError`` names a
     bad value."""
+    from safeacc.sim.scenarios import ScenarioError
+    from safeacc.sim.world import SensorError, World
+
     base = World.inside(config) if args.world == "inside" else World()
     s = base.sensor
     sensor = {
@@ -109,6 +197,9 @@ def world_from_args(args: argparse.Namespace, config: Config) -> World:
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario the flags of :func:`add_scenario_flags` describe."""
+    from safeacc.sim import scenarios
+    from safeacc.sim.scenarios import ScenarioError
+
     if args.scenario_file is not None:
         from safeacc.falsify.report import read_scenario_file
 
@@ -153,9 +244,8 @@ def bus_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual")
     g.add_argument("--channel", help="channel, e.g. vcan0")
     g.add_argument("--bitrate", type=int, default=None, help="[bit/s]")
-    p.add_argument(
-        "--config", type=Path, help="TOML configuration, with an optional [monitor] table"
-    )
+    add_config_flag(p, "TOML configuration (a file or a shipped example's name), with an "
+                    "optional [monitor] table")
     p.add_argument(
         "--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
         help="DEBUG logs one line per period",

@@ -7,20 +7,35 @@ import os
 import time
 from pathlib import Path
 
-from safeacc.cli.common import config_from_args
-from safeacc.core.config import CONFIG_HELP
+from safeacc.cli import choices
+from safeacc.cli.common import (
+    add_config_flag,
+    config_from_args,
+    count,
+    input_folder,
+    output_folder,
+)
 from safeacc.sim import jsonout
 
 
-def add_subcommand(sub: argparse._SubParsersAction) -> None:
+def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc evaluate``."""
     p = sub.add_parser("evaluate", help="the paper's whole evaluation grid, figures and report")
-    p.add_argument("--config", type=Path, help=CONFIG_HELP)
-    p.add_argument("--out", type=Path, default=Path("results"))
-    p.add_argument("--cycles", type=Path, help="folder of lead speed profiles (time_s,speed_mps)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
+    add_config_flag(p)
     p.add_argument(
-        "--executor", choices=("local", "ray"), default="local",
+        "--out", type=output_folder, default=Path("results"), metavar="FOLDER",
+        help="where report.md, metrics.json and the figures go (default results)",
+    )  # fmt: skip
+    cycles = p.add_mutually_exclusive_group()
+    cycles.add_argument(
+        "--cycles", type=input_folder, metavar="FOLDER",
+        help="folder of lead speed profiles (time_s,speed_mps; default: the 55 drive cycles "
+        "shipped in the package)",
+    )  # fmt: skip
+    cycles.add_argument("--no-cycles", action="store_true", help="the paper's grid only")
+    p.add_argument("--workers", type=count(1), default=None, help="processes (default: every core)")
+    p.add_argument(
+        "--executor", choices=choices.EXECUTORS, default="local",
         help="local processes, or Ray (a local instance, or the cluster at --address)",
     )  # fmt: skip
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
@@ -29,12 +44,13 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """The paper's grid, its figures, tables and claims, and the two studies (report.md)."""
+    from safeacc import data
     from safeacc.paper import baseline_study, evaluate, plots, report, robustness, sensitivity
     from safeacc.sim.executors import make_executor
 
     config = config_from_args(args)
     source = f"`{args.config}`" if args.config else "the package defaults"
-    cycles = evaluate.cycle_scenarios(args.cycles) if args.cycles else []
+    cycles = [] if args.no_cycles else evaluate.cycle_scenarios(args.cycles or data.drive_cycles())
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     jobs = (

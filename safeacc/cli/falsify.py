@@ -3,38 +3,28 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-from safeacc.core.config import CONFIG_HELP, Config, load_config
-from safeacc.falsify import margin as falsify_margin
-from safeacc.falsify.batch import BACKENDS, BATCH_CHUNK, BATCHABLE
-from safeacc.falsify.campaign import OBJECTIVES, random_campaign, search_campaign, worst
-from safeacc.falsify.families import FAMILIES, PARAMETRIC, Context, load_cycles
-from safeacc.falsify.report import write
+from safeacc.cli import choices
+from safeacc.cli.common import add_config_flag, config_from_args, count, input_folder, output_folder
 from safeacc.sim import jsonout
-from safeacc.sim.executors import KINDS, make_executor
-from safeacc.sim.scenarios import ScenarioError
-
-DEFAULT_CYCLES = Path("../shared/data/drive-cycles")
-"""Drive cycles used when ``--cycles`` is not given and this folder exists (as make evaluate)."""
-
 
 MARGIN_SCENARIOS = 10
 """The campaign's worst scenarios the robustness margin is searched on."""
 
 
 def _controllers(names: list[str] | None) -> list[str]:
-    from safeacc.sim.simulation import CONTROLLERS
-
     chosen = names or ["hybrid"]
     if "all" in chosen:
-        return list(CONTROLLERS)
+        return list(choices.CONTROLLERS)
     return list(dict.fromkeys(chosen))  # drop repeats, keep the order
 
 
 def _families(arg: str | None, cycles_available: bool) -> list[str]:
+    from safeacc.falsify.families import FAMILIES, PARAMETRIC
+    from safeacc.sim.scenarios import ScenarioError
+
     if arg is None:
         return list(FAMILIES) if cycles_available else list(PARAMETRIC)
     names = [s.strip() for s in arg.split(",") if s.strip()]
@@ -49,28 +39,18 @@ def _families(arg: str | None, cycles_available: bool) -> list[str]:
 
 
 def cmd_falsify(args: argparse.Namespace) -> int:
-    try:
-        return _falsify(args)
-    except (ValueError, RuntimeError) as exc:  # bad --n or --workers, Ray missing, bad config
-        print(f"safeacc falsify: error: {exc}", file=sys.stderr)
-        return 2
+    """The campaign, its outputs and the summary lines (bad input: safeacc.cli.main, 2)."""
+    from safeacc import data
+    from safeacc.falsify import margin as falsify_margin
+    from safeacc.falsify.campaign import random_campaign, search_campaign, worst
+    from safeacc.falsify.families import Context, load_cycles
+    from safeacc.falsify.report import write
+    from safeacc.sim.executors import make_executor
 
-
-def _falsify(args: argparse.Namespace) -> int:
-    if args.worst < 0:
-        raise ValueError(f"--worst must be >= 0, got {args.worst}")
-    if args.batch_size < 1:
-        raise ValueError(
-            f"--batch-size: the batch size must be a positive integer, got {args.batch_size}"
-        )
-    config = load_config(args.config) if args.config else Config()
-    cycles_dir = args.cycles
-    if cycles_dir is None and DEFAULT_CYCLES.is_dir():
-        cycles_dir = DEFAULT_CYCLES
+    config = config_from_args(args)
+    cycles_dir = None if args.no_cycles else (args.cycles or data.drive_cycles())
     cycles = load_cycles(cycles_dir) if cycles_dir is not None else ()
     families = _families(args.families, bool(cycles))
-    if cycles_dir is None and args.families is None:
-        print(f"no drive cycles ({DEFAULT_CYCLES} absent, no --cycles): parametric families only")
     controllers = _controllers(args.controller)
     ctx = Context(config, cycles)
     start = time.perf_counter()
@@ -144,20 +124,18 @@ def _falsify(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_subcommand(sub: argparse._SubParsersAction) -> None:
+def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc falsify``."""
-    from safeacc.sim.simulation import CONTROLLERS
-
     p = sub.add_parser("falsify", help="falsification campaigns (random or CMA-ES search)")
     p.add_argument(
         "--controller",
         action="append",
-        choices=(*CONTROLLERS, "all"),
+        choices=(*choices.CONTROLLERS, "all"),
         help="controller to falsify (repeatable; 'all' for every one; default hybrid)",
     )
     p.add_argument(
         "--n",
-        type=int,
+        type=count(1),
         default=1000,
         help="scenarios per controller (search: evaluations, split over families)",
     )
@@ -167,37 +145,44 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
         help="also search the robustness margin: the smallest excess over each declared "
         "uncertainty bound that makes the Hybrid collide (safeacc.falsify.margin)",
     )  # fmt: skip
-    p.add_argument("--out", type=Path, default=Path("results/falsify"))
+    p.add_argument(
+        "--out", type=output_folder, default=Path("results/falsify"), metavar="FOLDER",
+        help="where summary.json, the records and the worst cases go (default results/falsify)",
+    )  # fmt: skip
     p.add_argument(
         "--search",
         action="store_true",
         help="CMA-ES search minimising --objective instead of random sampling",
     )
-    p.add_argument("--objective", choices=OBJECTIVES, default="min_gap")
+    p.add_argument("--objective", choices=choices.OBJECTIVES, default="min_gap")
     p.add_argument(
         "--families",
         default=None,
-        help=f"comma-separated subset of {','.join(FAMILIES)} (default all)",
+        help=f"comma-separated subset of {','.join(choices.FAMILIES)} (default all)",
     )
-    p.add_argument(
-        "--cycles",
-        type=Path,
-        default=None,
-        help=f"drive-cycle folder (default {DEFAULT_CYCLES} when it exists)",
+    cycles = p.add_mutually_exclusive_group()
+    cycles.add_argument(
+        "--cycles", type=input_folder, default=None, metavar="FOLDER",
+        help="drive-cycle folder (default: the 55 drive cycles shipped in the package)",
+    )  # fmt: skip
+    cycles.add_argument(
+        "--no-cycles", action="store_true", help="no drive cycles: the parametric families only"
     )
-    p.add_argument("--config", type=Path, help=CONFIG_HELP)
-    p.add_argument("--executor", choices=KINDS, default="local")
+    add_config_flag(p)
+    p.add_argument("--executor", choices=choices.EXECUTORS, default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (--executor ray)")
-    p.add_argument("--workers", type=int, default=None, help="parallel workers (default: cores)")
-    p.add_argument("--worst", type=int, default=5, help="worst cases kept per controller")
     p.add_argument(
-        "--backend", choices=BACKENDS, default="batch",
-        help=f"batch (default): {', '.join(BATCHABLE)} on the batched simulator (random "
-        "mode), the baselines one by one; single: every controller one by one",
+        "--workers", type=count(1), default=None, help="parallel workers (default: cores)"
+    )
+    p.add_argument("--worst", type=count(0), default=5, help="worst cases kept per controller")
+    p.add_argument(
+        "--backend", choices=choices.BACKENDS, default="batch",
+        help=f"batch (default): {', '.join(choices.BATCHABLE)} on the batched simulator "
+        "(random mode), the baselines one by one; single: every controller one by one",
     )  # fmt: skip
     p.add_argument(
-        "--batch-size", type=int, default=BATCH_CHUNK,
-        help=f"scenarios per batch (one executor item; default {BATCH_CHUNK})",
+        "--batch-size", type=count(1), default=choices.BATCH_CHUNK,
+        help=f"scenarios per batch (one executor item; default {choices.BATCH_CHUNK})",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_falsify)

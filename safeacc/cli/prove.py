@@ -7,16 +7,19 @@ import json
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
+from typing import TYPE_CHECKING
 
-from safeacc.core.config import CONFIG_HELP, Config, ConfigError, load_config
-from safeacc.proofs.core import Result
-from safeacc.proofs.registry import run_all
+from safeacc.cli.common import add_config_flag, config_from_args, output_file
+
+if TYPE_CHECKING:
+    from safeacc.proofs.core import Result
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, help=CONFIG_HELP)
-    p.add_argument("--json", type=Path, metavar="OUT", help="also write the results as JSON")
+    add_config_flag(p)
+    p.add_argument(
+        "--json", type=output_file, metavar="OUT", help="also write the results as JSON"
+    )
     p.add_argument("--timeout", type=float, default=60.0, help="z3 time limit per obligation [s]")
     p.add_argument("--only", help="run only the obligations whose number starts with this")
     p.add_argument(
@@ -48,11 +51,9 @@ def render(results: Sequence[Result]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        config = load_config(args.config) if args.config else Config()
-    except (ConfigError, FileNotFoundError) as exc:
-        print(f"safeacc prove: error: {exc}", file=sys.stderr)
-        return 2
+    from safeacc.proofs.registry import run_all
+
+    config = config_from_args(args)  # a bad file: safeacc.cli.main reports it, exit 2
     start = time.perf_counter()
     results = run_all(config, timeout_s=args.timeout, only=args.only, fail_fast=args.fail_fast)
     if not results:
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     return 0 if passed == len(results) else 1
 
 
-def add_subcommand(sub: argparse._SubParsersAction) -> None:
+def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``prove`` on the ``safeacc`` command."""
     p = sub.add_parser("prove", help="prove the Safe Controller, the Switch and the closed loop")
     add_arguments(p)

@@ -6,26 +6,29 @@ import argparse
 import csv
 from pathlib import Path
 
+from safeacc.cli import choices
 from safeacc.cli.common import (
+    add_config_flag,
     add_scenario_flags,
     add_world_flags,
     config_from_args,
     format_metrics,
+    output_folder,
     scenario_from_args,
     world_from_args,
 )
-from safeacc.core.config import CONFIG_HELP
 from safeacc.sim import jsonout
 
 
-def add_subcommand(sub: argparse._SubParsersAction) -> None:
+def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc simulate``."""
-    from safeacc.sim.simulation import CONTROLLERS
-
     p = sub.add_parser("simulate", help="run one scenario; write the trace and a plot")
-    p.add_argument("--controller", choices=tuple(CONTROLLERS), default="hybrid")
-    p.add_argument("--config", type=Path, help=CONFIG_HELP)
-    p.add_argument("--out", type=Path, default=Path("results/simulate"))
+    p.add_argument("--controller", choices=choices.CONTROLLERS, default="hybrid")
+    add_config_flag(p)
+    p.add_argument(
+        "--out", type=output_folder, default=Path("results/simulate"), metavar="FOLDER",
+        help="where trace.csv (or .json) and trace.png go (default results/simulate)",
+    )  # fmt: skip
     p.add_argument("--format", choices=("csv", "json"), default="csv")
     add_scenario_flags(p)
     add_world_flags(p)

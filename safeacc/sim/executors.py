@@ -32,6 +32,10 @@ RAY_OBJECT_STORE_BYTES = 256 * 1024 * 1024
 """Object store of a local Ray instance: results are small, so keep shared memory low."""
 
 
+class ExecutorError(ValueError):
+    """An executor cannot be made as asked (bad kind, workers or address; Ray missing)."""
+
+
 class Executor(Protocol):
     """An ordered parallel map, used as a context manager."""
 
@@ -68,7 +72,7 @@ def _check_workers(workers: int | None) -> int:
     if workers is None:
         return os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+        raise ExecutorError(f"workers must be a positive integer, got {workers!r}")
     return workers
 
 
@@ -119,7 +123,7 @@ class RayExecutor:
         try:
             import ray
         except ImportError:
-            raise RuntimeError("--executor ray needs Ray: pip install 'safeacc[ray]'") from None
+            raise ExecutorError("--executor ray needs Ray: pip install 'safeacc[ray]'") from None
         if ray.is_initialized():
             pass  # a caller's instance: use it as it is, leave it running
         elif self.address is not None:
@@ -168,8 +172,8 @@ def make_executor(
     """An executor: ``kind`` "local" (processes) or "ray"; ``address`` only for Ray."""
     if kind == "local":
         if address is not None:
-            raise ValueError("--address is for --executor ray only")
+            raise ExecutorError("--address is for --executor ray only")
         return LocalExecutor(workers)
     if kind == "ray":
         return RayExecutor(address, workers)
-    raise ValueError(f"unknown executor {kind!r}; expected one of {', '.join(KINDS)}")
+    raise ExecutorError(f"unknown executor {kind!r}; expected one of {', '.join(KINDS)}")

@@ -130,8 +130,10 @@ def test_bad_backend_and_batch_size_are_refused(
         main(["falsify", "--backend", "gpu", "--out", str(tmp_path)])
     assert exc.value.code == 2
     assert "argument --backend: invalid choice: 'gpu'" in capsys.readouterr().err
-    assert main(["falsify", "--batch-size", "0", "--n", "2", "--out", str(tmp_path)]) == 2
-    assert "batch size must be a positive integer" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["falsify", "--batch-size", "0", "--n", "2", "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "argument --batch-size: must be at least 1, got 0" in capsys.readouterr().err
     with make_executor("local", workers=1) as ex:
         with pytest.raises(ValueError, match="unknown backend 'gpu'; expected one of batch"):
             random_campaign(["hybrid"], 2, 0, CTX, ex, PARAMETRIC, progress=False, backend="gpu")

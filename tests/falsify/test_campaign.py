@@ -222,8 +222,10 @@ def test_bad_input_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         read_scenario_file(bad)
     assert main(["simulate", "--scenario-file", str(bad), "--out", str(tmp_path)]) == 2
     assert "not a safeacc-scenario file" in capsys.readouterr().err
-    assert main(["falsify", "--n", "0", "--out", str(tmp_path), "--quiet"]) == 2
-    assert "positive integer" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["falsify", "--n", "0", "--out", str(tmp_path), "--quiet"])
+    assert exc.value.code == 2
+    assert "argument --n: must be at least 1, got 0" in capsys.readouterr().err
     assert main(["falsify", "--families", "zigzag", "--out", str(tmp_path)]) == 2
     assert "unknown family 'zigzag'" in capsys.readouterr().err
     assert len(parameters("cut_in", CTX)) == 11
