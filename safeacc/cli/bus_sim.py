@@ -25,7 +25,7 @@ from safeacc.cli.common import (
 )
 
 
-def add_subcommand(sub: argparse._SubParsersAction) -> None:
+def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc bus-sim``."""
     p = sub.add_parser(
         "bus-sim",

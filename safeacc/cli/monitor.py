@@ -22,7 +22,7 @@ from safeacc.cli.common import (
 )
 
 
-def add_subcommand(sub: argparse._SubParsersAction) -> None:
+def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc monitor``."""
     p = sub.add_parser(
         "monitor",

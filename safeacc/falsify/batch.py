@@ -267,7 +267,7 @@ def run_random(
     executor: Executor,
     families: Sequence[str],
     chunk: int = BATCH_CHUNK,
-    bar: tqdm | None = None,
+    bar: tqdm[Any] | None = None,
 ) -> dict[str, Records]:
     """Scenarios 0..n-1 of ``seed`` for every (batchable) controller, ``chunk`` at a time."""
     bad = [c for c in controllers if c not in BATCHABLE]

@@ -149,8 +149,9 @@ def _check(controllers: Sequence[str], n: int, families: Sequence[str]) -> None:
         raise ValueError("no scenario family given")
 
 
-def _bar(total: int, desc: str, progress: bool) -> tqdm:
-    return tqdm(total=total, desc=desc, unit="run", disable=not progress, smoothing=0.05)
+def _bar(total: int, desc: str, progress: bool) -> tqdm[Any]:
+    return tqdm(total=total, desc=desc, unit="run", smoothing=0.05,
+                disable=None if progress else True)  # None: quiet when not a terminal
 
 
 def random_campaign(
@@ -210,7 +211,7 @@ def search_family(
     ctx: Context,
     executor: Executor,
     objective: str,
-    bar: tqdm | None = None,
+    bar: tqdm[Any] | None = None,
 ) -> tuple[list[ScenarioSpec], list[dict[str, Any]]]:
     """CMA-ES with restarts on one family for one controller; every evaluation, in order."""
     import cma  # deferred: only the search needs it
@@ -275,8 +276,8 @@ def search_campaign(
                 specs, recs = search_family(
                     c, fam, i, per_family[i], seed, ctx, executor, objective, bar
                 )
-                camp.specs[c] += specs
-                camp.records[c] += recs
+                camp.specs[c] = [*camp.specs[c], *specs]
+                camp.records[c] = [*camp.records[c], *recs]
     return camp
 
 

@@ -59,7 +59,7 @@ def boundary_starts(config: Config) -> list[Scenario]:
     """Behind a car that has just stopped dead, at the measured speeds of
     :data:`BOUNDARY_SPEEDS`, each at the gap where it is the controller's v_max."""
     p = DecisionParams.from_config(config)
-    out = []
+    out: list[Scenario] = []
     for speed in BOUNDARY_SPEEDS:
         lo, hi = 0.0, 2000.0
         for _ in range(60):  # bisection: v_max grows with the gap

@@ -52,7 +52,7 @@ dataclass instance at module level), so a job can go to another process."""
 
 def paper_grid() -> list[Scenario]:
     """The 9 nominal and 27 out-of-nominal scenarios of the paper."""
-    nominal = [scenarios.sinusoid(a, t) for a in AMPLITUDES for t in PERIODS]
+    nominal: list[Scenario] = [scenarios.sinusoid(a, t) for a in AMPLITUDES for t in PERIODS]
     braking = [
         scenarios.sudden_brake(a, t, r) for r in BRAKE_RATES for a in AMPLITUDES for t in PERIODS
     ]
@@ -199,7 +199,7 @@ def run_all(
     todo = list(unique.values())
     stream = (mapper or process_pool(workers))(_run, todo)
     if progress:
-        stream = tqdm(stream, total=len(todo), desc="simulating", unit="run")
+        stream = tqdm(stream, total=len(todo), desc="simulating", unit="run", disable=None)
     done = {job.simulation(): res for job, res in zip(todo, stream, strict=True)}
     out = []
     for job in jobs:

@@ -10,7 +10,7 @@ sensitivity and robustness studies.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from safeacc.paper import robustness, sensitivity
@@ -130,7 +131,7 @@ def key(trace: Trace) -> TraceKey:
     return (trace.controller, s.kind, s.amplitude, s.period, s.brake_rate)
 
 
-def _mark_collision(ax: plt.Axes, trace: Trace, y: np.ndarray, colour: str) -> None:
+def _mark_collision(ax: Axes, trace: Trace, y: np.ndarray, colour: str) -> None:
     if trace.collided:
         ax.plot(trace.t[-1], y[-1], "x", color=colour, markersize=9, mew=2)
 
@@ -169,7 +170,7 @@ def plot_trace(trace: Trace, path: Path) -> None:
     plt.close(fig)
 
 
-def _panel(ax: plt.Axes, spec: PaperFigure, traces: Mapping[str, Trace]) -> None:
+def _panel(ax: Axes, spec: PaperFigure, traces: Mapping[str, Trace]) -> None:
     first = traces[spec.controllers[0]]
     top = 0.0
     if spec.lead:
@@ -238,7 +239,7 @@ def robustness_figure(rows: Sequence[robustness.Row], path: Path) -> None:
     def change(x: float, ref: float) -> float:
         return 100.0 * (x - ref) / abs(ref) if np.isfinite(x) and np.isfinite(ref) and ref else 0.0
 
-    panels = (
+    panels: tuple[tuple[str, Callable[[robustness.Row, robustness.Row], float]], ...] = (
         ("performance M_p change [%]", lambda r, b: change(r.performance, b.performance)),
         ("occupancy M_o change [%]", lambda r, b: change(r.occupancy, b.occupancy)),
         ("comfort M_c change [%]", lambda r, b: change(r.comfort, b.comfort)),

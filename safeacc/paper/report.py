@@ -126,7 +126,7 @@ def time_percentage_table(records: Sequence[Record]) -> list[str]:
     modes = (("mpc", "MPC"), ("safe", "Safe (v_safe)"), ("vmax", "v_max"))
     head = " | ".join(f"T = {t:g} s {m}" for t in PERIODS for _, m in modes)
     lines = [f"| A [m/s] | {head} |", "|---|" + "---|" * (len(PERIODS) * len(modes))]
-    means = {m: [] for m, _ in modes}
+    means: dict[str, list[float]] = {m: [] for m, _ in modes}
     for a in AMPLITUDES:
         cells = []
         for t in PERIODS:
