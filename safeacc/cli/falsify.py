@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -10,6 +12,8 @@ from safeacc.cli import choices
 from safeacc.cli.common import add_config_flag, config_from_args, count, input_folder, output_folder
 from safeacc.sim import jsonout
 
+CHECKPOINT = "checkpoint"
+"""The folder of ``--out`` that keeps a random campaign's finished chunks until it is written."""
 MARGIN_SCENARIOS = 10
 """The campaign's worst scenarios the robustness margin is searched on."""
 
@@ -46,7 +50,10 @@ def cmd_falsify(args: argparse.Namespace) -> int:
     from safeacc.falsify.families import Context, load_cycles
     from safeacc.falsify.report import write
     from safeacc.sim.executors import make_executor
+    from safeacc.sim.files import InputError
 
+    if args.resume and args.search:
+        raise InputError("--resume continues a random campaign; a search cannot resume")
     config = config_from_args(args)
     cycles_dir = None if args.no_cycles else (args.cycles or data.drive_cycles())
     cycles = load_cycles(cycles_dir) if cycles_dir is not None else ()
@@ -61,10 +68,19 @@ def cmd_falsify(args: argparse.Namespace) -> int:
                 controllers, args.n, args.seed, ctx, ex, families, args.objective, not args.quiet
             )
         else:
-            camp = random_campaign(
-                controllers, args.n, args.seed, ctx, ex, families, not args.quiet,
-                backend=args.backend, chunk=args.batch_size,
-            )  # fmt: skip
+            try:
+                camp = random_campaign(
+                    controllers, args.n, args.seed, ctx, ex, families, not args.quiet,
+                    backend=args.backend, chunk=args.batch_size,
+                    checkpoint=args.out / CHECKPOINT, resume=args.resume,
+                )  # fmt: skip
+            except KeyboardInterrupt:
+                print(
+                    f"\nsafeacc falsify: interrupted; the finished chunks are in "
+                    f"{args.out / CHECKPOINT}: the same command with --resume continues",
+                    file=sys.stderr,
+                )
+                return 130
         workers = ex.workers
         done = time.perf_counter()
         margins, margin_s = None, 0.0
@@ -93,6 +109,7 @@ def cmd_falsify(args: argparse.Namespace) -> int:
         "margin_search_s": margin_s,
     }
     summary = write(camp, args.out, config, meta, args.worst)
+    shutil.rmtree(args.out / CHECKPOINT, ignore_errors=True)  # written: no longer needed
     if margins is not None:
         summary["robustness_margin"] = margins
         (args.out / "summary.json").write_text(jsonout.dumps(summary, indent=1))
@@ -183,6 +200,11 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     p.add_argument(
         "--batch-size", type=count(1), default=choices.BATCH_CHUNK,
         help=f"scenarios per batch (one executor item; default {choices.BATCH_CHUNK})",
+    )  # fmt: skip
+    p.add_argument(
+        "--resume", action="store_true",
+        help=f"continue the random campaign interrupted in --out (its {CHECKPOINT}/ folder), "
+        "given the same flags; the result is the uninterrupted campaign's",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_falsify)

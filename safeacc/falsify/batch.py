@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any, overload
 
 import numpy as np
@@ -169,6 +170,38 @@ class Records(Sequence[dict[str, Any]]):
         )
 
 
+def save_records(path: Path, records: Mapping[str, Records], compress: bool = True) -> None:
+    """``records`` (controller -> columns) as one ``.npz`` file: per controller and column
+    an array ``CONTROLLER/COLUMN``, and ``controllers``, ``families`` (no pickles).
+    Written to a temporary name and renamed, so ``path`` is whole or absent."""
+    arrays: dict[str, np.ndarray] = {"controllers": np.array(list(records), dtype=str)}
+    for c, rec in records.items():
+        arrays[f"{c}/families"] = np.array(rec.families, dtype=str)
+        for name in _ARRAYS:
+            arrays[f"{c}/{name}"] = getattr(rec, name)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as fh:
+        (np.savez_compressed if compress else np.savez)(fh, **arrays)
+    tmp.replace(path)
+
+
+def load_records(path: Path) -> dict[str, Records]:
+    """The records :func:`save_records` wrote."""
+    with np.load(path, allow_pickle=False) as z:
+        return {
+            str(c): Records(
+                controller=str(c),
+                families=tuple(str(f) for f in z[f"{c}/families"]),
+                **{name: z[f"{c}/{name}"] for name in _ARRAYS},
+            )
+            for c in z["controllers"]
+        }
+
+
+_ARRAYS = ("family", "seed", "indices", *_COLUMNS)
+"""The array fields of :class:`Records`."""
+
+
 @dataclass(frozen=True)
 class SampledSpecs(Sequence[ScenarioSpec]):
     """The specs of a random campaign, rebuilt on demand from (seed, index): item i is
@@ -259,6 +292,39 @@ def run_chunk(chunk: Chunk) -> list[Records]:
     return [simulate_specs(c, specs, chunk.ctx.config, chunk.families) for c in chunk.controllers]
 
 
+def random_parts(
+    controllers: Sequence[str],
+    n: int,
+    seed: int,
+    ctx: Context,
+    executor: Executor,
+    families: Sequence[str],
+    chunk: int = BATCH_CHUNK,
+    start: int = 0,
+) -> Iterator[tuple[int, list[Records]]]:
+    """Scenarios ``start``..n-1 of ``seed`` for every (batchable) controller, ``chunk`` at
+    a time: (first index, one :class:`Records` per controller) per chunk, in order, each
+    as soon as it is done (a checkpoint keeps them, :mod:`safeacc.falsify.checkpoint`).
+    ``start`` is a chunk boundary, so a resumed campaign's chunks are the same."""
+    bad = [c for c in controllers if c not in BATCHABLE]
+    if bad:
+        raise ValueError(
+            f"the batched simulator runs {', '.join(BATCHABLE)} only, not {', '.join(bad)}"
+        )
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"the batch size must be a positive integer, got {chunk!r}")
+    if start % chunk:
+        raise ValueError(f"start {start} is not a multiple of the batch size {chunk}")
+    items = [
+        Chunk(tuple(controllers), ctx, seed, tuple(families), a, min(a + chunk, n))
+        for a in range(start, n, chunk)
+    ]
+    # an item is seconds of work: one at a time to a worker
+    results = executor.map(run_chunk, items, chunk=1)
+    for item, result in zip(items, results, strict=True):
+        yield item.start, result
+
+
 def run_random(
     controllers: Sequence[str],
     n: int,
@@ -270,19 +336,8 @@ def run_random(
     bar: tqdm[Any] | None = None,
 ) -> dict[str, Records]:
     """Scenarios 0..n-1 of ``seed`` for every (batchable) controller, ``chunk`` at a time."""
-    bad = [c for c in controllers if c not in BATCHABLE]
-    if bad:
-        raise ValueError(
-            f"the batched simulator runs {', '.join(BATCHABLE)} only, not {', '.join(bad)}"
-        )
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"the batch size must be a positive integer, got {chunk!r}")
-    items = [
-        Chunk(tuple(controllers), ctx, seed, tuple(families), a, min(a + chunk, n))
-        for a in range(0, n, chunk)
-    ]
     parts: list[list[Records]] = []
-    for result in executor.map(run_chunk, items, chunk=1):  # an item is seconds of work
+    for _, result in random_parts(controllers, n, seed, ctx, executor, families, chunk):
         parts.append(result)
         if bar is not None:
             bar.update(len(result[0]) * len(controllers))

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,6 +48,7 @@ from safeacc.core import hybrid
 from safeacc.core.config import Config
 from safeacc.falsify import batch as falsify_batch
 from safeacc.falsify.batch import BATCH_CHUNK, Records, SampledSpecs
+from safeacc.falsify.checkpoint import Checkpoint, campaign_key
 from safeacc.falsify.families import Context, ScenarioSpec, decode, parameters, sample
 from safeacc.sim.executors import Executor
 from safeacc.sim.simulation import Trace, simulate
@@ -154,6 +156,10 @@ def _bar(total: int, desc: str, progress: bool) -> tqdm[Any]:
                 disable=None if progress else True)  # None: quiet when not a terminal
 
 
+SINGLE_CHUNK = 1000
+"""Scenarios per checkpointed chunk of the one-by-one controllers (about 100 s of work)."""
+
+
 def random_campaign(
     controllers: Sequence[str],
     n: int,
@@ -164,34 +170,61 @@ def random_campaign(
     progress: bool = True,
     backend: str = "batch",
     chunk: int = BATCH_CHUNK,
+    checkpoint: Path | None = None,
+    resume: bool = False,
 ) -> Campaign:
     """``n`` random scenarios (indices 0..n-1 of ``seed``) for every controller.
 
     ``backend`` "batch": mpc, safe and hybrid on the batched simulator, ``chunk``
-    scenarios per executor item (:func:`safeacc.falsify.batch.run_random`), the others one
-    by one; "single": every controller one by one.
+    scenarios per executor item (:func:`safeacc.falsify.batch.random_parts`), the others
+    one by one, :data:`SINGLE_CHUNK` at a time; "single": every controller one by one.
+    With ``checkpoint`` (a folder) every finished chunk is kept there; with ``resume``
+    too, the chunks already there are read instead of run
+    (:mod:`safeacc.falsify.checkpoint`): the campaign is the uninterrupted one.
     """
     _check(controllers, n, families)
     chosen = falsify_batch.backends(controllers, backend)
     batched = [c for c in controllers if chosen[c] == "batch"]
     single = [c for c in controllers if chosen[c] == "single"]
     camp = Campaign("random", seed, tuple(families), tuple(controllers), backends=chosen)
+    keep = None
+    if checkpoint is not None:
+        key = campaign_key(controllers, n, seed, ctx, families, backend, chunk)
+        keep = Checkpoint(checkpoint, key, resume)
     found: dict[str, Sequence[dict[str, Any]]] = {}
     with _bar(n * len(controllers), "falsify", progress) as bar:
         if batched:
-            found |= falsify_batch.run_random(batched, n, seed, ctx, executor, families, chunk, bar)
-            sampled = SampledSpecs(seed, n, ctx, tuple(families))
-            camp.specs |= {c: sampled for c in batched}
+            parts = keep.done("batch", chunk) if keep else {}
+            bar.update(sum(len(p[batched[0]]) for p in parts.values()) * len(batched))
+            start = len(parts) * chunk
+            for a, result in falsify_batch.random_parts(
+                batched, n, seed, ctx, executor, families, chunk, start
+            ):
+                parts[a] = dict(zip(batched, result, strict=True))
+                if keep:
+                    keep.save("batch", a, parts[a])
+                bar.update(len(result[0]) * len(batched))
+            found |= {c: Records.concat([parts[a][c] for a in sorted(parts)]) for c in batched}
         if single:
-            specs = [sample(seed, i, ctx, families) for i in range(n)]
-            jobs = [Job(c, ctx.config, s) for c in single for s in specs]
-            out = []
-            for rec in executor.map(run_job, jobs):
-                out.append(rec)
-                bar.update()
-            found |= {c: out[i * n : (i + 1) * n] for i, c in enumerate(single)}
-            camp.specs |= {c: specs for c in single}
-    camp.specs = {c: camp.specs[c] for c in controllers}  # in the controllers' order
+            parts = keep.done("single", SINGLE_CHUNK) if keep else {}
+            bar.update(sum(len(p[single[0]]) for p in parts.values()) * len(single))
+            for a in range(len(parts) * SINGLE_CHUNK, n, SINGLE_CHUNK):
+                size = min(SINGLE_CHUNK, n - a)
+                specs = [sample(seed, i, ctx, families) for i in range(a, a + size)]
+                jobs = [Job(c, ctx.config, s) for c in single for s in specs]
+                out = []
+                for rec in executor.map(run_job, jobs):
+                    out.append(rec)
+                    bar.update()
+                parts[a] = {
+                    c: Records.from_rows(c, out[k * size : (k + 1) * size], families)
+                    for k, c in enumerate(single)
+                }
+                if keep:
+                    keep.save("single", a, parts[a])
+            found |= {c: Records.concat([parts[a][c] for a in sorted(parts)]) for c in single}
+    sampled = SampledSpecs(seed, n, ctx, tuple(families))
+    camp.specs = {c: sampled for c in controllers}
     camp.records = {c: found[c] for c in controllers}
     return camp
 

@@ -8,7 +8,9 @@
   (the smallest over the campaign [m]; <= 0 after a collision), min-gap quantiles,
   the same counts ``inside_invariant`` and ``outside_invariant`` (cut-ins that put the
   ego at or above v_max), per-family counts, and the worst-case files;
-* ``records.jsonl``: one line per run (identical whatever the executor);
+* ``records.npz``: every run's record as columns, per controller
+  (:func:`safeacc.falsify.batch.save_records`, read back by
+  :func:`~safeacc.falsify.batch.load_records`; identical whatever the executor);
 * ``min_gap_hist.png``: the distribution of the smallest gap per controller;
 * ``worst/NAME-RANK.json``: the worst runs as scenario files that ``safeacc simulate
   --scenario-file FILE --controller NAME`` replays to the same outcome.  A controller run
@@ -43,7 +45,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from safeacc.core.config import Config, config_from_dict
-from safeacc.falsify.batch import Records
+from safeacc.falsify.batch import Records, save_records
 from safeacc.falsify.campaign import Campaign, Job, run_job, worst
 from safeacc.falsify.families import ScenarioSpec
 from safeacc.sim import jsonout
@@ -52,6 +54,8 @@ from safeacc.sim.scenarios import ScenarioError
 CONFIDENCE = 0.95
 FILE_FORMAT = "safeacc-scenario"
 FILE_VERSION = 1
+RECORDS = "records.npz"
+"""The records' file in a campaign's folder."""
 HIST_RANGE = (-2.0, 60.0)
 """[m]: the histogram's range; smaller (collisions) and larger gaps go to the end bins."""
 
@@ -215,11 +219,8 @@ def write(
         "ci_method": "Clopper-Pearson (exact), 95 %" if random_mode else None,
     } | dict(meta)
     summary: dict[str, Any] = {"campaign": campaign, "controllers": {}}
-    with (out / "records.jsonl").open("w") as fh:
-        for c in camp.controllers:
-            for rec in camp.records[c]:
-                fh.write(jsonout.dumps(rec) + "\n")
     cols = {c: columns(camp.records[c], camp.families) for c in camp.controllers}
+    save_records(out / RECORDS, cols)
     for c in camp.controllers:
         batched = camp.backends.get(c) == "batch"
         entry = controller_summary(cols[c], camp.families, random_mode)

@@ -12,7 +12,7 @@ import pytest
 from safeacc.cli.main import main
 from safeacc.core.config import Config
 from safeacc.falsify.batch import BATCHABLE, Records, run_random
-from safeacc.falsify.campaign import random_campaign
+from safeacc.falsify.campaign import Job, random_campaign, run_job
 from safeacc.falsify.families import (
     FAMILIES,
     PARAMETRIC,
@@ -145,7 +145,8 @@ def test_baselines_stay_one_by_one_under_the_batch_backend() -> None:
     with make_executor("local", workers=1) as ex:
         camp = random_campaign(["hybrid", "cth"], 3, 2, CTX, ex, PARAMETRIC, progress=False)
     assert camp.backends == {"hybrid": "batch", "cth": "single"}
-    assert isinstance(camp.records["cth"], list) and len(camp.records["cth"]) == 3
+    one_by_one = [run_job(Job("cth", CTX.config, sample(2, i, CTX, PARAMETRIC))) for i in range(3)]
+    assert list(camp.records["cth"]) == one_by_one
 
 
 def test_family_leads_on_the_grid_equal_lead(drive_cycles: Path) -> None:

@@ -11,6 +11,7 @@ import pytest
 import safeacc
 from safeacc.cli.main import main
 from safeacc.core.config import Config
+from safeacc.falsify.batch import load_records
 from safeacc.falsify.campaign import (
     OUTSIDE_PENALTY,
     Job,
@@ -140,7 +141,9 @@ def test_cli_writes_the_summary_and_worst_cases_that_replay(
     summary = json.loads((out / "summary.json").read_text())
     assert summary["campaign"]["mode"] == "random"
     assert summary["campaign"]["families"] == ["cruise_brake", "sinusoid", "cut_in"]
-    records = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
+    columns = load_records(out / "records.npz")
+    assert list(columns) == ["cth", "safe"]
+    records = [r for c in columns.values() for r in c]
     assert len(records) == 20
     for name in ("cth", "safe"):
         s = summary["controllers"][name]
