@@ -62,6 +62,19 @@ class PaperFigure:
     def file(self) -> str:
         return f"{self.label}.png"
 
+    @property
+    def title(self) -> str:
+        """What the figure shows, in words (its label is the paper's file name)."""
+        what = "Ego speed" if self.column == "ego_speed" else "Gap to the lead"
+        who = ", ".join(NAMES[c] for c in self.controllers)
+        where = (
+            "nominal scenarios (sinusoidal lead)"
+            if self.rate is None
+            else f"the lead brakes at {self.rate:g} m/s^2"
+        )
+        extra = " with v_max" if self.vmax else " with the lead's speed" if self.lead else ""
+        return f"{what} of {who}{extra}: {where}"
+
 
 _SM = ("safe", "mpc")
 _HMS = ("hybrid", "mpc", "safe")
@@ -210,7 +223,7 @@ def draw_paper_figure(spec: PaperFigure, traces: Mapping[TraceKey, Trace]) -> Fi
             if i == 2:
                 ax.set_xlabel("time [s]")
     axes[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{spec.label}: x = collision", fontsize=10)
+    fig.suptitle(f"{spec.title} (the paper's Fig. {spec.label}; x = collision)", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -289,6 +302,10 @@ def sensitivity_figure(rows: Sequence[sensitivity.Row], path: Path) -> None:
     first = np.atleast_1d(axes)[0]
     first.set_ylabel("MPC collisions of 9")
     first.legend(fontsize=7)
+    fig.suptitle(
+        "MPC collisions per lead braking rate as each assumption varies (dotted: the paper's)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -337,8 +337,8 @@ def figure_lines(figures: Sequence[PaperFigure]) -> list[str]:
     lines: list[str] = []
     for f in figures:
         lines += [
-            f"**Figure `{f.label}`** (the paper's Fig. `{f.label}`). Paper's caption: "
-            f"\u201c{f.caption}\u201d",
+            f"**Figure `{f.label}`: {f.title}** (the paper's Fig. `{f.label}`). Paper's "
+            f"caption: \u201c{f.caption}\u201d",
             "",
             f"![{f.label}]({f.file})",
             "",
@@ -346,8 +346,10 @@ def figure_lines(figures: Sequence[PaperFigure]) -> list[str]:
     return lines
 
 
-def claims_lines(records: Sequence[Record], config: Config) -> list[str]:
-    found = claims.evaluate(records)
+def claims_lines(
+    records: Sequence[Record], config: Config, found: dict[str, list[claims.Outcome]]
+) -> list[str]:
+    """The claims table per reading (``found``: :func:`safeacc.paper.claims.evaluate`)."""
     table = {k: found[k] for k in sorted(found, key=lambda k: READING_TITLES[k])}
     if not table:
         return ["No Hybrid runs on the paper's grid: no claims checked."]
@@ -599,13 +601,7 @@ def robustness_lines(records: Sequence[Record]) -> list[str]:
 
 
 def cycles_lines(records: Sequence[Record], reading: str) -> list[str]:
-    cycles = [
-        r
-        for r in records
-        if r.get("study", PAPER) == PAPER
-        and r["scenario"]["kind"] == "profile"
-        and (r["controller"] == "mpc" or r["reading"] == reading)
-    ]
+    cycles = _cycle_runs(records, reading)
     if not cycles:
         return []
     n = len({r["scenario"]["name"] for r in cycles})
@@ -638,6 +634,185 @@ def cycles_lines(records: Sequence[Record], reading: str) -> list[str]:
     return lines
 
 
+def _grid_collisions(grid: Sequence[Record], controller: str) -> list[Record]:
+    return [r for r in grid if r["controller"] == controller and r["metrics"]["collided"]]
+
+
+def _cycle_runs(records: Sequence[Record], reading: str) -> list[Record]:
+    """The drive-cycle runs of the paper's controllers (the Safe and Hybrid ones under
+    ``reading``)."""
+    return [
+        r
+        for r in records
+        if r.get("study", PAPER) == PAPER
+        and r["scenario"]["kind"] == "profile"
+        and (r["controller"] == "mpc" or r["reading"] == reading)
+    ]
+
+
+def summary_lines(
+    records: Sequence[Record], config: Config, found: dict[str, list[claims.Outcome]]
+) -> list[str]:
+    """What was run, what holds and what fails, in a few lines (the report's opening)."""
+    reading = config.safe.reading
+    grid = _paper_grid(records, reading)
+    cycles = _cycle_runs(records, reading)
+    n_cycles = len({r["scenario"]["name"] for r in cycles})
+    studies = sorted({r["study"] for r in records if r.get("study", PAPER) != PAPER})
+    ran = (
+        f"- **Ran**: {len(records)} run records: the paper's grid (9 nominal scenarios and 27 "
+        f"with the lead braking at {', '.join(f'{b:g}' for b in BRAKE_RATES)} m/s^2, each for "
+        f"{', '.join(NAMES[c] for c in CONTROLLER_NAMES)}: {len(grid)} runs)"
+        + (f", {n_cycles} real drive cycles" if n_cycles else "")
+        + (f", the studies: {', '.join(studies)}" if studies else "")
+        + "."
+    )
+    safe_ones = [c for c in CONTROLLER_NAMES if not _grid_collisions(grid, c)]
+    colliding = [c for c in CONTROLLER_NAMES if _grid_collisions(grid, c)]
+    cycle_hits = {c: sum(r["metrics"]["collided"] for r in cycles if r["controller"] == c)
+                  for c in CONTROLLER_NAMES}  # fmt: skip
+    holds = [
+        "- **Holds**: no collision on the paper's grid for "
+        + (", ".join(NAMES[c] for c in safe_ones) or "no controller")
+        + (
+            "; on the drive cycles for "
+            + (", ".join(NAMES[c] for c, k in cycle_hits.items() if k == 0) or "none")
+            if n_cycles
+            else ""
+        )
+        + "."
+    ]
+    if reading in found:
+        outcomes = found[reading]
+        holds.append(
+            f"- **Claims**: {claims.held(outcomes)} of {len(outcomes)} of the paper's claims "
+            f"hold under the configured reading, {READING_TITLES[reading]} (details below)."
+        )
+    fails = []
+    for c in colliding:
+        hits = _grid_collisions(grid, c)
+        where = ", ".join(
+            f"{_at(r)} at {r['scenario']['brake_rate']:g} m/s^2"
+            if r["scenario"]["kind"] != "nominal"
+            else f"{_at(r)} nominal"
+            for r in hits
+        )
+        fails.append(f"{NAMES[c]} collides in {len(hits)} of the grid's scenarios ({where})")
+    fails += [
+        f"{NAMES[c]} collides on {k} drive cycle(s)" for c, k in cycle_hits.items() if k
+    ]
+    if reading in found:
+        failed = [cl.key for cl, o in zip(claims.CLAIMS, found[reading], strict=True)
+                  if o.holds is False]  # fmt: skip
+        if failed:
+            fails.append(
+                f"claims that fail: {', '.join(f'`{k}`' for k in failed)}"
+            )
+    lines = ["## Summary", "", ran, *holds]
+    lines.append("- **Fails**: " + ("; ".join(fails) if fails else "nothing") + ".")
+    return lines
+
+
+METRICS_TEXT = (
+    "Over [0, t_sim], integrals by the trapezoidal rule over the sample times (each control",
+    "period, plus the instant of contact in a collision), `safeacc.sim.metrics`:",
+    "",
+    "- performance M_p = integral v_e dt / integral v_a dt (higher is better). Both",
+    "  integrals are distances, so M_p = 1 - (d(t_sim) - d(0)) / integral v_a dt: it depends",
+    "  only on the final gap d(t_sim) and on t_sim (see the supplementary table);",
+    "- occupancy M_o = (1/t_sim) integral 1/d dt [1/m] (higher = more road occupied = better);",
+    "  undefined (n/a) for a run that collides, where 1/d diverges;",
+    "- comfort M_c = ((1/t_sim) integral (a - mean a)^2 dt)^-1 [s^4/m^2] of the ego's actual",
+    "  acceleration (the lagged plant's, the trace's `ego_accel`), higher is more comfortable.",
+)
+EMERGENCY_TEXT = (
+    "Share of the control periods in which the emergency rule fired (the chosen request",
+    "was not admissible, so the car braked at the out-of-nominal rate). With the lag-aware",
+    "B and SAFE mode's nominal braking (section 2.2) it is 0 wherever the lead decelerates",
+    "at no more than the nominal rate; the lead's peak deceleration is A 2 pi / T while it",
+    "oscillates (out of nominal, the braking rate once it brakes).",
+)
+
+
+def _section(title: str, *body: Sequence[str]) -> list[str]:
+    """``## title``, then the parts of ``body`` (each a list of lines), one blank line after."""
+    lines = [f"## {title}", ""]
+    for part in body:
+        lines += [*part, ""]
+    return lines
+
+
+def paper_sections(records: Sequence[Record], config: Config) -> list[str]:
+    """The paper's settings, metrics, tables and the grid's collisions and margins."""
+    grid = _paper_grid(records, config.safe.reading)
+    nominal = [r for r in grid if r["scenario"]["kind"] == "nominal"]
+    return [
+        *_section("Settings", settings_table(config, grid)),
+        *_section("Metrics (section 2.3)", METRICS_TEXT),
+        *_section(
+            "Efficiency metrics, Safe vs MPC (Table `metrics-10`, section 2.3)",
+            [
+                "Paper's caption: \u201cEfficiency metrics for the Safe Controller (in green) "
+                "and the MPC",
+                "Controller (in orange) for nominal scenarios when the initial relative "
+                "distance is",
+                "10 m.\u201d Best of each (A, T) in bold.",
+            ],
+            metrics_table(nominal, ("safe", "mpc")),
+        ),
+        *_section(
+            "Efficiency metrics, three controllers (Table `metrics-hybrid-10`, section 3.2)",
+            [
+                "Paper's caption: \u201cEfficiency metrics for the Hybrid Controller (in "
+                "purple), the Safe",
+                "Controller (in green) and the MPC Controller (in orange) for nominal "
+                "scenarios.\u201d",
+            ],
+            metrics_table(nominal, ("hybrid", "safe", "mpc")),
+        ),
+        *_section(
+            "Time percentages (Table `time-percentage`, section 3.2)",
+            [
+                "Paper's caption: \u201cPercentage of time in use for the Safe Controller, "
+                "the MPC",
+                "Controller and the maximal safe speed v_max for nominal scenarios.\u201d "
+                "Share of the",
+                "Hybrid's control periods in which the Switch applied v_mpc, v_safe or v_max "
+                "(v_safe",
+                "capped at v_max counts as v_max).",
+            ],
+            time_percentage_table(nominal),
+        ),
+        *_section(
+            "Collisions per braking rate (sections 2.3, 3.2, Annex A)", collisions_table(grid)
+        ),
+        *_section("Safety margins over the grid (36 scenarios)", margins_table(grid)),
+        *_section("Emergency share per scenario", EMERGENCY_TEXT, emergency_table(grid)),
+        *_section(
+            "Supplementary metrics, nominal scenarios",
+            [
+                "safeacc's earlier definitions, kept under their own names, and the two "
+                "numbers M_p is",
+                "made of (integral v_a dt is the same for every controller).",
+            ],
+            supplementary_table(nominal),
+        ),
+    ]
+
+
+def study_sections(records: Sequence[Record], config: Config) -> list[str]:
+    """The sensitivity, robustness and baseline studies, where their runs are present."""
+    lines: list[str] = []
+    for title, body in (
+        ("Why the MPC's collision counts differ: sensitivity", sensitivity_lines(records, config)),
+        ("The price of robustness", robustness_lines(records)),
+        ("The baselines users drive today, alone and wrapped", baseline_study.lines(records)),
+    ):
+        if body:
+            lines += _section(title, body)
+    return lines
+
+
 def render(
     records: Sequence[Record],
     config: Config,
@@ -646,10 +821,10 @@ def render(
     source: str = "the package defaults",
     run_time: str | None = None,
 ) -> str:
-    """The whole report as Markdown."""
+    """The whole report as Markdown: the summary, the paper's tables, figures and claims,
+    the studies, the drive cycles."""
     reading = config.safe.reading
-    grid = _paper_grid(records, reading)
-    nominal = [r for r in grid if r["scenario"]["kind"] == "nominal"]
+    found = claims.evaluate(records)
     lines = [
         "# safeacc evaluation report",
         "",
@@ -658,93 +833,23 @@ def render(
         f"model, not the paper's CARLA). Configuration: {source}. Reading of",
         f"Control(d, v_e - v_a): **{READING_TITLES[reading]}**.",
         "",
-        "## Settings",
+        *summary_lines(records, config, found),
         "",
-        *settings_table(config, grid),
-        "",
-        "## Metrics (section 2.3)",
-        "",
-        "Over [0, t_sim], integrals by the trapezoidal rule over the sample times (each control",
-        "period, plus the instant of contact in a collision), `safeacc.sim.metrics`:",
-        "",
-        "- performance M_p = integral v_e dt / integral v_a dt (higher is better). Both",
-        "  integrals are distances, so M_p = 1 - (d(t_sim) - d(0)) / integral v_a dt: it depends",
-        "  only on the final gap d(t_sim) and on t_sim (see the supplementary table);",
-        "- occupancy M_o = (1/t_sim) integral 1/d dt [1/m] (higher = more road occupied = better);",
-        "  undefined (n/a) for a run that collides, where 1/d diverges;",
-        "- comfort M_c = ((1/t_sim) integral (a - mean a)^2 dt)^-1 [s^4/m^2] of the ego's actual",
-        "  acceleration (the lagged plant's, the trace's `ego_accel`), higher is more comfortable.",
-        "",
-        "## Efficiency metrics, Safe vs MPC (Table `metrics-10`, section 2.3)",
-        "",
-        "Paper's caption: \u201cEfficiency metrics for the Safe Controller (in green) and the MPC",
-        "Controller (in orange) for nominal scenarios when the initial relative distance is",
-        "10 m.\u201d Best of each (A, T) in bold.",
-        "",
-        *metrics_table(nominal, ("safe", "mpc")),
-        "",
-        "## Efficiency metrics, three controllers (Table `metrics-hybrid-10`, section 3.2)",
-        "",
-        "Paper's caption: \u201cEfficiency metrics for the Hybrid Controller (in purple), the Safe",
-        "Controller (in green) and the MPC Controller (in orange) for nominal scenarios.\u201d",
-        "",
-        *metrics_table(nominal, ("hybrid", "safe", "mpc")),
-        "",
-        "## Time percentages (Table `time-percentage`, section 3.2)",
-        "",
-        "Paper's caption: \u201cPercentage of time in use for the Safe Controller, the MPC",
-        "Controller and the maximal safe speed v_max for nominal scenarios.\u201d Share of the",
-        "Hybrid's control periods in which the Switch applied v_mpc, v_safe or v_max (v_safe",
-        "capped at v_max counts as v_max).",
-        "",
-        *time_percentage_table(nominal),
-        "",
-        "## Collisions per braking rate (sections 2.3, 3.2, Annex A)",
-        "",
-        *collisions_table(grid),
-        "",
-        "## Safety margins over the grid (36 scenarios)",
-        "",
-        *margins_table(grid),
-        "",
-        "## Emergency share per scenario",
-        "",
-        "Share of the control periods in which the emergency rule fired (the chosen request",
-        "was not admissible, so the car braked at the out-of-nominal rate). With the lag-aware",
-        "B and SAFE mode's nominal braking (section 2.2) it is 0 wherever the lead decelerates",
-        "at no more than the nominal rate; the lead's peak deceleration is A 2 pi / T while it",
-        "oscillates (out of nominal, the braking rate once it brakes).",
-        "",
-        *emergency_table(grid),
-        "",
-        "## Supplementary metrics, nominal scenarios",
-        "",
-        "safeacc's earlier definitions, kept under their own names, and the two numbers M_p is",
-        "made of (integral v_a dt is the same for every controller).",
-        "",
-        *supplementary_table(nominal),
-        "",
+        *paper_sections(records, config),
         "## Figures",
         "",
         *figure_lines(figures),
-        "## The paper's claims under each reading of Control(d, v_e - v_a)",
-        "",
-        *claims_lines(records, config),
+        *_section(
+            "The paper's claims under each reading of Control(d, v_e - v_a)",
+            claims_lines(records, config, found),
+        ),
+        *study_sections(records, config),
     ]
-    sens = sensitivity_lines(records, config)
-    if sens:
-        lines += ["## Why the MPC's collision counts differ: sensitivity", "", *sens, ""]
-    rob = robustness_lines(records)
-    if rob:
-        lines += ["## The price of robustness", "", *rob, ""]
-    base = baseline_study.lines(records)
-    if base:
-        lines += ["## The baselines users drive today, alone and wrapped", "", *base, ""]
     for f in study_figures:
         lines += [f"**{f.caption}**", "", f"![{f.file}]({f.file})", ""]
     cyc = cycles_lines(records, reading)
     if cyc:
         lines += [*cyc, ""]
     if run_time:
-        lines += ["## Run time", "", run_time, ""]
+        lines += _section("Run time", [run_time])
     return "\n".join(lines).rstrip() + "\n"

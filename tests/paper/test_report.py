@@ -101,8 +101,11 @@ def test_occupancy_of_a_collided_run_is_marked() -> None:
 
 def test_every_paper_figure_is_captioned_with_its_label_and_quote() -> None:
     text = _render()
-    labels = re.findall(r"\*\*Figure `([^`]+)`\*\*", text)
+    found = re.findall(r"\*\*Figure `([^`]+)`: ([^*]+)\*\*", text)
+    labels = [label for label, _ in found]
     assert labels == [f.label for f in FIGURES]
+    assert [title for _, title in found] == [f.title for f in FIGURES]
+    assert len({f.title for f in FIGURES}) == 12  # a real title each, none a file key
     assert len(FIGURES) == 12 and len({f.label for f in FIGURES}) == 12
     for f in FIGURES:
         assert f"\u201c{f.caption}\u201d" in text and f"![{f.label}]({f.label}.png)" in text
@@ -145,3 +148,20 @@ def test_settings_table_states_ours_where_the_paper_is_silent() -> None:
     assert rows["tau [s]"][2:] == ["0.3", "0.3 (2.3)"]
     assert rows["braking onset [T]"][2] == "1.25"
     assert rows["lead base speed v_a,0 [m/s]"][3] == "12 (2.3)"
+
+
+def test_the_report_opens_with_what_ran_holds_and_fails() -> None:
+    records = paper_world()
+    text = _render(records)
+    assert text.index("## Summary") < text.index("## Settings")
+    summary = text[text.index("## Summary") : text.index("## Settings")]
+    ran, holds, claims_line, fails = [ln for ln in summary.splitlines() if ln.startswith("- ")]
+    assert ran.startswith(f"- **Ran**: {len(records)} run records: the paper's grid (")
+    grid = report._paper_grid(records, Config().safe.reading)
+    hits = {c: report._grid_collisions(grid, c) for c in ("mpc", "safe", "hybrid")}
+    safe = [report.NAMES[c] for c, h in hits.items() if not h]
+    assert holds == "- **Holds**: no collision on the paper's grid for " + ", ".join(safe) + "."
+    held = claims.held(claims.evaluate(records)[Config().safe.reading])
+    assert claims_line.startswith(f"- **Claims**: {held} of {len(claims.CLAIMS)}")
+    for c, h in hits.items():
+        assert (f"{report.NAMES[c]} collides in {len(h)} of" in fails) == bool(h)
