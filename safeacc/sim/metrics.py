@@ -44,12 +44,30 @@ not count), and the number of MPC solver failures.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from safeacc.sim.simulation import Trace
+from safeacc.core.config import Config
+
+
+class Trace(Protocol):
+    """What the metrics read of a run: :class:`safeacc.sim.simulation.Trace` has it (a
+    protocol, so this module does not import the simulation that imports it)."""
+
+    config: Config
+    t: np.ndarray
+    gap: np.ndarray
+    ego_speed: np.ndarray
+    ego_accel: np.ndarray
+    lead_speed: np.ndarray
+    v_max: np.ndarray
+    v_safe: np.ndarray
+    mode: np.ndarray
+    emergency: np.ndarray
+    solver_ok: np.ndarray
+    collided: bool
+    collision_time: float | None
 
 MODES = ("mpc", "safe", "vmax")
 

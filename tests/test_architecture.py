@@ -1,0 +1,179 @@
+"""The package's import graph: one way through, no cycles.
+
+Every import of every module of ``safeacc`` counts, the ones inside functions (lazy) and
+under ``if TYPE_CHECKING:`` too, read from the source with :mod:`ast`.  The arrows go
+cli -> paper / falsify -> sim -> control -> core; monitor and can_bridge build on core
+(the monitor on control and sim too), proofs on all of them (it proves the monitor's
+glue), and nothing under them imports them back.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1] / "safeacc"
+
+MAY_IMPORT: dict[str, set[str]] = {
+    "core": set(),
+    "control": {"core"},
+    "sim": {"core", "control"},
+    "falsify": {"core", "control", "sim"},
+    "paper": {"core", "control", "sim"},
+    "can_bridge": {"core"},
+    "proofs": {"core", "control", "sim", "monitor", "can_bridge"},  # proofs of the monitor's glue
+    "monitor": {"core", "control", "sim", "can_bridge"},
+    "cli": {"core", "control", "sim", "falsify", "paper", "proofs", "monitor", "can_bridge"},
+}
+"""Per subpackage, the other subpackages its modules may import.  ``safeacc`` itself (the
+lazy public names) and ``safeacc.data`` (standard library only) may be imported by any."""
+ANYONE = {"", "data"}
+"""The subpackage part of ``safeacc`` and ``safeacc.data``: importable from anywhere."""
+KNOWN_CYCLES: set[frozenset[str]] = {
+    # issue 13 (the lead) removes it: the configuration's validation calls the core.
+    frozenset({"safeacc.core.config", "safeacc.core.hybrid", "safeacc.core.vmax",
+               "safeacc.core.safe_controller", "safeacc.core.uncertainty"}),
+}  # fmt: skip
+"""Cycles (as sets of modules) tolerated until their fix lands."""
+
+
+def module_name(path: Path) -> str:
+    parts = ["safeacc", *path.relative_to(ROOT).with_suffix("").parts]
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def modules() -> dict[str, Path]:
+    """Every module of the package, by name (the linked proofs/, monitor/, can_bridge/
+    folders as safeacc.*)."""
+    found = {}
+    for folder, _, files in os.walk(ROOT, followlinks=True):
+        for file in files:
+            if file.endswith(".py"):
+                path = Path(folder) / file
+                found[module_name(path)] = path
+    return dict(sorted(found.items()))
+
+
+MODULES = modules()
+
+
+def _resolve(module: str, level: int, importer: str, is_package: bool) -> str:
+    if not level:
+        return module
+    base = importer.split(".") if is_package else importer.split(".")[:-1]
+    base = base[: len(base) - (level - 1)]
+    return ".".join([*base, module] if module else base)
+
+
+def imports(name: str) -> Iterator[str]:
+    """The modules of ``safeacc`` (and any other top-level names) ``name`` imports."""
+    path = MODULES[name]
+    tree = ast.parse(path.read_text(), str(path))
+    is_package = path.name == "__init__.py"
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name
+        elif isinstance(node, ast.ImportFrom):
+            base = _resolve(node.module or "", node.level, name, is_package)
+            if base == "__future__":
+                continue
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                yield sub if sub in MODULES else base
+
+
+def graph() -> dict[str, set[str]]:
+    """Module -> the package's modules it imports (a package means its ``__init__``)."""
+    return {
+        name: {target for target in imports(name) if target in MODULES and target != name}
+        for name in MODULES
+    }
+
+
+def subpackage(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_every_module_is_found() -> None:
+    for name in ("safeacc.core.vmax", "safeacc.proofs.registry", "safeacc.monitor.loop",
+                 "safeacc.can_bridge.codec", "safeacc.sim.batch.simulation", "safeacc.cli.main"):
+        assert name in MODULES  # fmt: skip
+    assert "safeacc.core.config" in graph()["safeacc.core.hybrid"]
+
+
+def test_the_old_top_level_names_are_not_imported() -> None:
+    old = {"proofs", "monitor", "can_bridge"}
+    wrong = [(m, t) for m in MODULES for t in imports(m) if t.split(".")[0] in old]
+    assert not wrong, f"import them as safeacc.*: {wrong}"
+
+
+def test_the_arrows_go_one_way() -> None:
+    wrong = []
+    for module, targets in graph().items():
+        mine = subpackage(module)
+        allowed = MAY_IMPORT.get(mine)
+        if allowed is None or mine in ANYONE:
+            continue  # safeacc/__init__, safeacc.data, a subpackage not in MAY_IMPORT
+        for target in targets:
+            theirs = subpackage(target)
+            if theirs != mine and theirs not in ANYONE and theirs not in allowed:
+                wrong.append(f"{module} -> {target}")
+    assert not wrong, "imports against the layering:\n" + "\n".join(sorted(wrong))
+
+
+def strongly_connected(edges: dict[str, set[str]]) -> list[set[str]]:
+    """Tarjan's strongly connected components of more than one module (or a self-loop)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[set[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(comp)
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_strongly_connected_finds_a_cycle() -> None:
+    edges = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert strongly_connected(edges) == [{"a", "b", "c"}]
+    assert strongly_connected({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycles() -> None:
+    cycles = [c for c in strongly_connected(graph()) if frozenset(c) not in KNOWN_CYCLES]
+    assert not cycles, "import cycles:\n" + "\n".join(", ".join(sorted(c)) for c in cycles)
+
+
+@pytest.mark.parametrize("known", sorted(KNOWN_CYCLES, key=sorted))
+def test_a_known_cycle_is_still_there(known: frozenset[str]) -> None:
+    """A fixed cycle leaves KNOWN_CYCLES (so the exception cannot outlive the fix)."""
+    assert known in {frozenset(c) for c in strongly_connected(graph())}
