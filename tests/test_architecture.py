@@ -177,3 +177,21 @@ def test_no_import_cycles() -> None:
 def test_a_known_cycle_is_still_there(known: frozenset[str]) -> None:
     """A fixed cycle leaves KNOWN_CYCLES (so the exception cannot outlive the fix)."""
     assert known in {frozenset(c) for c in strongly_connected(graph())}
+
+
+def test_inside_a_subpackage_names_come_from_their_module() -> None:
+    """A module imports a sibling's name from the sibling, not from the package's
+    ``__init__`` (which would tie the package's import order to its users)."""
+    wrong = []
+    for name, path in MODULES.items():
+        package = name.rsplit(".", 1)[0] if path.name != "__init__.py" else name
+        if package == "safeacc":
+            continue  # safeacc/__init__ and __main__: the public names, lazily
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and not node.level and node.module == package:
+                wrong += [
+                    f"{name}: from {package} import {a.name}"
+                    for a in node.names
+                    if f"{package}.{a.name}" not in MODULES
+                ]
+    assert not wrong, "\n".join(wrong)
