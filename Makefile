@@ -19,11 +19,13 @@ $(STAMP): pyproject.toml
 evaluate: $(STAMP)
 	$(BIN)/safeacc evaluate --config examples/paper.toml --out results $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
 
-## The tests: proofs for the default and every example configuration, lint, fast tests.
+## The tests: proofs for the default and every example configuration, lint, types (mypy:
+## its settings in pyproject.toml), fast tests.
 test: $(STAMP)
 	$(BIN)/safeacc prove
 	for f in $(EXAMPLES); do $(BIN)/safeacc prove --config $$f || exit 1; done
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -m "not slow and not vcan" -q
 
 ## Long runs: every property test with the ci profile (1000 examples), every drive
@@ -60,6 +62,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .hypothesis .ruff_cache

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from enum import StrEnum
+from typing import Any
 
 
 class Reason(StrEnum):
@@ -69,7 +70,8 @@ class FrameError(Exception):
             where = "unknown message"
         return f"{self.reason.value}: {where}: {self.detail}"
 
-    def __reduce__(self):  # keep pickling (e.g. multiprocessing) working with keyword attributes
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # keep pickling (e.g. multiprocessing) working with keyword attributes
         return (
             _rebuild_frame_error,
             (self.reason, self.message_name, self.detail, self.arbitration_id, self.signal),

@@ -52,6 +52,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -460,7 +461,7 @@ def run_bus_sim(
     faults: Sequence[Fault] = (),
     world: World | None = None,
     errors: BusErrors | None = None,
-    **kwargs: float | bool,
+    **kwargs: Any,
 ) -> Trace:
     """Play ``scenario`` on ``bus`` against whatever monitor answers; return the Trace.
 

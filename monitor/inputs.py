@@ -176,7 +176,11 @@ def _arrival(msg: can.Message) -> float:
     builds messages by hand) falls back to the local clock instead of raising.
     """
     stamp = getattr(msg, "timestamp", None)
-    number = isinstance(stamp, int | float) and not isinstance(stamp, bool)
-    if number and math.isfinite(stamp) and stamp > 0.0:
+    if (
+        isinstance(stamp, int | float)
+        and not isinstance(stamp, bool)
+        and math.isfinite(stamp)
+        and stamp > 0.0
+    ):
         return float(stamp)
     return time.time()

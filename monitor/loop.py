@@ -290,7 +290,9 @@ class Monitor:
         self._clock.wake()
         thread.join(self._period_s)
         brake = self.config.safe.emergency_brake
-        final = {"Mode": "EMERGENCY", "TargetSpeed": 0.0, "AccelRequest": -brake}
+        final: dict[str, float | str] = {
+            "Mode": "EMERGENCY", "TargetSpeed": 0.0, "AccelRequest": -brake
+        }
         with self._send_lock:
             self._closed = True  # the loop thread, if still running, sends nothing more
             self._transmit("SpeedCommand", final)

@@ -77,6 +77,7 @@ import dataclasses
 from collections.abc import Sequence
 from fractions import Fraction
 from types import SimpleNamespace
+from typing import Any
 
 import z3
 
@@ -97,6 +98,11 @@ from safeacc.proofs.symbols import (
 )
 from safeacc.proofs.z3ops import Z3Ops, real
 from safeacc.sim.scenarios import INITIAL_GAP
+
+Z = Any
+"""A z3 term or a number (the proofs' Ops values)."""
+Segments = list[tuple[Any, Any]]
+"""An input envelope: (u_bar, duration) pieces (:func:`safeacc.core.vmax.envelope`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +170,9 @@ class Loop:
         tau = z3.Real(name)
         return tau, z3.And(tau >= q(self.world.lag_min), tau <= q(self.world.lag_max))
 
-    def decay(self, tau: z3.ArithRef, duration: Fraction, name: str) -> tuple[z3.ArithRef, list]:
+    def decay(
+        self, tau: z3.ArithRef, duration: Fraction, name: str
+    ) -> tuple[z3.ArithRef, list[z3.BoolRef]]:
         """E = exp(-duration / tau) for tau in the world's range: the certified enclosure
         over the range and the Taylor bounds 1 - x <= e^-x <= 1 - x + x^2/2 (x >= 0)."""
         e = z3.Real(name)
@@ -174,18 +182,18 @@ class Loop:
         return e, [q(lo) < e, e < q(hi), e >= 1 - x, e <= 1 - x + x * x / 2]
 
     # -- the state --------------------------------------------------------------
-    def w(self, v, a, tau, ops: Z3Ops) -> z3.ArithRef:
+    def w(self, v: Z, a: Z, tau: Z, ops: Z3Ops) -> z3.ArithRef:
         return v + (ops.max(a, -self.b) + self.b) * tau
 
-    def stop_bound(self, v, a, tau, ops: Z3Ops) -> z3.ArithRef:
+    def stop_bound(self, v: Z, a: Z, tau: Z, ops: Z3Ops) -> z3.ArithRef:
         """U(w) = w^2 / (2 b) [m]."""
         w = self.w(v, a, tau, ops)
         return w * w / (2 * self.b)
 
-    def reach(self, v, a, segments, tau, ops: Z3Ops) -> z3.ArithRef:
+    def reach(self, v: Z, a: Z, segments: Segments, tau: Z, ops: Z3Ops) -> z3.ArithRef:
         return real(vmax.reach(v, a, segments, self.vp, ops, tau=tau))
 
-    def envelope(self, u, pending: Sequence, ops: Z3Ops) -> list:
+    def envelope(self, u: Z, pending: Sequence[Z], ops: Z3Ops) -> Segments:
         """The world's envelope of the *applied* input: the code's function with the
         world's latency, each bound clipped to what the vehicle applies, [-max_brake,
         max_accel] (the identity for requests in [-b, a_m] when b <= max_brake)."""
@@ -193,14 +201,18 @@ class Loop:
         top = real(self.config.vehicle.max_accel)
         return [(ops.min(ops.max(ubar, -self.max_brake), top), t) for ubar, t in segments]
 
-    def invariant(self, d, v, a, pending, tau, ops: Z3Ops) -> z3.BoolRef:
+    def invariant(
+        self, d: Z, v: Z, a: Z, pending: Sequence[Z], tau: Z, ops: Z3Ops
+    ) -> z3.BoolRef:
         r = self.reach(v, a, self.envelope(-self.b, pending, ops), tau, ops)
         return z3.And(v >= 0, a >= -self.b, a <= self.a_m, r < d)
 
     # -- the plant contract -------------------------------------------------------
-    def cut(self, segments: list, at: Fraction) -> tuple[list, list]:
+    def cut(self, segments: Segments, at: Fraction) -> tuple[Segments, Segments]:
         """(head, tail): the segments of the first ``at`` seconds and the rest."""
-        head, tail, t = [], [], Fraction(0)
+        head: Segments = []
+        tail: Segments = []
+        t = Fraction(0)
         for ubar, duration in segments:
             d = _fraction(duration)
             if t >= at:
@@ -213,7 +225,9 @@ class Loop:
             t += d
         return head, tail
 
-    def integral(self, segments: list, w_hat, ops: Z3Ops) -> tuple[z3.ArithRef, z3.ArithRef]:
+    def integral(
+        self, segments: Segments, w_hat: Z, ops: Z3Ops
+    ) -> tuple[z3.ArithRef, z3.ArithRef]:
         """(integral of (1 + u_bar/b) w_hat over ``segments``, w_hat at their end) from the
         bound's value ``w_hat`` at their start (the proof's own accumulation)."""
         b = self.b
@@ -224,7 +238,9 @@ class Loop:
             w_hat = w_hat + rise * duration
         return total, w_hat
 
-    def contract(self, v0, a0, segments, tau, s, v1, a1, ops: Z3Ops) -> tuple[list, dict]:
+    def contract(
+        self, v0: Z, a0: Z, segments: Segments, tau: Z, s: Z, v1: Z, a1: Z, ops: Z3Ops
+    ) -> tuple[list[z3.BoolRef], dict[str, Z]]:
         """The plant over the first period under ``segments`` (module docstring): the
         assumptions on the travel ``s`` and the next state (v1, a1), and the pieces
         (head integral, w_hat at Delta, w_0 and w_hat(0)) for the claims."""
@@ -247,7 +263,7 @@ class Loop:
         ]
         return facts, {"head": integral, "w_hat": w_hat, "w0": w0, "start": start}
 
-    def measurement(self, obs: SimpleNamespace, d, v, a) -> list[z3.BoolRef]:
+    def measurement(self, obs: SimpleNamespace, d: Z, v: Z, a: Z) -> list[z3.BoolRef]:
         """The world's measurement model (module docstring) for true (d, v, a)."""
         w = self.world
         standing = z3.And(v == 0, a <= 0)
@@ -535,7 +551,9 @@ def reach_monotone(config: Config, world: World | None = None) -> Query:
     return Query(ops, assume, real(true_reach) <= real(bound_reach), show)
 
 
-def _shifted(lp: Loop, u, pending: list, ops: Z3Ops) -> tuple[list, list, list]:
+def _shifted(
+    lp: Loop, u: Z, pending: list[Z], ops: Z3Ops
+) -> tuple[Segments, Segments, Segments]:
     """(envelope(u, p), its tail after the first period, next period's envelope(-b, p'))
     with p' = (u, p_1, ..., p_{n-1}) the pending requests one period later."""
     segments = lp.envelope(u, pending, ops)

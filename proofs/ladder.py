@@ -7,16 +7,18 @@ universally quantified variable.
 
 from __future__ import annotations
 
+from typing import Any
+
 import z3
 
 from safeacc.core.config import Config
 from safeacc.core.safe_controller import Ladder
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_ladder, fresh_ops, reals
-from safeacc.proofs.z3ops import real
+from safeacc.proofs.z3ops import Z3Ops, real
 
 
-def _bounds(config: Config):
+def _bounds(config: Config) -> tuple[Ladder, Z3Ops, Any, list[Any], list[Any]]:
     ladder = exact_ladder(config)
     ops = fresh_ops()
     (lead,) = reals("lead_speed")

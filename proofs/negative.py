@@ -14,6 +14,8 @@ and the replay does not collide (``tests/proofs/test_proofs.py`` checks both).
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -22,7 +24,7 @@ from safeacc.core.hybrid import DecisionParams, state_bounds
 from safeacc.core.uncertainty import Measured
 from safeacc.core.vmax import v_max
 from safeacc.proofs import closed_loop, glue
-from safeacc.proofs.core import COUNTEREXAMPLE, Obligation, Result, prove
+from safeacc.proofs.core import COUNTEREXAMPLE, Obligation, Query, Result, prove
 from safeacc.proofs.replay import FirstRequest
 from safeacc.sim import scenarios
 from safeacc.sim.simulation import simulate
@@ -88,7 +90,9 @@ def _boundary_gap(config: Config, speed: float, accel: float) -> float:
     return hi
 
 
-def replay(config: Config, world: World, speeds: tuple[float, ...] = (10.0, 20.0, 30.0)):
+def replay(
+    config: Config, world: World, speeds: tuple[float, ...] = (10.0, 20.0, 30.0)
+) -> tuple[bool, str]:
     """(collided, description): the declared Hybrid at its boundary in ``world``."""
     s = world.sensor
     top = config.vehicle.max_accel
@@ -113,6 +117,12 @@ def replay(config: Config, world: World, speeds: tuple[float, ...] = (10.0, 20.0
     return collided, "; ".join(lines)
 
 
+def _in_world(
+    build: Callable[[Config, closed_loop.World], Query], world: closed_loop.World, config: Config
+) -> Query:
+    return build(config, world)
+
+
 def control(config: Config, bound: str, amount: float, timeout_s: float = 60.0) -> Control:
     """Run the negative control for ``bound`` exceeded by ``amount`` (module docstring)."""
     if bound not in BOUNDS:
@@ -120,7 +130,7 @@ def control(config: Config, bound: str, amount: float, timeout_s: float = 60.0) 
     world = proof_world(config, bound, amount)
     results = []
     for number, build in WORLD_OBLIGATIONS:
-        ob = Obligation(number, build.__name__, lambda c, b=build: b(c, world))
+        ob = Obligation(number, build.__name__, functools.partial(_in_world, build, world))
         results.append(prove(ob, config, timeout_s))
     collided, text = replay(config, World.beyond(config, bound, amount))
     return Control(bound, amount, results, collided, text)

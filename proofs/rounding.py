@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 from fractions import Fraction
-from typing import Any
+from typing import Any, cast
 
 import z3
 
@@ -167,10 +167,12 @@ def _approx_params(config: Config, tape: Tape) -> hybrid.DecisionParams:
     anchor = Approx(real(0), tape, Fraction(0), Fraction(0))
     v = p.vmax
     fields = ("brake", "max_accel", "tau", "period", "latency")
-    vp = dataclasses.replace(v, **{f: anchor.const(getattr(v, f)) for f in fields})
+    # Approx constants where the dataclasses declare floats: the Ops duck typing
+    exact: dict[str, Any] = {f: anchor.const(getattr(v, f)) for f in fields}
+    vp = dataclasses.replace(v, **exact)
     u = p.uncertainty
     up = UncertaintyParams(
-        **{f.name: anchor.const(getattr(u, f.name)) for f in dataclasses.fields(u)}
+        **{f.name: cast(Any, anchor.const(getattr(u, f.name))) for f in dataclasses.fields(u)}
     )
     return dataclasses.replace(p, vmax=vp, uncertainty=up)
 

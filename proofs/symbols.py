@@ -116,7 +116,9 @@ def exact_params(config: Config) -> hybrid.DecisionParams:
     )
 
 
-def pending_vars(p: vmax.VmaxParams, prefix: str = "pending") -> tuple[list[z3.ArithRef], list]:
+def pending_vars(
+    p: vmax.VmaxParams, prefix: str = "pending"
+) -> tuple[list[z3.ArithRef], list[z3.BoolRef]]:
     """Variables for the controller's pending requests and the assumption that each lies
     in [-b, a_m] (every request the controller sends does)."""
     xs = [z3.Real(f"{prefix}{i + 1}") for i in range(p.pending_count)]

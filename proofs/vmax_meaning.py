@@ -18,11 +18,13 @@ plant), so a mutated constant, sign, min or max in it is caught.
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import Any
 
 import z3
 
 from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
+from safeacc.core.numeric import Ops
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
 from safeacc.proofs.z3ops import real
@@ -31,7 +33,7 @@ TIGHTNESS = 0.1
 """[m/s]: how close to the largest admissible speed v_max must be (6b)."""
 
 
-def _state(config: Config, ops):
+def _state(config: Config, ops: Ops) -> tuple[Any, Any, list[Any], list[Any], dict[str, Any], Any]:
     p = exact_params(config)
     gap, v, a, lead, age = reals("gap_m v_m a_m lead_m age")
     obs = SimpleNamespace(gap=gap, ego_speed=v, ego_accel=a, lead_speed=lead)

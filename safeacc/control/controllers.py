@@ -86,13 +86,14 @@ class SafeController:
         simulator; the monitor's frames may be older).
         """
         ok = mpc is not None and mpc.ok
+        v_mpc, u0 = (mpc.v_mpc, mpc.u0) if mpc is not None and ok else (0.0, 0.0)
         d = hybrid.decide(
             self.params,
             self.level,
             self.pending,
             uncertainty.measured(obs),
-            mpc.v_mpc if ok else 0.0,
-            mpc.u0 if ok else 0.0,
+            v_mpc,
+            u0,
             ok,
             age=age,
         )

@@ -35,7 +35,7 @@ the first solver.  DAQP needs no such retry: it solves these programs like any o
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import daqp
 import numpy as np
@@ -233,7 +233,7 @@ class OSQPSolver:
 
 def run_osqp(
     core: object, q: np.ndarray, lower: np.ndarray, upper: np.ndarray
-) -> tuple[object, np.ndarray]:
+) -> tuple[Any, np.ndarray]:
     """Update one OSQP extension object's vectors, solve, return (info, solution x)."""
     # Straight to OSQP's extension object: the Python wrapper's update()/solve() copy
     # the vectors into a derivative cache and rebuild an info namespace every call,

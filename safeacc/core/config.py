@@ -221,24 +221,24 @@ _SECTIONS = {
 def _finite(key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(key, f"must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(key, f"must be finite, got {value!r}")
-    return value
+    number = float(value)
+    if not math.isfinite(number):
+        raise ConfigError(key, f"must be finite, got {number!r}")
+    return number
 
 
 def _positive(key: str, value: Any) -> float:
-    value = _finite(key, value)
-    if value <= 0.0:
-        raise ConfigError(key, f"must be positive, got {value!r}")
-    return value
+    number = _finite(key, value)
+    if number <= 0.0:
+        raise ConfigError(key, f"must be positive, got {number!r}")
+    return number
 
 
 def _non_negative(key: str, value: Any) -> float:
-    value = _finite(key, value)
-    if value < 0.0:
-        raise ConfigError(key, f"must be >= 0, got {value!r}")
-    return value
+    number = _finite(key, value)
+    if number < 0.0:
+        raise ConfigError(key, f"must be >= 0, got {number!r}")
+    return number
 
 
 def _integer(key: str, value: Any, minimum: int) -> int:
@@ -252,7 +252,7 @@ def _integer(key: str, value: Any, minimum: int) -> int:
 def _choice(key: str, value: Any, allowed: tuple[str, ...]) -> str:
     if value not in allowed:
         raise ConfigError(key, f"must be one of {', '.join(allowed)}; got {value!r}")
-    return value
+    return str(value)
 
 
 def _numbers(key: str, value: Any) -> tuple[float, ...]:

@@ -42,6 +42,7 @@ from safeacc.core import safe_controller, switch, tracking, vmax
 from safeacc.core.config import Config
 from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
 from safeacc.core.uncertainty import Bounds, Measured, UncertaintyParams, bound, propagate
+from safeacc.core.vmax import VmaxParams
 
 
 @dataclass(frozen=True)
@@ -49,8 +50,8 @@ class DecisionParams:
     """The constants :func:`decide` depends on (from the configuration)."""
 
     ladder: safe_controller.Ladder
-    vmax: vmax.VmaxParams
-    nominal: vmax.VmaxParams
+    vmax: VmaxParams
+    nominal: VmaxParams
     """The reach test at the nominal rates (b = safe.nominal_brake, a_m =
     safe.nominal_accel): SAFE mode's requests keep it, so the Safe Controller never needs
     more than nominal braking (issue 9, item 6)."""

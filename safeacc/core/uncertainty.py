@@ -100,10 +100,14 @@ class HasMeasurements(Protocol):
     """Anything with the four measured fields, e.g.
     :class:`safeacc.control.interface.Observation`."""
 
-    gap: Num
-    ego_speed: Num
-    ego_accel: Num
-    lead_speed: Num
+    @property
+    def gap(self) -> Num: ...
+    @property
+    def ego_speed(self) -> Num: ...
+    @property
+    def ego_accel(self) -> Num: ...
+    @property
+    def lead_speed(self) -> Num: ...
 
 
 def measured(obs: HasMeasurements, ops: Ops = FLOAT) -> Measured:

@@ -216,7 +216,9 @@ def starting_speeds(
     return w, ops.max(w, (top + b) * lag)
 
 
-def reach_from(w: Num, w_hat: Num, segments: Sequence[Segment], brake: Num, ops: Ops = FLOAT):
+def reach_from(
+    w: Num, w_hat: Num, segments: Sequence[Segment], brake: Num, ops: Ops = FLOAT
+) -> Num:
     """U(w) + sum_i (1 + u_bar_i / b)(w_hat_i T_i + max(u_bar_i, 0) T_i^2 / 2) [m].
 
     Written with (b + u_bar) / b rather than 1 + u_bar / b so that every intermediate value

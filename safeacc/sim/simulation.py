@@ -17,6 +17,7 @@ the controller saw.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +31,7 @@ from safeacc.core.model import Plant
 from safeacc.sim.scenarios import Scenario
 from safeacc.sim.world import Actuation, Sensors, World
 
-CONTROLLERS = {
+CONTROLLERS: dict[str, Callable[[Config | None], Controller]] = {
     "mpc": MPCController,
     "safe": SafeController,
     "hybrid": HybridController,

@@ -311,7 +311,7 @@ class ActiveSetQP:
             todo = todo[~cert & use]
         rest = np.flatnonzero(~ok)
         for r in rest:
-            self._daqp_row(r, q, lo, hi, sides, x, ok, stats)
+            self._daqp_row(int(r), q, lo, hi, sides, x, ok, stats)
         stats.working_sets = len(self._cache)
         return x, ok, stats
 

@@ -190,7 +190,7 @@ class BatchResult:
                 c: np.concatenate([_pad(p.record[c], width) for p in parts])  # type: ignore[index]
                 for c in RECORD_COLUMNS
             }
-            values["length"] = np.concatenate([p.length for p in parts])  # type: ignore[misc]
+            values["length"] = np.concatenate([p.length for p in parts])
         return BatchResult(**values)
 
 
@@ -436,12 +436,12 @@ class _Run:
                 chunk[r] = lead_grid(self.scenarios[i], times)
             bad = ~np.isfinite(chunk).all(axis=(1, 2))
             if bad.any():
-                r = int(np.flatnonzero(bad)[0])
-                i = int(self.live[r])
-                j = int(np.flatnonzero(~np.isfinite(chunk[r]).all(axis=1))[0])
+                row = int(np.flatnonzero(bad)[0])
+                which = int(self.live[row])
+                j = int(np.flatnonzero(~np.isfinite(chunk[row]).all(axis=1))[0])
                 raise ValueError(
-                    f"scenario {i} ({self.scenarios[i].name}): lead({times[j]}) = "
-                    f"{tuple(chunk[r, j])} is not finite"
+                    f"scenario {which} ({self.scenarios[which].name}): lead({times[j]}) = "
+                    f"{tuple(chunk[row, j])} is not finite"
                 )
             self._lead_chunk, self._lead_start = chunk, k
         return self._lead_chunk[:, k - self._lead_start]
