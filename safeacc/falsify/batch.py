@@ -5,7 +5,7 @@ With ``backend="batch"`` (the default) the controllers the batched simulator run
 :func:`safeacc.sim.batch.simulation.simulate_batch`; the baselines (cth, idm, rss,
 simplex-*) stay on the one-by-one :func:`safeacc.simulate`.
 
-Random mode (:func:`run_random`): scenario indices [a, b) of a campaign make one executor
+Random mode (:func:`random_parts`): scenario indices [a, b) of a campaign make one executor
 item (:class:`Chunk`, ``chunk`` scenarios).  The worker rebuilds the specs from (seed,
 index) (:func:`safeacc.falsify.families.sample`), simulates them for every batched controller and
 returns :class:`Records`, columns of a few numbers per scenario, never a trace: a
@@ -27,13 +27,12 @@ are replayed one by one when they are written (:mod:`safeacc.falsify.report`).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, overload
 
 import numpy as np
-from tqdm import tqdm
 
 from safeacc.core import hybrid
 from safeacc.core.config import Config
@@ -180,8 +179,9 @@ def save_records(path: Path, records: Mapping[str, Records], compress: bool = Tr
         for name in _ARRAYS:
             arrays[f"{c}/{name}"] = getattr(rec, name)
     tmp = path.with_name(path.name + ".tmp")
+    save: Callable[..., None] = np.savez_compressed if compress else np.savez
     with tmp.open("wb") as fh:
-        (np.savez_compressed if compress else np.savez)(fh, **arrays)
+        save(fh, **arrays)
     tmp.replace(path)
 
 
@@ -323,22 +323,3 @@ def random_parts(
     results = executor.map(run_chunk, items, chunk=1)
     for item, result in zip(items, results, strict=True):
         yield item.start, result
-
-
-def run_random(
-    controllers: Sequence[str],
-    n: int,
-    seed: int,
-    ctx: Context,
-    executor: Executor,
-    families: Sequence[str],
-    chunk: int = BATCH_CHUNK,
-    bar: tqdm[Any] | None = None,
-) -> dict[str, Records]:
-    """Scenarios 0..n-1 of ``seed`` for every (batchable) controller, ``chunk`` at a time."""
-    parts: list[list[Records]] = []
-    for _, result in random_parts(controllers, n, seed, ctx, executor, families, chunk):
-        parts.append(result)
-        if bar is not None:
-            bar.update(len(result[0]) * len(controllers))
-    return {c: Records.concat([p[j] for p in parts]) for j, c in enumerate(controllers)}

@@ -53,7 +53,8 @@ from safeacc.core.config import Config
 
 class Trace(Protocol):
     """What the metrics read of a run: :class:`safeacc.sim.simulation.Trace` has it (a
-    protocol, so this module does not import the simulation that imports it)."""
+    protocol, so this module does not import the simulation that imports it; its fields
+    repeat the Trace's on purpose, mypy checks that they agree)."""
 
     config: Config
     t: np.ndarray

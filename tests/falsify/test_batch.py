@@ -11,7 +11,7 @@ import pytest
 
 from safeacc.cli.main import main
 from safeacc.core.config import Config
-from safeacc.falsify.batch import BATCHABLE, Records, run_random
+from safeacc.falsify.batch import BATCHABLE, Records, random_parts
 from safeacc.falsify.campaign import Job, random_campaign, run_job
 from safeacc.falsify.families import (
     FAMILIES,
@@ -118,7 +118,10 @@ def test_batched_records_do_not_depend_on_the_workers() -> None:
     runs = []
     for workers in (1, 2):
         with make_executor("local", workers=workers) as ex:
-            runs.append(run_random(["hybrid", "mpc"], 30, 8, CTX, ex, PARAMETRIC, chunk=10))
+            camp = random_campaign(
+                ["hybrid", "mpc"], 30, 8, CTX, ex, PARAMETRIC, progress=False, chunk=10
+            )
+            runs.append(camp.records)
     assert runs[0] == runs[1]
     assert runs[0]["hybrid"][29]["index"] == 29
 
@@ -138,7 +141,7 @@ def test_bad_backend_and_batch_size_are_refused(
         with pytest.raises(ValueError, match="unknown backend 'gpu'; expected one of batch"):
             random_campaign(["hybrid"], 2, 0, CTX, ex, PARAMETRIC, progress=False, backend="gpu")
         with pytest.raises(ValueError, match="runs mpc, safe, hybrid only, not cth"):
-            run_random(["hybrid", "cth"], 2, 0, CTX, ex, PARAMETRIC)
+            list(random_parts(["hybrid", "cth"], 2, 0, CTX, ex, PARAMETRIC))
 
 
 def test_baselines_stay_one_by_one_under_the_batch_backend() -> None:
