@@ -52,7 +52,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     source = f"`{args.config}`" if args.config else "the package defaults"
     cycles = [] if args.no_cycles else evaluate.cycle_scenarios(args.cycles or data.drive_cycles())
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     jobs = (
         evaluate.build_jobs(config, cycles)
         + sensitivity.build_jobs(config)
@@ -65,6 +64,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         results = evaluate.run_all(jobs, mapper=executor.map)
     elapsed = time.perf_counter() - start
     records = [r.record() for r in results]
+    out.mkdir(parents=True, exist_ok=True)  # only now: a bad flag leaves nothing behind
     evaluate.write_metrics(records, out)
     (out / "records.json").write_text(jsonout.dumps(records))
     figures = plots.paper_figures([r.trace for r in results if r.trace is not None], out)

@@ -138,3 +138,12 @@ def test_bad_numbers_and_folders(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "--worst: expected an integer, got 'x'" in _refused(["falsify", "--worst", "x"], capsys)
     missing = tmp_path / "nothing"
     assert f"{missing}: no such folder" in _refused(["falsify", "--cycles", str(missing)], capsys)
+
+
+def test_a_bad_executor_flag_leaves_no_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "results"
+    err = _refused(["evaluate", "--address", "x", "--no-cycles", "--out", str(out)], capsys)
+    assert "--address is for --executor ray only" in err
+    assert not out.exists()
