@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-CYCLES ?= ../shared/data/drive-cycles
+CYCLES ?=
 EXAMPLES := $(wildcard examples/*.toml)
 
 .PHONY: evaluate test test-slow test-vcan mutants ci bench lint clean
@@ -15,9 +15,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,bench,ray]'
 	touch $(STAMP)
 
-## The main job: the paper's whole evaluation (plus the drive cycles when present).
+## The main job: the paper's whole evaluation, with the 55 drive cycles the package ships
+## (CYCLES=FOLDER for others).
 evaluate: $(STAMP)
-	$(BIN)/safeacc evaluate --config examples/paper.toml --out results $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
+	$(BIN)/safeacc evaluate --config examples/paper.toml --out results $(if $(CYCLES),--cycles $(CYCLES))
 
 ## The tests: proofs for the default and every example configuration, lint, types (mypy:
 ## its settings in pyproject.toml), fast tests.
