@@ -93,6 +93,7 @@ def cmd_falsify(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start - margin_s
     busy = done - started
     runs = sum(len(r) for r in camp.records.values())
+    ran = runs - camp.resumed  # the runs read from a checkpoint took no time here
     meta = {
         "n": args.n,
         "backend": args.backend,
@@ -105,7 +106,8 @@ def cmd_falsify(args: argparse.Namespace) -> int:
         "runs": runs,
         "wall_time_s": wall,
         "executor_overhead_s": wall - busy,
-        "runs_per_minute": 60.0 * runs / busy,
+        "resumed_runs": camp.resumed,
+        "runs_per_minute": 60.0 * ran / busy,
         "margin_search_s": margin_s,
     }
     summary = write(camp, args.out, config, meta, args.worst)
@@ -123,7 +125,9 @@ def cmd_falsify(args: argparse.Namespace) -> int:
                       if broke is not None else "never collided up to the search's limit"))
             )  # fmt: skip
     print(
-        f"{runs} runs in {busy:.1f} s ({60.0 * runs / busy:.0f} per minute) on {workers} "
+        f"{ran} runs"
+        + (f" (and {camp.resumed} read from the checkpoint)" if camp.resumed else "")
+        + f" in {busy:.1f} s ({60.0 * ran / busy:.0f} per minute) on {workers} "
         f"{args.executor} worker(s), {wall - busy:.1f} s to start and stop the executor; "
         f"wrote {args.out}/summary.json"
     )

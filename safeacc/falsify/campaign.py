@@ -140,6 +140,8 @@ class Campaign:
     objective: str | None = None
     backends: dict[str, str] = field(default_factory=dict)
     """Per controller, "batch" or "single" (:func:`safeacc.falsify.batch.backends`)."""
+    resumed: int = 0
+    """Runs read from a checkpoint instead of run (:func:`random_campaign` with resume)."""
 
 
 def _check(controllers: Sequence[str], n: int, families: Sequence[str]) -> None:
@@ -195,7 +197,8 @@ def random_campaign(
     with _bar(n * len(controllers), "falsify", progress) as bar:
         if batched:
             parts = keep.done("batch", chunk) if keep else {}
-            bar.update(sum(len(p[batched[0]]) for p in parts.values()) * len(batched))
+            camp.resumed += sum(len(p[batched[0]]) for p in parts.values()) * len(batched)
+            bar.update(camp.resumed)
             start = len(parts) * chunk
             for a, result in falsify_batch.random_parts(
                 batched, n, seed, ctx, executor, families, chunk, start
@@ -207,7 +210,9 @@ def random_campaign(
             found |= {c: Records.concat([parts[a][c] for a in sorted(parts)]) for c in batched}
         if single:
             parts = keep.done("single", SINGLE_CHUNK) if keep else {}
-            bar.update(sum(len(p[single[0]]) for p in parts.values()) * len(single))
+            kept = sum(len(p[single[0]]) for p in parts.values()) * len(single)
+            camp.resumed += kept
+            bar.update(kept)
             for a in range(len(parts) * SINGLE_CHUNK, n, SINGLE_CHUNK):
                 size = min(SINGLE_CHUNK, n - a)
                 specs = [sample(seed, i, ctx, families) for i in range(a, a + size)]

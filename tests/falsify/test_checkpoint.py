@@ -63,6 +63,7 @@ def test_an_interrupted_campaign_resumes_to_the_same_records(
     assert kept == [*(f"batch-{a:09d}.npz" for a in (0, 10, 20)), "single-000000000.npz"]
     resumed = _run(Interrupted(23 - 4), checkpoint=folder, resume=True)  # what is left only
     assert resumed.records == whole.records
+    assert (resumed.resumed, whole.resumed) == (23 + 4, 0)  # hybrid's 23, cth's first 4
     assert [s.index for s in resumed.specs["cth"]] == list(range(23))
     assert isinstance(resumed.records["cth"], Records)
 
@@ -103,7 +104,9 @@ def test_falsify_resume_on_the_command_line(
             ["hybrid", "idm"], 12, 3, CTX, Interrupted(2), ["sinusoid", "cut_in"],
             progress=False, chunk=5, checkpoint=out / "checkpoint",
         )  # fmt: skip
+    capsys.readouterr()
     assert main(["falsify", *flags, "--out", str(out), "--resume"]) == 0
+    assert "(and 10 read from the checkpoint)" in capsys.readouterr().out  # hybrid's 2 x 5
     assert not (out / "checkpoint").exists()
     whole = json.loads((tmp_path / "whole" / "summary.json").read_text())
     resumed = json.loads((out / "summary.json").read_text())
