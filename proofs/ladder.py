@@ -12,6 +12,7 @@ from typing import Any
 import z3
 
 from safeacc.core.config import Config
+from safeacc.core.hybrid import DecisionParams
 from safeacc.core.safe_controller import Ladder
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_ladder, fresh_ops, reals
@@ -28,7 +29,7 @@ def _bounds(config: Config) -> tuple[Ladder, Z3Ops, Any, list[Any], list[Any]]:
 
 def levels_increasing(config: Config) -> Query:
     """Claim: the levels start at v_0 = 0 and strictly increase."""
-    lv = [real(v) for v in Ladder.from_config(config).levels]
+    lv = [real(v) for v in DecisionParams.from_config(config).ladder.levels]
     claim = z3.And(lv[0] == 0, *[lv[i] > lv[i - 1] for i in range(1, len(lv))])
     return Query(fresh_ops(), [], claim, {})
 

@@ -14,8 +14,6 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1] / "safeacc"
 
 MAY_IMPORT: dict[str, set[str]] = {
@@ -33,14 +31,6 @@ MAY_IMPORT: dict[str, set[str]] = {
 lazy public names) and ``safeacc.data`` (standard library only) may be imported by any."""
 ANYONE = {"", "data"}
 """The subpackage part of ``safeacc`` and ``safeacc.data``: importable from anywhere."""
-KNOWN_CYCLES: set[frozenset[str]] = {
-    # issue 13 (the lead) removes it: the configuration's validation calls the core.
-    frozenset({"safeacc.core.config", "safeacc.core.hybrid", "safeacc.core.vmax",
-               "safeacc.core.safe_controller", "safeacc.core.uncertainty"}),
-}  # fmt: skip
-"""Cycles (as sets of modules) tolerated until their fix lands."""
-
-
 def module_name(path: Path) -> str:
     parts = ["safeacc", *path.relative_to(ROOT).with_suffix("").parts]
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
@@ -169,14 +159,8 @@ def test_strongly_connected_finds_a_cycle() -> None:
 
 
 def test_no_import_cycles() -> None:
-    cycles = [c for c in strongly_connected(graph()) if frozenset(c) not in KNOWN_CYCLES]
+    cycles = strongly_connected(graph())
     assert not cycles, "import cycles:\n" + "\n".join(", ".join(sorted(c)) for c in cycles)
-
-
-@pytest.mark.parametrize("known", sorted(KNOWN_CYCLES, key=sorted))
-def test_a_known_cycle_is_still_there(known: frozenset[str]) -> None:
-    """A fixed cycle leaves KNOWN_CYCLES (so the exception cannot outlive the fix)."""
-    assert known in {frozenset(c) for c in strongly_connected(graph())}
 
 
 def test_inside_a_subpackage_names_come_from_their_module() -> None:
