@@ -8,6 +8,7 @@ from safeacc.proofs import (
     behaviour,
     closed_loop,
     controller,
+    driving,
     functions,
     glue,
     ladder,
@@ -34,6 +35,7 @@ OBLIGATIONS: tuple[Obligation, ...] = (
     *glue.OBLIGATIONS,
     *monitor_glue.OBLIGATIONS,
     *behaviour.OBLIGATIONS,
+    *driving.OBLIGATIONS,
 )
 
 

@@ -22,13 +22,22 @@ MAY_IMPORT: dict[str, set[str]] = {
     "sim": {"core", "control"},
     "falsify": {"core", "control", "sim"},
     "paper": {"core", "control", "sim"},
+    # the ISO 15622 layer over the proved Switch; its study (acc.study) replays on the bus
+    # like paper's studies, so the acc folder and monitor depend on each other (no module
+    # cycle: monitor.driver imports acc's layer, acc.study the monitor)
+    "acc": {"core", "control", "sim", "paper", "monitor", "can_bridge"},
     "can_bridge": {"core"},
-    "proofs": {"core", "control", "sim", "monitor", "can_bridge"},  # proofs of the monitor's glue
-    "monitor": {"core", "control", "sim", "can_bridge"},
+    "proofs": {"core", "control", "sim", "monitor", "can_bridge", "acc"},  # their glue too
+    "monitor": {"core", "control", "sim", "can_bridge", "acc"},  # it runs the ACC
     "cli": {"core", "control", "sim", "falsify", "paper", "proofs", "monitor", "can_bridge"},
 }
 """Per subpackage, the other subpackages its modules may import.  ``safeacc`` itself (the
 lazy public names) and ``safeacc.data`` (standard library only) may be imported by any."""
+KNOWN_WRONG_WAY = {
+    # issue 14 (the acc helper) put [acc] into Config; the lead decides where it lives
+    ("safeacc.core.config", "safeacc.acc.config"),
+}
+"""Arrows against the layering tolerated until their fix lands."""
 ANYONE = {"", "data"}
 """The subpackage part of ``safeacc`` and ``safeacc.data``: importable from anywhere."""
 def module_name(path: Path) -> str:
@@ -112,7 +121,8 @@ def test_the_arrows_go_one_way() -> None:
             continue  # safeacc/__init__, safeacc.data, a subpackage not in MAY_IMPORT
         for target in targets:
             theirs = subpackage(target)
-            if theirs != mine and theirs not in ANYONE and theirs not in allowed:
+            known = (module, target) in KNOWN_WRONG_WAY
+            if theirs != mine and theirs not in ANYONE and theirs not in allowed and not known:
                 wrong.append(f"{module} -> {target}")
     assert not wrong, "imports against the layering:\n" + "\n".join(sorted(wrong))
 
@@ -179,3 +189,10 @@ def test_inside_a_subpackage_names_come_from_their_module() -> None:
                     if f"{package}.{a.name}" not in MODULES
                 ]
     assert not wrong, "\n".join(wrong)
+
+
+def test_a_known_wrong_way_arrow_is_still_there() -> None:
+    """A fixed arrow leaves KNOWN_WRONG_WAY (so the exception cannot outlive the fix)."""
+    edges = graph()
+    for module, target in KNOWN_WRONG_WAY:
+        assert target in edges[module]

@@ -31,7 +31,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     max_accel = 3.0         # m/s^2, upper bound of the MPC's acceleration command
     min_speed = 0.0         # m/s, lower bound of the predicted ego speed
     max_speed = 32.0        # m/s, upper bound of the predicted ego speed (road limit)
-    solver = "daqp"         # QP solver: "daqp" (dual active set, default) or "osqp" (ADMM)
+    solver = "daqp"         # QP solver: "daqp" (dual active set, default), "osqp" (ADMM)
+                            # or "compiled" (numba active set, DAQP fallback)
     max_iter = 4000         # iteration limit per step (DAQP: working-set changes; OSQP: ADMM)
     eps_abs = 1e-6          # OSQP absolute tolerance (DAQP solves exactly: not used)
     eps_rel = 1e-6          # OSQP relative tolerance (not used by DAQP)
@@ -51,6 +52,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     grade_min = 0.0         # the road's grade range, rise over run (+ uphill): a downhill of
     grade_max = 0.0         # x adds up to g x to the acceleration (realistic_brakes: +-0.06)
 
+    [acc]                   # the driver-facing ACC: safeacc.acc.config lists its keys
+
 :func:`validate` refuses a configuration that makes no sense (a zero or negative rate,
 non-increasing levels, NaN, a horizon below 1, an emergency braking rate above what
 the vehicle can brake or the car is declared to deliver, ...) with a :class:`ConfigError`
@@ -69,9 +72,11 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from safeacc.acc.config import ACCConfig, problems
+
 VMAX_MODELS = ("sampled", "ideal")
 READINGS = ("absolute", "closing", "relative")
-MPC_SOLVERS = ("daqp", "osqp")
+MPC_SOLVERS = ("daqp", "osqp", "compiled")
 CONFIG_HELP = (
     "TOML configuration (default: the built-in defaults, with the declared uncertainty;"
     " examples/paper.toml is the paper's idealisation)"
@@ -159,8 +164,10 @@ class MPCConfig:
     solver: str = "daqp"
     """QP solver of the condensed program (safeacc.control.mpc): "daqp" (DAQP, a dual active-set
     method, warm-started from the previous working set; the default: faster and as
-    reliable, README "Benchmarks") or "osqp" (OSQP, ADMM, with the fixed-rho retry; the
-    reference the tests compare DAQP to)."""
+    reliable, README "Benchmarks"), "osqp" (OSQP, ADMM, with the fixed-rho retry; the
+    reference the tests compare DAQP to) or "compiled" (a numba-compiled warm-started
+    active set with DAQP as fallback, equal to DAQP up to rounding; DAQP alone where numba
+    is missing; safeacc.control.compiled_qp)."""
     max_iter: int = 4000
     """Iteration limit per step: DAQP's working-set changes, or OSQP's ADMM iterations."""
     eps_abs: float = 1e-6
@@ -219,6 +226,7 @@ class Config:
     safe: SafeConfig = field(default_factory=SafeConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    acc: ACCConfig = field(default_factory=ACCConfig)
 
     def replace(self, **sections: Mapping[str, Any]) -> Config:
         """A copy with some keys changed, e.g. ``cfg.replace(safe={"vmax_model": "ideal"})``.
@@ -239,6 +247,7 @@ _SECTIONS = {
     "safe": SafeConfig,
     "mpc": MPCConfig,
     "uncertainty": UncertaintyConfig,
+    "acc": ACCConfig,
 }
 
 
@@ -362,6 +371,8 @@ def validate(config: Config) -> Config:
     _positive("mpc.eps_rel", m.eps_rel)
     _integer("mpc.rho_interval", m.rho_interval, 1)
     _validate_uncertainty(config)
+    for key, message in problems(config.acc, vhi, emergency):
+        raise ConfigError(key, message)
     return config
 
 

@@ -32,7 +32,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 STANDSTILL = 1e-12
 """[m/s]: speeds at or below this after a step are standstill (rounding residue)."""
@@ -133,6 +132,8 @@ def advance(
     if falling is not None:
         t_lo, t_hi = falling
         if lag_motion(v0, a0, u, t_hi, tau, g)[1] < 0.0:
+            from scipy.optimize import brentq  # here: scipy costs ``safeacc prove`` 0.8 s
+
             t_stop = brentq(
                 lambda s: lag_motion(v0, a0, u, s, tau, g)[1],
                 t_lo,

@@ -284,6 +284,20 @@ class Chunk:
     stop: int
 
 
+MIN_SPLIT = 8
+"""A campaign of at least ``MIN_SPLIT * MIN_BATCH`` scenarios is cut into at least this
+many batches, so that up to this many workers all have one."""
+MIN_BATCH = 250
+"""Scenarios a batch is not cut below (a smaller campaign is one batch)."""
+
+
+def batch_size(n: int, chunk: int) -> int:
+    """Scenarios per batch of an n-scenario campaign: ``chunk``, but no more than an
+    eighth of the campaign (``MIN_SPLIT``) and no less than ``MIN_BATCH``.  It depends on
+    n alone, not on the workers, so the records are the same on any executor."""
+    return min(chunk, max(MIN_BATCH, -(-n // MIN_SPLIT)))
+
+
 def run_chunk(chunk: Chunk) -> list[Records]:
     """A chunk's records, one :class:`Records` per controller (what a worker runs)."""
     specs = [
@@ -313,6 +327,7 @@ def random_parts(
         )
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise ValueError(f"the batch size must be a positive integer, got {chunk!r}")
+    chunk = batch_size(n, chunk)  # idempotent: a campaign passes the size it checkpoints by
     if start % chunk:
         raise ValueError(f"start {start} is not a multiple of the batch size {chunk}")
     items = [

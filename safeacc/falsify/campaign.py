@@ -189,6 +189,7 @@ def random_campaign(
     batched = [c for c in controllers if chosen[c] == "batch"]
     single = [c for c in controllers if chosen[c] == "single"]
     camp = Campaign("random", seed, tuple(families), tuple(controllers), backends=chosen)
+    chunk = falsify_batch.batch_size(n, chunk)  # the batches, and so the checkpoint's chunks
     keep = None
     if checkpoint is not None:
         key = campaign_key(controllers, n, seed, ctx, families, backend, chunk)
