@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-CYCLES ?= ../shared/data/drive-cycles
+CYCLES ?=
 EXAMPLES := $(wildcard examples/*.toml)
 
 .PHONY: evaluate test test-slow test-vcan mutants ci bench lint clean train learn-study
@@ -15,9 +15,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,bench,ray,fast]'
 	touch $(STAMP)
 
-## The main job: the paper's whole evaluation (plus the drive cycles when present).
+## The main job: the paper's whole evaluation, with the 55 drive cycles the package ships
+## (CYCLES=FOLDER for others).
 evaluate: $(STAMP)
-	$(BIN)/safeacc evaluate --config examples/paper.toml --out results $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
+	$(BIN)/safeacc evaluate --config examples/paper.toml --out results $(if $(CYCLES),--cycles $(CYCLES))
 
 ## The learned controller (issue 18): the shipped weights safeacc/control/learned.npz by
 ## `safeacc train` (seed 0; imitation of the MPC, numpy only), then the held-out study.
@@ -29,11 +30,13 @@ train: $(STAMP)
 learn-study: $(STAMP)
 	$(BIN)/safeacc learn-study --out results/learn $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
 
-## The tests: proofs for the default and every example configuration, lint, fast tests.
+## The tests: proofs for the default and every example configuration, lint, types (mypy:
+## its settings in pyproject.toml), fast tests.
 test: $(STAMP)
 	$(BIN)/safeacc prove
 	for f in $(EXAMPLES); do $(BIN)/safeacc prove --config $$f || exit 1; done
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -m "not slow and not vcan" -q
 
 ## Long runs: every property test with the ci profile (1000 examples), every drive
@@ -73,6 +76,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .hypothesis .ruff_cache

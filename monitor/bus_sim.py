@@ -51,6 +51,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -491,7 +492,7 @@ def run_bus_sim(
     world: World | None = None,
     errors: BusErrors | None = None,
     record: can.Listener | None = None,
-    **kwargs: float,
+    **kwargs: Any,
 ) -> Trace:
     """Play ``scenario`` on ``bus`` against whatever monitor answers; return the Trace.
 

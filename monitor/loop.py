@@ -394,7 +394,9 @@ class Monitor:
         self._clock.wake()
         thread.join(self._period_s)
         brake = self.config.safe.emergency_brake
-        final = {"Mode": "EMERGENCY", "TargetSpeed": 0.0, "AccelRequest": -brake}
+        final: dict[str, float | str] = {
+            "Mode": "EMERGENCY", "TargetSpeed": 0.0, "AccelRequest": -brake
+        }
         with self._send_lock:
             self._closed = True  # the loop thread, if still running, sends nothing more
             self._transmit("SpeedCommand", final)
@@ -612,7 +614,8 @@ class Monitor:
             faults.add("FaultLatency")
             self._count("late_periods")
         withheld = bool(faults & WITHHOLD)
-        drv, asked = self.driver, mpc_obs
+        drv = self.driver
+        asked: Observation | None = mpc_obs
         if drv is not None:
             valid = int(lead.signals["Valid"]) == 1
             stop = bool(faults & (WITHHOLD - {"FaultLead"}))

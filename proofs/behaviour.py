@@ -24,6 +24,7 @@ drives fails ``prove``:
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import Any
 
 import z3
 
@@ -32,11 +33,11 @@ from safeacc.core.config import Config
 from safeacc.core.uncertainty import Bounds, Measured
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_params, fresh_ops, level_var, reals, symbolic_decision
-from safeacc.proofs.z3ops import real
+from safeacc.proofs.z3ops import Z3Ops, real
 from safeacc.sim.scenarios import INITIAL_GAP
 
 
-def _bounds(p: hybrid.DecisionParams, inputs: dict, ops) -> Bounds:
+def _bounds(p: hybrid.DecisionParams, inputs: dict[str, Any], ops: Z3Ops) -> Bounds:
     obs = SimpleNamespace(
         gap=inputs["gap"],
         ego_speed=inputs["v"],

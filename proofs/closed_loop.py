@@ -36,6 +36,9 @@ that the gap stays positive: no controller could.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import z3
 
 from safeacc.core import hybrid, uncertainty, vmax
@@ -44,7 +47,7 @@ from safeacc.core.uncertainty import Measured
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
 from safeacc.proofs.world import Loop, Period, World, observation, shifted
-from safeacc.proofs.z3ops import real
+from safeacc.proofs.z3ops import Z3Ops, real
 from safeacc.sim.scenarios import INITIAL_GAP
 
 
@@ -79,7 +82,9 @@ def reach_split(config: Config, world: World | None = None, nominal: bool = Fals
     return Query(ops, assume, claim, {"w": w, "w_hat": h, "w_hat2": h2, "u": u})
 
 
-def _opaque_terms(lp: Loop, pe: Period, ops) -> tuple[dict, callable, list]:
+def _opaque_terms(
+    lp: Loop, pe: Period, ops: Z3Ops
+) -> tuple[dict[str, Any], Callable[[Any], Any], list[z3.BoolRef]]:
     """The reach terms of one period as opaque atoms related by the lemmas 5j and 5k:
     (atoms by name, the substitution, the lemma facts), so z3 is left the linear
     bookkeeping of 5d and 5n."""

@@ -22,6 +22,7 @@ So u = -b, or R(true state, world's envelope(u, p)) < true gap: what 5d needs.
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import Any
 
 import z3
 
@@ -81,7 +82,7 @@ def bounds_sound(config: Config, world: World | None = None) -> Query:
     return Query(ops, assume, claim, show)
 
 
-def _own_and_world_pending(lp: Loop) -> tuple[list, list, list]:
+def _own_and_world_pending(lp: Loop) -> tuple[list[Any], list[Any], list[z3.BoolRef]]:
     """The world's pending requests (its latency may differ), the controller's (the
     latest of the same requests), and the assumptions that each lies in [-b, a_m]."""
     history, history_ok = pending_vars(lp.world_vp)

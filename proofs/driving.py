@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 from types import SimpleNamespace
+from typing import Any
 
 import z3
 
@@ -41,7 +42,7 @@ from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
-from safeacc.proofs.z3ops import real
+from safeacc.proofs.z3ops import Z3Ops, real
 
 
 def _params(config: Config) -> layer.LayerParams:
@@ -53,7 +54,7 @@ def _params(config: Config) -> layer.LayerParams:
     )
 
 
-def _state(config: Config, ops):
+def _state(config: Config, ops: Z3Ops) -> tuple[Any, ...]:
     p = _params(config)
     gap, v, a, lead, age = reals("gap_m v_m a_m lead_m age")
     obs = SimpleNamespace(gap=gap, ego_speed=v, ego_accel=a, lead_speed=lead)

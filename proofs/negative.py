@@ -15,6 +15,8 @@ depends on it, no counterexample exists, and the replay does not collide
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -23,7 +25,7 @@ from safeacc.core.hybrid import DecisionParams, state_bounds
 from safeacc.core.uncertainty import Measured
 from safeacc.core.vmax import v_max
 from safeacc.proofs import closed_loop, controller, glue, plant
-from safeacc.proofs.core import COUNTEREXAMPLE, Obligation, Result, prove
+from safeacc.proofs.core import COUNTEREXAMPLE, Obligation, Query, Result, prove
 from safeacc.proofs.replay import FirstRequest
 from safeacc.proofs.symbols import exact
 from safeacc.proofs.world import World
@@ -102,7 +104,7 @@ def replay(
     world: SimWorld,
     speeds: tuple[float, ...] = (10.0, 20.0, 30.0),
     braking: bool = False,
-):
+) -> tuple[bool, str]:
     """(collided, description): the declared Hybrid at its boundary in ``world``, the car
     at full throttle (read low by the bias), or with ``braking`` at full braking (then
     asked for full throttle: where an apply faster than declared gains speed)."""
@@ -129,6 +131,10 @@ def replay(
     return collided, "; ".join(lines)
 
 
+def _in_world(build: Callable[[Config, World], Query], world: World, config: Config) -> Query:
+    return build(config, world)
+
+
 def control(config: Config, bound: str, amount: float, timeout_s: float = 60.0) -> Control:
     """Run the negative control for ``bound`` exceeded by ``amount`` (module docstring)."""
     if bound not in BOUNDS:
@@ -136,7 +142,7 @@ def control(config: Config, bound: str, amount: float, timeout_s: float = 60.0) 
     world = proof_world(config, bound, amount)
     results = []
     for number, build in WORLD_OBLIGATIONS:
-        ob = Obligation(number, build.__name__, lambda c, b=build: b(c, world))
+        ob = Obligation(number, build.__name__, functools.partial(_in_world, build, world))
         results.append(prove(ob, config, timeout_s))
     beyond = SimWorld.beyond(config, bound, amount)
     collided, text = replay(config, beyond, braking=bound == "actuator_lag_min")

@@ -33,6 +33,7 @@ import dataclasses
 from collections.abc import Sequence
 from fractions import Fraction
 from types import SimpleNamespace
+from typing import Any
 
 import z3
 
@@ -47,6 +48,11 @@ from safeacc.proofs.symbols import (
     reals,
 )
 from safeacc.proofs.z3ops import Z3Ops, real
+
+Z = Any
+"""A z3 term or a number (the proofs' Ops values)."""
+Segments = list[tuple[Any, Any]]
+"""An input envelope: (u_bar, duration) pieces (:func:`safeacc.core.vmax.envelope`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,7 +158,9 @@ class Loop:
         tau = z3.Real(name)
         return tau, z3.And(tau >= q(self.world.lag_min), tau <= q(self.world.lag_max))
 
-    def decay(self, tau: z3.ArithRef, duration: Fraction, name: str) -> tuple[z3.ArithRef, list]:
+    def decay(
+        self, tau: z3.ArithRef, duration: Fraction, name: str
+    ) -> tuple[z3.ArithRef, list[z3.BoolRef]]:
         """E = exp(-duration / tau) for tau in the world's range: the certified enclosure
         over the range and the Taylor bounds 1 - x <= e^-x <= 1 - x + x^2/2 (x >= 0)."""
         e = z3.Real(name)
@@ -162,19 +170,19 @@ class Loop:
         return e, [q(lo) < e, e < q(hi), e >= 1 - x, e <= 1 - x + x * x / 2]
 
     # -- the state --------------------------------------------------------------
-    def w(self, v, a, ubar, ops: Z3Ops) -> z3.ArithRef:
+    def w(self, v: Z, a: Z, ubar: Z, ops: Z3Ops) -> z3.ArithRef:
         """The true braking-equivalent speed under the envelope's bound ``ubar``."""
         return real(vmax.braking_speed(v, ops.max(a, -self.b), ubar, self.world_vp, ops))
 
-    def stop_bound(self, w) -> z3.ArithRef:
+    def stop_bound(self, w: Z) -> z3.ArithRef:
         """U(w) = w^2 / (2 b_e) [m]."""
         return w * w / (2 * self.rate)
 
-    def reach(self, v, a, segments, ops: Z3Ops) -> z3.ArithRef:
+    def reach(self, v: Z, a: Z, segments: Segments, ops: Z3Ops) -> z3.ArithRef:
         """The true state's reach under the world's envelope ``segments``."""
         return real(vmax.reach(v, a, segments, self.world_vp, ops))
 
-    def envelope(self, u, pending: Sequence, ops: Z3Ops) -> list:
+    def envelope(self, u: Z, pending: Sequence[Z], ops: Z3Ops) -> Segments:
         """The world's envelope of the *applied* input: the code's function with the
         world's latency, each bound clipped to what the vehicle and the road apply,
         [-min(max_brake, friction), max_accel] (the identity for requests in [-b, a_m]
@@ -183,16 +191,18 @@ class Loop:
         low, high = q(self.applied_low), q(self.applied_high)
         return [(ops.min(ops.max(ubar, low), high), t) for ubar, t in segments]
 
-    def invariant(self, d, v, a, pending, ops: Z3Ops) -> z3.BoolRef:
+    def invariant(self, d: Z, v: Z, a: Z, pending: Sequence[Z], ops: Z3Ops) -> z3.BoolRef:
         """Inv: "if every request from now on is -b, the car stops before the place where
         the car ahead is now": v >= 0, -b <= a <= a_m, R(envelope(-b, pending)) < d."""
         r = self.reach(v, a, self.envelope(-self.b, pending, ops), ops)
         return z3.And(v >= 0, a >= -self.b, a <= self.a_m, r < d)
 
     # -- the plant contract -------------------------------------------------------
-    def cut(self, segments: list, at: Fraction) -> tuple[list, list]:
+    def cut(self, segments: Segments, at: Fraction) -> tuple[Segments, Segments]:
         """(head, tail): the segments of the first ``at`` seconds and the rest."""
-        head, tail, t = [], [], Fraction(0)
+        head: Segments = []
+        tail: Segments = []
+        t = Fraction(0)
         for ubar, duration in segments:
             d = fraction(duration)
             if t >= at:
@@ -205,7 +215,9 @@ class Loop:
             t += d
         return head, tail
 
-    def integral(self, segments: list, w_hat, ops: Z3Ops) -> tuple[z3.ArithRef, z3.ArithRef]:
+    def integral(
+        self, segments: Segments, w_hat: Z, ops: Z3Ops
+    ) -> tuple[z3.ArithRef, z3.ArithRef]:
         """(integral of (b + u_bar) / b_e w_hat over ``segments``, w_hat at their end) from
         the bound's value ``w_hat`` at their start, w_hat' = max(u_bar + push, 0) (the
         proof's own accumulation, independent of :func:`safeacc.core.vmax.reach_from`)."""
@@ -218,8 +230,8 @@ class Loop:
         return total, w_hat
 
     def contract(
-        self, v0, a0, segments, next_bound, s, v1, a1, ops: Z3Ops
-    ) -> tuple[list, dict]:
+        self, v0: Z, a0: Z, segments: Segments, next_bound: Z, s: Z, v1: Z, a1: Z, ops: Z3Ops
+    ) -> tuple[list[z3.BoolRef], dict[str, Z]]:
         """The plant over the first period under ``segments`` (module docstring of
         :mod:`safeacc.proofs.plant`): the assumptions on the travel ``s`` and the next
         state (v1, a1), and the pieces (head integral, w_hat at Delta, w_0 and w_hat(0))
@@ -244,7 +256,7 @@ class Loop:
         ]
         return facts, {"head": integral, "w_hat": w_hat, "w0": w0, "w1": w1, "start": start}
 
-    def measurement(self, obs: SimpleNamespace, d, v, a) -> list[z3.BoolRef]:
+    def measurement(self, obs: SimpleNamespace, d: Z, v: Z, a: Z) -> list[z3.BoolRef]:
         """The world's measurement model (module docstring) for true (d, v, a)."""
         w = self.world
         standing = z3.And(v == 0, a <= 0)
@@ -261,7 +273,9 @@ class Loop:
         ]
 
 
-def shifted(lp: Loop, u, pending: list, ops: Z3Ops) -> tuple[list, list, list]:
+def shifted(
+    lp: Loop, u: Z, pending: list[Z], ops: Z3Ops
+) -> tuple[Segments, Segments, Segments]:
     """(envelope(u, p), its tail after the first period, next period's envelope(-b, p'))
     with p' = (u, p_1, ..., p_{n-1}) the pending requests one period later."""
     segments = lp.envelope(u, pending, ops)

@@ -22,7 +22,7 @@ from typing import Any
 from safeacc.cli.common import bus_flags, mpc_fault_flag, open_bus_or_none, setup_logging
 
 
-def add_subcommand(sub: argparse._SubParsersAction) -> None:
+def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc monitor``."""
     p = sub.add_parser(
         "monitor",

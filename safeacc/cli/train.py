@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from safeacc.core.config import CONFIG_HELP, Config, load_config
+from safeacc.cli.common import CONFIG_HELP
 
 DEFAULT_CYCLES = Path("../shared/data/drive-cycles")
 """Drive cycles used when ``--cycles`` is not given and this folder exists (as falsify)."""
@@ -19,22 +19,21 @@ DEFAULT_OUT = Path("results/learn/learned.npz")
 
 
 def add_subcommand(sub: argparse._SubParsersAction) -> None:
-    """Register ``safeacc train`` and ``safeacc learn-study``."""
-    from safeacc.learn.train import TrainSettings
-
-    d = TrainSettings()
+    """Register ``safeacc train`` and ``safeacc learn-study`` (importing nothing of the
+    training: the defaults, the shipped weights', are :class:`safeacc.learn.train.
+    TrainSettings`'s, filled in by the handler)."""
     p = sub.add_parser("train", help="train the learned controller (imitation of the MPC)")
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"weights file (.npz); "
                    f"default {DEFAULT_OUT}")  # fmt: skip
     p.add_argument("--config", type=Path, help=CONFIG_HELP)
     p.add_argument("--cycles", type=Path, help=f"drive cycles (default {DEFAULT_CYCLES})")
-    p.add_argument("--rounds", type=int, default=d.rounds, help="DAgger rounds after the MPC's")
-    p.add_argument("--episodes", type=int, default=d.episodes, help="episodes per round")
-    p.add_argument("--epochs", type=int, default=d.epochs, help="passes per round")
-    p.add_argument("--polish-epochs", type=int, default=d.polish_epochs)
-    p.add_argument("--hidden", type=int, default=d.hidden, help="neurons per hidden layer")
-    p.add_argument("--workers", type=int, default=d.workers)
+    p.add_argument("--rounds", type=int, default=None, help="DAgger rounds after the MPC's")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per round")
+    p.add_argument("--epochs", type=int, default=None, help="passes per round")
+    p.add_argument("--polish-epochs", type=int, default=None)
+    p.add_argument("--hidden", type=int, default=None, help="neurons per hidden layer")
+    p.add_argument("--workers", type=int, default=None)
     p.set_defaults(handler=cmd_train)
 
     s = sub.add_parser("learn-study", help="learned vs MPC controllers on held-out scenarios")
@@ -58,11 +57,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from safeacc.falsify.families import load_cycles
     from safeacc.learn.train import TrainSettings, train
 
+    from safeacc.core.config import Config, load_config
+
+    names = ("seed", "rounds", "episodes", "epochs", "polish_epochs", "hidden", "workers")
+    given = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
     try:
-        settings = TrainSettings(
-            seed=args.seed, rounds=args.rounds, episodes=args.episodes, epochs=args.epochs,
-            polish_epochs=args.polish_epochs, hidden=args.hidden, workers=args.workers,
-        )  # fmt: skip
+        settings = TrainSettings(**given)
     except ValueError as exc:
         print(f"safeacc train: error: {exc}", file=sys.stderr)
         return 2
@@ -85,6 +85,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_study(args: argparse.Namespace) -> int:
     from safeacc.control.learned import Policy, PolicyError
+    from safeacc.core.config import Config, load_config
     from safeacc.falsify.families import load_cycles
     from safeacc.learn import study
 

@@ -230,7 +230,9 @@ def braking_speed(speed: Num, accel: Num, ubar: Num, p: VmaxParams, ops: Ops = F
     return speed + (accel + p.brake) * p.tau + credit(accel, ubar, p, ops)
 
 
-def reach_from(w: Num, w_hat: Num, segments: Sequence[Segment], p: VmaxParams, ops: Ops = FLOAT):
+def reach_from(
+    w: Num, w_hat: Num, segments: Sequence[Segment], p: VmaxParams, ops: Ops = FLOAT
+) -> Num:
     """U(w) + sum_i (b + u_bar_i) / b_e (w_hat_i T_i + p_i T_i^2 / 2) [m], p_i = max(u_bar_i
     + push, 0) and U(w) = w^2 / (2 b_e) (module docstring).
 

@@ -10,7 +10,7 @@ sensitivity and robustness studies.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from safeacc.paper import robustness, sensitivity
@@ -60,6 +61,19 @@ class PaperFigure:
     @property
     def file(self) -> str:
         return f"{self.label}.png"
+
+    @property
+    def title(self) -> str:
+        """What the figure shows, in words (its label is the paper's file name)."""
+        what = "Ego speed" if self.column == "ego_speed" else "Gap to the lead"
+        who = ", ".join(NAMES[c] for c in self.controllers)
+        where = (
+            "nominal scenarios (sinusoidal lead)"
+            if self.rate is None
+            else f"the lead brakes at {self.rate:g} m/s^2"
+        )
+        extra = " with v_max" if self.vmax else " with the lead's speed" if self.lead else ""
+        return f"{what} of {who}{extra}: {where}"
 
 
 _SM = ("safe", "mpc")
@@ -130,7 +144,7 @@ def key(trace: Trace) -> TraceKey:
     return (trace.controller, s.kind, s.amplitude, s.period, s.brake_rate)
 
 
-def _mark_collision(ax: plt.Axes, trace: Trace, y: np.ndarray, colour: str) -> None:
+def _mark_collision(ax: Axes, trace: Trace, y: np.ndarray, colour: str) -> None:
     if trace.collided:
         ax.plot(trace.t[-1], y[-1], "x", color=colour, markersize=9, mew=2)
 
@@ -169,7 +183,7 @@ def plot_trace(trace: Trace, path: Path) -> None:
     plt.close(fig)
 
 
-def _panel(ax: plt.Axes, spec: PaperFigure, traces: Mapping[str, Trace]) -> None:
+def _panel(ax: Axes, spec: PaperFigure, traces: Mapping[str, Trace]) -> None:
     first = traces[spec.controllers[0]]
     top = 0.0
     if spec.lead:
@@ -209,7 +223,7 @@ def draw_paper_figure(spec: PaperFigure, traces: Mapping[TraceKey, Trace]) -> Fi
             if i == 2:
                 ax.set_xlabel("time [s]")
     axes[0, 0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{spec.label}: x = collision", fontsize=10)
+    fig.suptitle(f"{spec.title} (the paper's Fig. {spec.label}; x = collision)", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -238,7 +252,7 @@ def robustness_figure(rows: Sequence[robustness.Row], path: Path) -> None:
     def change(x: float, ref: float) -> float:
         return 100.0 * (x - ref) / abs(ref) if np.isfinite(x) and np.isfinite(ref) and ref else 0.0
 
-    panels = (
+    panels: tuple[tuple[str, Callable[[robustness.Row, robustness.Row], float]], ...] = (
         ("performance M_p change [%]", lambda r, b: change(r.performance, b.performance)),
         ("occupancy M_o change [%]", lambda r, b: change(r.occupancy, b.occupancy)),
         ("comfort M_c change [%]", lambda r, b: change(r.comfort, b.comfort)),
@@ -288,6 +302,10 @@ def sensitivity_figure(rows: Sequence[sensitivity.Row], path: Path) -> None:
     first = np.atleast_1d(axes)[0]
     first.set_ylabel("MPC collisions of 9")
     first.legend(fontsize=7)
+    fig.suptitle(
+        "MPC collisions per lead braking rate as each assumption varies (dotted: the paper's)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

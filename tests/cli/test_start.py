@@ -28,7 +28,7 @@ def _loaded_after(code: str) -> set[str]:
 def test_prove_parser_and_obligations_load_no_solver_or_plotting() -> None:
     code = (
         "from safeacc.cli import main\n"
-        "main.build_parser('prove').parse_args(['prove'])\n"
+        "main.build_parser().parse_args(['prove'])\n"
         "import safeacc.proofs.registry"
     )
     assert _loaded_after(code) == set()
@@ -61,5 +61,5 @@ def test_every_command_is_still_listed() -> None:
     from safeacc.cli import main
 
     text = main.build_parser().format_help()
-    for name in main.COMMAND_MODULES:
-        assert name in text
+    for command in main.COMMANDS:
+        assert command.__name__.rsplit(".", 1)[1].replace("_", "-") in text

@@ -18,9 +18,9 @@ from safeacc.falsify.batch import (
     MIN_SPLIT,
     Records,
     batch_size,
-    run_random,
+    random_parts,
 )
-from safeacc.falsify.campaign import random_campaign
+from safeacc.falsify.campaign import Job, random_campaign, run_job
 from safeacc.falsify.families import (
     FAMILIES,
     PARAMETRIC,
@@ -126,7 +126,10 @@ def test_batched_records_do_not_depend_on_the_workers() -> None:
     runs = []
     for workers in (1, 2):
         with make_executor("local", workers=workers) as ex:
-            runs.append(run_random(["hybrid", "mpc"], 30, 8, CTX, ex, PARAMETRIC, chunk=10))
+            camp = random_campaign(
+                ["hybrid", "mpc"], 30, 8, CTX, ex, PARAMETRIC, progress=False, chunk=10
+            )
+            runs.append(camp.records)
     assert runs[0] == runs[1]
     assert runs[0]["hybrid"][29]["index"] == 29
 
@@ -138,20 +141,23 @@ def test_bad_backend_and_batch_size_are_refused(
         main(["falsify", "--backend", "gpu", "--out", str(tmp_path)])
     assert exc.value.code == 2
     assert "argument --backend: invalid choice: 'gpu'" in capsys.readouterr().err
-    assert main(["falsify", "--batch-size", "0", "--n", "2", "--out", str(tmp_path)]) == 2
-    assert "batch size must be a positive integer" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["falsify", "--batch-size", "0", "--n", "2", "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "argument --batch-size: must be at least 1, got 0" in capsys.readouterr().err
     with make_executor("local", workers=1) as ex:
         with pytest.raises(ValueError, match="unknown backend 'gpu'; expected one of batch"):
             random_campaign(["hybrid"], 2, 0, CTX, ex, PARAMETRIC, progress=False, backend="gpu")
         with pytest.raises(ValueError, match="hybrid, learned, learned-hybrid only, not cth"):
-            run_random(["hybrid", "cth"], 2, 0, CTX, ex, PARAMETRIC)
+            list(random_parts(["hybrid", "cth"], 2, 0, CTX, ex, PARAMETRIC))
 
 
 def test_baselines_stay_one_by_one_under_the_batch_backend() -> None:
     with make_executor("local", workers=1) as ex:
         camp = random_campaign(["hybrid", "cth"], 3, 2, CTX, ex, PARAMETRIC, progress=False)
     assert camp.backends == {"hybrid": "batch", "cth": "single"}
-    assert isinstance(camp.records["cth"], list) and len(camp.records["cth"]) == 3
+    one_by_one = [run_job(Job("cth", CTX.config, sample(2, i, CTX, PARAMETRIC))) for i in range(3)]
+    assert list(camp.records["cth"]) == one_by_one
 
 
 def test_family_leads_on_the_grid_equal_lead(drive_cycles: Path) -> None:

@@ -344,7 +344,7 @@ class ActiveSetQP:
             todo = todo[~cert & use]
         rest = np.flatnonzero(~ok)
         for r in rest:
-            self._daqp_row(r, q, lo, hi, sides, x, ok, stats)
+            self._daqp_row(int(r), q, lo, hi, sides, x, ok, stats)
         stats.working_sets = len(self._cache)
         return x, ok, stats
 
@@ -365,7 +365,7 @@ class ActiveSetQP:
             warm=int((rounds == 1).sum()), updated=int((rounds > 1).sum()), method=self.method
         )
         for r in np.flatnonzero(~ok):
-            self._daqp_row(r, q, lo, hi, sides, x, ok, stats)
+            self._daqp_row(int(r), q, lo, hi, sides, x, ok, stats)
         return x, ok, stats
 
     def _daqp_row(
