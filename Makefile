@@ -12,7 +12,7 @@ EXAMPLES := $(wildcard examples/*.toml)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,bench,ray,fast]'
+	$(BIN)/python -m pip install --quiet -e '.[test,bench,ray,fast,secoc]'
 	touch $(STAMP)
 
 ## The main job: the paper's whole evaluation, with the 55 drive cycles the package ships

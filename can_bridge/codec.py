@@ -97,7 +97,7 @@ class Checked:
     """The 8 data bytes."""
 
 
-def crc(data: bytes, data_id: int, freshness_epoch: int = 0) -> int:
+def crc(data: bytes | bytearray, data_id: int, freshness_epoch: int = 0) -> int:
     """The CRC byte of a frame: CRC-8/AUTOSAR over bytes 1..7, the data ID and the epoch's
     shortest little-endian byte string (module docstring)."""
     tail = freshness_epoch.to_bytes((freshness_epoch.bit_length() + 7) // 8, "little")

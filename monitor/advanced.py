@@ -46,7 +46,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 from safeacc.monitor.logfmt import event
 
@@ -65,21 +65,24 @@ class Plan(Protocol):
     """What ``decide`` takes from a proposal: ``MPCResult``'s ``ok``, ``v_mpc`` [m/s] and
     ``u0`` [m/s^2] (``safeacc.control.mpc.MPCResult`` is one)."""
 
-    ok: bool
-    v_mpc: float
-    u0: float
+    @property
+    def ok(self) -> bool: ...
+    @property
+    def v_mpc(self) -> float: ...
+    @property
+    def u0(self) -> float: ...
 
 
 def _build_mpc(config: Config) -> Solver:
     from safeacc.control.controllers import MPCController
 
-    return MPCController(config)
+    return cast(Solver, MPCController(config))
 
 
 def _build_learned(config: Config) -> Solver:
     from safeacc.control.learned import LearnedAdvanced
 
-    return LearnedAdvanced(config)
+    return cast(Solver, LearnedAdvanced(config))
 
 
 def default_factory(advanced: str, config: Config) -> Factory:
@@ -156,7 +159,7 @@ def _answer(conn: Connection, factory: Factory, first_call: int, virtual: bool) 
         if resume is not None:
             resume(first_call)
         if virtual and hasattr(solver, "use_virtual_time"):
-            solver.use_virtual_time()  # type: ignore[attr-defined]
+            solver.use_virtual_time()
     except Exception as exc:  # reported to the loop, which runs without proposals
         conn.send(("failed-start", repr(exc)))
         return

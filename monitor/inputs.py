@@ -139,7 +139,7 @@ class InputStore(can.Listener):
         """The queued frames (at most :data:`KEEP` per input id), oldest first by arrival
         within each id, MAC messages first; the queues are emptied."""
         with self._cond:
-            taken = []
+            taken: list[Received] = []
             for frame_id in self._take_order:
                 taken.extend(self._queues[frame_id])
                 self._queues[frame_id].clear()

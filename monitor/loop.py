@@ -62,6 +62,7 @@ import time
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, cast
 
 import can
 
@@ -80,6 +81,10 @@ from safeacc.monitor.inputs import INPUTS, Frame, InputStore, Received, can_filt
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, validate_options
 from safeacc.monitor.outputs import MODES, Output
+
+if TYPE_CHECKING:
+    from safeacc.control.mpc import MPCResult
+
 from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, Violation
 
 log = logging.getLogger("monitor")
@@ -368,7 +373,7 @@ class Monitor:
             )
         )
         try:  # only the input ids pass (the kernel drops the rest on SocketCAN)
-            self._bus.set_filters(can_filters())
+            self._bus.set_filters(cast(Any, can_filters()))
         except (can.CanError, OSError, NotImplementedError) as exc:
             log.warning(event("filters_not_set", error=repr(exc)))
         listeners: list[can.Listener] = [self._store]
@@ -626,13 +631,14 @@ class Monitor:
         )
         result = proposal.result if proposal is not None else None
         if drv is not None:
-            result = drv.plan(result, Measured(*m), age, self._safe.level)
+            plan = cast("MPCResult | None", result)
+            result = drv.plan(plan, Measured(*m), age, self._safe.level)
         pending = self._safe.pending
         d = self._safe.decide(Observation(*m, self._lead_accel), result, age=age)
         request = float(d.accel)
         mode = MODES[int(d.mode)]
         if drv is not None:
-            sel = drv.select(d, result, pending)
+            sel = drv.select(d, cast("MPCResult | None", result), pending)
             request, mode = sel.request, MODES[sel.mode]
         if self._stats.engaged_inside is None:
             self._engage(tick.index, m, age, d)

@@ -54,10 +54,9 @@ def _cycles(arg: Path | None) -> Path | None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from safeacc.core.config import Config, load_config
     from safeacc.falsify.families import load_cycles
     from safeacc.learn.train import TrainSettings, train
-
-    from safeacc.core.config import Config, load_config
 
     names = ("seed", "rounds", "episodes", "epochs", "polish_epochs", "hidden", "workers")
     given = {n: getattr(args, n) for n in names if getattr(args, n) is not None}

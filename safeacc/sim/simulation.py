@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -39,7 +39,7 @@ CONTROLLERS: dict[str, Callable[[Config | None], Controller]] = {
     "safe": SafeController,
     "hybrid": HybridController,
     **BASELINES,
-    **LEARNED,
+    **cast("dict[str, Callable[[Config | None], Controller]]", LEARNED),
 }
 """Controller names accepted by :func:`simulate`: name -> factory taking a Config
 (the baselines and their Simplex variants are in :mod:`safeacc.control.baselines`, the
