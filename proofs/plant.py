@@ -126,7 +126,11 @@ def differential_conditions(config: Config, world: World | None = None) -> Query
     g_hat_dot = (b + ubar) / rate * w_hat
     w_hat_dot = ops.max(ubar + push, 0)
     lagged = u + (a_s - u) * e
+    # The code's w is the form whose derivative is taken here (a mutated credit or lag
+    # term in vmax.braking_speed would otherwise escape the dI premises).
+    closed_form = v + (a + b) * tau_max + (tau_max - tau_min) * z3.If(ubar > a, ubar - a, 0)
     claim = z3.And(
+        w == closed_form,
         moving_w_dot <= ubar + push,
         w_hat_dot - moving_w_dot >= 0,
         g_hat_dot - moving_g_dot >= 0,

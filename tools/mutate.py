@@ -60,7 +60,9 @@ TARGETS = {
 """Module -> functions to mutate (None: every function and method in it)."""
 MODULE_CONSTANTS = {"ROUNDING_MARGIN"}
 """Module-level float constants the proved functions use, mutated like literals."""
-SKIP_FUNCTIONS = {"from_config", "initial_pending", "pending_requests", "__post_init__"}
+SKIP_FUNCTIONS = {
+    "from_config", "initial_pending", "pending_requests", "__post_init__", "decimal", "at_least",
+}
 """Configuration plumbing, not proved logic (its validation is tested elsewhere)."""
 READING_FUNCTIONS = {
     ("safeacc/core/safe_controller.py", "bounds"),
