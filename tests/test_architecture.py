@@ -38,6 +38,9 @@ lazy public names) and ``safeacc.data`` (standard library only) may be imported 
 KNOWN_WRONG_WAY = {
     # issue 14 (the acc helper) put [acc] into Config; the lead decides where it lives
     ("safeacc.core.config", "safeacc.acc.config"),
+    # issue 15: `python -m safeacc.monitor`, the fast entry point, reuses the command's
+    # parser instead of the whole `safeacc` one
+    ("safeacc.monitor.__main__", "safeacc.cli.monitor"),
 }
 """Arrows against the layering tolerated until their fix lands."""
 ANYONE = {"", "data"}

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 CONTROLLERS = (
     "mpc", "safe", "hybrid", "cth", "idm", "rss", "simplex-cth", "simplex-idm", "simplex-rss",
+    "learned", "learned-hybrid",
 )  # fmt: skip
 """``safeacc.sim.simulation.CONTROLLERS``."""
 FAMILIES = ("sinusoid", "piecewise", "stop_and_go", "cruise_brake", "cut_in", "drive_cycle")
 """``safeacc.falsify.families.FAMILIES``."""
 BACKENDS = ("batch", "single")
 """``safeacc.falsify.batch.BACKENDS``."""
-BATCHABLE = ("mpc", "safe", "hybrid")
+BATCHABLE = ("mpc", "safe", "hybrid", "learned", "learned-hybrid")
 """``safeacc.sim.batch.controllers.CONTROLLERS``."""
 BATCH_CHUNK = 5000
 """``safeacc.falsify.batch.BATCH_CHUNK``."""

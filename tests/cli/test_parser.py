@@ -29,7 +29,10 @@ def test_building_the_parser_imports_no_command_work() -> None:
     loaded = _modules_after("from safeacc.cli.main import build_parser; build_parser()")
     assert not {m for m in loaded if m.split(".")[0] in HEAVY}
     work = {m for m in loaded if m.startswith("safeacc.") and not m.startswith("safeacc.cli")}
-    assert work == {"safeacc.sim", "safeacc.sim.files", "safeacc.sim.jsonout"}
+    # safeacc.learn.registration: the standard-library hook `import safeacc` installs
+    # (the environment is registered once gymnasium is imported; nothing of it loads)
+    light = {"safeacc.sim", "safeacc.sim.files", "safeacc.sim.jsonout"}
+    assert work == light | {"safeacc.learn", "safeacc.learn.registration"}
 
 
 def test_the_choices_are_the_modules_names() -> None:
