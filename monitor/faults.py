@@ -48,7 +48,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import can
 
@@ -217,6 +217,8 @@ class Frozen(Fault):
     radar is not)."""
 
     held: dict[str, float] | None = field(default=None, repr=False)
+    MESSAGE: ClassVar[str] = "LeadObject"
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Distance", "RelativeSpeed")
 
     def reset(self) -> None:
         self.held = None
@@ -224,10 +226,10 @@ class Frozen(Fault):
     def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
         out = []
         for f in frames:
-            if _frame_name(f) == "LeadObject":
+            if _frame_name(f) == self.MESSAGE:
                 if self.held is None:
                     v = values(f)
-                    self.held = {"Distance": v["Distance"], "RelativeSpeed": v["RelativeSpeed"]}
+                    self.held = {name: v[name] for name in self.SIGNALS}
                 f = rewrite(f, self.at, **self.held)
             out.append(f)
         return out
@@ -349,25 +351,12 @@ class ReplayOld(Fault):
 
 
 @dataclass
-class FrozenEgo(Fault):
+class FrozenEgo(Frozen):
     """From ``first`` to ``last``, EgoState's Speed and Accel keep the values of period
     ``first`` (counter, SampleTime and CRC go on): a frozen wheel-speed/IMU reading."""
 
-    held: dict[str, float] | None = field(default=None, repr=False)
-
-    def reset(self) -> None:
-        self.held = None
-
-    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
-        out = []
-        for f in frames:
-            if _frame_name(f) == "EgoState":
-                if self.held is None:
-                    v = values(f)
-                    self.held = {"Speed": v["Speed"], "Accel": v["Accel"]}
-                f = rewrite(f, self.at, **self.held)
-            out.append(f)
-        return out
+    MESSAGE: ClassVar[str] = "EgoState"
+    SIGNALS: ClassVar[tuple[str, ...]] = ("Speed", "Accel")
 
 
 @dataclass
