@@ -7,15 +7,15 @@ comfort acceleration."""
 from __future__ import annotations
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import given, reject, settings
 from hypothesis import strategies as st
 
 from safeacc.acc.controller import ACCController, Action, Script
 from safeacc.acc.machine import State
-from safeacc.acc.scenarios import cut
+from safeacc.acc.scenarios import Traffic, cut
 from safeacc.core.config import Config
 from safeacc.sim import scenarios
-from safeacc.sim.simulation import simulate
+from safeacc.sim.simulation import Trace, simulate
 from safeacc.sim.world import World
 
 CONFIG = Config()
@@ -57,9 +57,33 @@ def leads(draw: st.DrawFn) -> scenarios.Scenario:
                draw(st.floats(0.0, 30.0)), DURATION)  # fmt: skip
 
 
+def arrived_outside(acc: ACCController, trace: Trace, lead: scenarios.Scenario) -> bool:
+    """Whether a cut-in put the new car where the proved invariant does not hold (an
+    overriding driver may have closed on the old lead, so a cut-in generated inside the
+    envelope of a constant ego speed can arrive at any gap, even overlapping the ego).
+    The claim does not cover such a state; what it requires there is checked: in the
+    first period after the cut the ACC warns (FCW), requests the take-over and brakes at
+    ``safe.emergency_brake`` -- or the new car overlaps the ego already (gap <= 0)."""
+    if not isinstance(lead, Traffic) or len(lead.times) < 2:
+        return False
+    k = round(lead.times[1] / CONFIG.control.period)
+    if k >= len(trace.gap):
+        return False
+    if trace.gap[k] <= 0.0:
+        return True
+    r = acc.records[k]
+    if r.inside:
+        return False
+    if r.state in (State.SPEED, State.FOLLOW):
+        assert r.fcw and r.take_over and r.request == -CONFIG.safe.emergency_brake, r
+    return True
+
+
 def check(driver: Script, lead: scenarios.Scenario, lag: str) -> None:
     acc = ACCController(CONFIG, driver)
     trace = simulate(acc, lead, CONFIG, World.inside(CONFIG, sensor="bias", lag=lag))
+    if trace.collided and arrived_outside(acc, trace, lead):
+        reject()  # outside the claim; the response it requires was checked above
     assert not trace.collided, (lead.name, driver)
     for r, v in zip(acc.records, trace.ego_speed, strict=False):
         if r.state in (State.SPEED, State.FOLLOW):

@@ -83,7 +83,7 @@ class Agreement:
     tie_request_diff: float = 0.0
     """[m/s^2]: largest |request difference| in a tie period."""
     separated: int = 0
-    """Scenarios whose states separated before the end."""
+    """Scenarios whose states separated (at any sample, the last one included)."""
     after_separation: int = 0
     """Periods after separation (not compared)."""
     separated_after_tie: int = 0
@@ -130,7 +130,7 @@ class Agreement:
             )
         apart = np.flatnonzero(state > STATE_TOL)
         tie = ties(trace, m)
-        if apart.size and apart[0] < m:
+        if apart.size:  # also at the last sample: a tie in the last periods moves it alone
             self.separated += 1
             self.after_separation += m - int(apart[0])
             self.separated_after_tie += bool(tie[max(int(apart[0]) - 3, 0) : apart[0]].any())
