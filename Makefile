@@ -6,6 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CYCLES ?=
 EXAMPLES := $(wildcard examples/*.toml)
+# pytest-xdist workers of test and test-slow (JOBS=1: one process).
+JOBS ?= 2
 
 .PHONY: evaluate test test-slow test-vcan mutants ci bench lint clean train learn-study
 
@@ -37,12 +39,12 @@ test: $(STAMP)
 	for f in $(EXAMPLES); do $(BIN)/safeacc prove --config $$f || exit 1; done
 	$(BIN)/ruff check .
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -m "not slow and not vcan" -q
+	$(BIN)/python -m pytest -m "not slow and not vcan" -q -n $(JOBS)
 
 ## Long runs: every property test with the ci profile (1000 examples), every drive
 ## cycle with instant stops, every obligation on every example configuration.
 test-slow: $(STAMP)
-	HYPOTHESIS_PROFILE=ci $(BIN)/python -m pytest -m "(slow or hypothesis) and not vcan" -q
+	HYPOTHESIS_PROFILE=ci $(BIN)/python -m pytest -m "(slow or hypothesis) and not vcan" -q -n $(JOBS)
 
 ## Real SocketCAN tests, inside a QEMU guest with vcan0 (tools/vcan-vm).
 test-vcan: $(STAMP)

@@ -44,11 +44,13 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 def drive_cycles_dir() -> Path:
-    """The drive-cycles folder: ``$SAFEACC_DRIVE_CYCLES`` or ``../shared/data/drive-cycles``."""
+    """The drive-cycles folder: ``$SAFEACC_DRIVE_CYCLES``, else the 55 cycles the package
+    ships (``safeacc/data/drive_cycles``, copied from ``../shared/data/drive-cycles``), so
+    a clean clone runs every drive-cycle test."""
     override = os.environ.get("SAFEACC_DRIVE_CYCLES")
     if override:
         return Path(override)
-    return REPO_ROOT.parent / "shared" / "data" / "drive-cycles"
+    return REPO_ROOT / "safeacc" / "data" / "drive_cycles"
 
 
 def drive_cycle_files() -> list[Path]:
@@ -64,7 +66,7 @@ def drive_cycles() -> Path:
     if not folder.is_dir():
         pytest.skip(
             f"drive cycles not found at {folder} (set SAFEACC_DRIVE_CYCLES to the folder "
-            "of time_s,speed_mps CSVs, normally ../shared/data/drive-cycles)"
+            "of time_s,speed_mps CSVs)"
         )
     if not any(folder.glob("*.csv")):
         pytest.skip(f"no *.csv drive cycles in {folder}")

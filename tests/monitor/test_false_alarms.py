@@ -2,7 +2,7 @@
 
 bus-sim in lock-step with the real Monitor, the default configuration (the realistic
 declared uncertainty), over the paper's scenarios (``safeacc.paper.evaluate.paper_grid()``) and
-the drive cycles (``../shared/data/drive-cycles``), each in the model's own world and in
+the drive cycles (the packaged ``safeacc/data/drive_cycles``), each in the model's own world and in
 the worlds at the declared bounds on the bus (:func:`safeacc.monitor.bus_sim.bus_world`: the
 largest lag, the full latency, every bus signal off by its declared error, biased or
 switching sign at random).  Every period of every run must be free of fault bits, no

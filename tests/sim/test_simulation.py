@@ -1,6 +1,6 @@
 """Closed-loop simulation: safety of Safe and Hybrid, MPC's collisions, trace consistency.
 
-The drive-cycle runs read ``../shared/data/drive-cycles`` (or ``$SAFEACC_DRIVE_CYCLES``)
+The drive-cycle runs read the packaged cycles (or ``$SAFEACC_DRIVE_CYCLES``)
 and are skipped when it is absent.  A fast subset runs by default; every cycle with
 two instant stops each runs under ``-m slow``.
 """
