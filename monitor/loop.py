@@ -485,6 +485,14 @@ class Monitor:
                 faults = frozenset(self._faults)
                 output = self._fault_output(faults, self._rejected_seen)
                 self._send_output(output, tick, start, None)
+                self._send_acc_status()
+
+    def _send_acc_status(self) -> None:
+        """With the ACC, its AccStatus in a period without a decision (no LeadObject or
+        EgoState yet, or an internal error): the state as it stands, so the status stays
+        periodic (one per period, as its receivers' timeouts expect)."""
+        if self.driver is not None:
+            self._send("AccStatus", self.driver.status())
 
     def _count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -601,6 +609,7 @@ class Monitor:
             output = self._fault_output(frozenset(faults), rejected)
             self._send_output(output, tick, start, None, violations=violations)
             self._last_normal, self._hold = None, None
+            self._send_acc_status()
             return
         lead, t_l, verdict = self._lead
         ego, t_e = self._ego_frame

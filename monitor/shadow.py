@@ -21,6 +21,7 @@ log's timestamps.  A log recorded from bus-sim in lock-step (:class:`BusSim` wit
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import uuid
 from collections import Counter
@@ -34,6 +35,7 @@ from safeacc.can_bridge import database
 from safeacc.core.config import Config
 from safeacc.monitor.advanced import Factory
 from safeacc.monitor.clock import LockstepClock
+from safeacc.monitor.driver import DriverStats
 from safeacc.monitor.inputs import input_ids
 from safeacc.monitor.loop import Monitor, MonitorStats, PeriodRecord
 from safeacc.monitor.options import MonitorOptions
@@ -63,6 +65,9 @@ class ShadowResult:
     """Periods by SpeedCommand.Mode."""
     faults: dict[str, int] = field(default_factory=dict)
     """Periods with each MonitorStatus fault bit set."""
+    acc: DriverStats | None = None
+    """The ACC's counters (periods per state, engagements, take-over and FCW periods),
+    when it ran (``acc=True``)."""
 
     def report(self) -> dict[str, object]:
         """The result as plain JSON-able data."""
@@ -81,6 +86,7 @@ class ShadowResult:
             "fault_mode_periods": self.stats.fault_periods,
             "max_target_speed": max((r.target_speed for r in self.records), default=0.0),
             "min_accel_request": min((r.accel_request for r in self.records), default=0.0),
+            **({"acc": dataclasses.asdict(self.acc)} if self.acc is not None else {}),
         }
 
 
@@ -108,8 +114,10 @@ def shadow(
     *,
     solver: Factory | None = None,
     record: can.Listener | None = None,
+    acc: bool = False,
 ) -> ShadowResult:
-    """Run the monitor on the recorded ``log`` (module docstring).
+    """Run the monitor on the recorded ``log`` (module docstring); ``acc``: its ACC too,
+    on the log's DriverInput frames (:mod:`safeacc.monitor.driver`).
 
     Raises:
         ShadowError: unknown format, unreadable or damaged log, or a log without frames.
@@ -122,13 +130,14 @@ def shadow(
     period = config.control.period
     wanted = set(input_ids())
     db = database()
-    outputs = {db.get_message_by_name(n).frame_id for n in ("SpeedCommand", "MonitorStatus")}
+    sends = ("SpeedCommand", "MonitorStatus", *(("AccStatus",) if acc else ()))
+    outputs = {db.get_message_by_name(n).frame_id for n in (*sends, "AccStatus")}
     channel = f"safeacc-shadow-{uuid.uuid4().hex}"
     clock = LockstepClock()
     n = sent = 0
     with can.Bus(interface="virtual", channel=channel) as feed, \
             can.Bus(interface="virtual", channel=channel) as mon_bus:  # fmt: skip
-        monitor = Monitor(mon_bus, config, options, clock=clock, solver=solver)
+        monitor = Monitor(mon_bus, config, options, clock=clock, solver=solver, acc=acc)
         with monitor:
             t0: float | None = None
             k = ticked = 0
@@ -136,7 +145,7 @@ def shadow(
                 if t0 is None:
                     t0 = msg.timestamp
                 while msg.timestamp > t0 + k * period + 1e-9:  # the periods before it
-                    _tick(clock, feed, sent, t0 + k * period, k, record)
+                    _tick(clock, feed, sent, t0 + k * period, k, record, len(sends))
                     k, ticked = k + 1, sent
                 if record is not None and msg.arbitration_id not in outputs:
                     record.on_message_received(msg)  # (not a recorded monitor's commands)
@@ -146,11 +155,14 @@ def shadow(
             if t0 is None:
                 raise ShadowError(f"{path}: the log holds no frame")
             if sent > ticked:  # input frames after the last period run: their period
-                _tick(clock, feed, sent, t0 + k * period, k, record)
+                _tick(clock, feed, sent, t0 + k * period, k, record, len(sends))
     records = monitor.records
     modes = Counter(r.mode for r in records)
     faults = Counter(b for r in records for b in r.faults)
-    return ShadowResult(records, monitor.stats, n, sent, len(records), dict(modes), dict(faults))
+    drv = monitor.driver.stats if monitor.driver is not None else None
+    return ShadowResult(
+        records, monitor.stats, n, sent, len(records), dict(modes), dict(faults), drv
+    )
 
 
 def _tick(
@@ -160,13 +172,15 @@ def _tick(
     at: float,
     k: int,
     record: can.Listener | None,
+    frames: int,
 ) -> None:
-    """Release period ``k`` at ``at`` [s] and take the monitor's two frames of it."""
+    """Release period ``k`` at ``at`` [s] and take the monitor's ``frames`` frames of it
+    (SpeedCommand, MonitorStatus and, with the ACC, AccStatus)."""
     if not math.isfinite(at):
         raise ShadowError("the log's timestamps are not finite")
     clock.tick(sent, at)
     got = 0
-    while got < 2:
+    while got < frames:
         msg = feed.recv(timeout=60.0)
         if msg is None:
             raise ShadowError(f"the monitor sent nothing in period {k} (internal error)")

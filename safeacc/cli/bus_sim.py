@@ -54,6 +54,12 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     p.add_argument(
         "--with-monitor", action="store_true", help="run a monitor in this process, lock-step"
     )
+    p.add_argument(
+        "--driver", metavar="SCRIPT", default=None,
+        help='a scripted driver sending DriverInput each period, "TIME:KIND[:DURATION[:ACCEL]] '
+        '..." (e.g. "0:main_on 0.5:set 3:speed_up 8:gas:2:1.0 12:brake:1:-2"; the kinds of '
+        "safeacc.acc.controller.Action); --with-monitor then runs the monitor's ACC",
+    )  # fmt: skip
     mpc_fault_flag(p)
     p.add_argument(
         "--record", type=Path, metavar="FILE", default=None,
@@ -80,7 +86,14 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
     world = world_from_args(args, config)
     try:
         injected = [faults.parse(spec, config.control.period) for spec in args.fault]
-        solver = solver_factory(args, config, options.advanced)
+        acc = args.driver is not None
+        if acc:
+            from safeacc.monitor.driver import DriverSender, acc_mpc_config, parse_script
+
+            drive = parse_script(args.driver)
+            injected.append(DriverSender(script=drive, period=config.control.period))
+        mpc_config = acc_mpc_config(config) if acc else config
+        solver = solver_factory(args, mpc_config, options.advanced)
     except ValueError as exc:
         print(f"safeacc bus-sim: error: {exc}", file=sys.stderr)
         return 2
@@ -96,13 +109,15 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
     if bus is None:
         return 1
     monitor_bus = None
+    monitor: Monitor | None = None
     try:
         if args.with_monitor:
             monitor_bus = open_bus_or_none(args, "bus-sim")
             if monitor_bus is None:
                 return 1
             clock = LockstepClock()
-            with Monitor(monitor_bus, config, options, clock=clock, solver=solver):
+            monitor = Monitor(monitor_bus, config, options, clock=clock, solver=solver, acc=acc)
+            with monitor:
                 trace = run_bus_sim(
                     bus, scenario, config, options, clock=clock, faults=injected, world=world,
                     errors=errors, record=recorder,
@@ -124,7 +139,9 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
     metrics = trace.metrics()
     if args.json:
         stats = dataclasses.asdict(trace.extra["bus"].stats)
-        print(jsonout.dumps({**metrics, "bus": stats}))
+        drv = monitor.driver if monitor is not None else None
+        extra = {"acc": dataclasses.asdict(drv.stats)} if drv is not None else {}
+        print(jsonout.dumps({**metrics, "bus": stats, **extra}))
     else:
         print(f"bus-sim on {scenario.name}:")
         print(format_metrics(metrics))

@@ -19,7 +19,13 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from safeacc.cli.common import bus_flags, mpc_fault_flag, open_bus_or_none, setup_logging
+from safeacc.cli.common import (
+    bus_flags,
+    mpc_fault_flag,
+    open_bus_or_none,
+    setup_logging,
+    solver_factory,
+)
 
 
 def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -40,6 +46,11 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         help="advanced controller: built-in MPC, AdvancedCommand frames, or the learned policy "
         "(default: [monitor] advanced of the config, else mpc)",
     )
+    p.add_argument(
+        "--acc", action="store_true",
+        help="run the ACC (issue 14): read DriverInput, send AccStatus; the advanced "
+        "controller follows the driver's set speed and time gap (safeacc.monitor.driver)",
+    )  # fmt: skip
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument(
         "--record", type=Path, metavar="FILE", default=None,
@@ -103,7 +114,7 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
         bus.shutdown()
         return 2
     try:
-        with Monitor(bus, config, options, solver=solver, record=recorder):
+        with Monitor(bus, config, options, solver=solver, record=recorder, acc=args.acc):
             stop.wait(args.duration)
     finally:
         bus.shutdown()
@@ -112,19 +123,14 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     return 0
 
 
-def _solver(args: argparse.Namespace, config: Any, advanced: str = "mpc") -> Any:
-    """The worker's solver factory (the MPC, or the learned policy for ``advanced`` =
-    "learned", imported in the worker only), wrapped by the ``--mpc-fault`` faults
-    (ValueError if one is bad)."""
-    from safeacc.monitor.advanced import default_factory
+def _solver(args: argparse.Namespace, config: Any, advanced: str) -> Any:
+    """The worker's solver factory with the ``--mpc-fault`` faults (ValueError if one is
+    bad); with ``--acc`` on the ACC's MPC configuration (the driver's references)."""
+    if args.acc:
+        from safeacc.monitor.driver import acc_mpc_config
 
-    factory: Any = default_factory(advanced, config)
-    if args.mpc_fault:
-        from safeacc.monitor.faults import parse_solver
-
-        for spec in args.mpc_fault:
-            factory = parse_solver(spec, factory)
-    return factory
+        config = acc_mpc_config(config)
+    return solver_factory(args, config, advanced)
 
 
 def _shadow(args: argparse.Namespace) -> int:
@@ -143,17 +149,17 @@ def _shadow(args: argparse.Namespace) -> int:
     log: Path = args.shadow
     out: Path = args.out or log.with_name(log.stem + "-shadow")
     try:
-        solver = _solver(args, config)
+        solver = _solver(args, config, options.advanced)
         commands: list[can.Message] = []
         ours = {database().get_message_by_name(n).frame_id
-                for n in ("SpeedCommand", "MonitorStatus")}  # fmt: skip
+                for n in ("SpeedCommand", "MonitorStatus", "AccStatus")}  # fmt: skip
 
         class _Keep(can.Listener):
             def on_message_received(self, msg: can.Message) -> None:
                 if msg.arbitration_id in ours:
                     commands.append(msg)
 
-        result = shadow(log, config, options, solver=solver, record=_Keep())
+        result = shadow(log, config, options, solver=solver, record=_Keep(), acc=args.acc)
     except (ShadowError, ValueError) as exc:
         print(f"safeacc monitor: error: {exc}", file=sys.stderr)
         return 2

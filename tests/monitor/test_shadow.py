@@ -8,7 +8,7 @@ import json
 import can
 import pytest
 
-from safeacc.can_bridge import Codec
+from safeacc.can_bridge import Codec, database
 from safeacc.cli.main import main
 from safeacc.monitor import faults as F
 from safeacc.monitor.__main__ import main as fast_entry
@@ -118,6 +118,40 @@ def test_bus_sim_records_a_log_that_shadow_mode_replays(tmp_path, capsys) -> Non
     report = json.loads((out / "report.json").read_text())
     assert report["periods"] == live["bus"]["periods"] == 60
     assert report["rejected"] == {} and report["fault_mode_periods"] == 0
+
+
+def test_a_driven_acc_records_and_replays_with_acc(tmp_path, capsys) -> None:
+    """Issue 14 from the CLI: bus-sim with a scripted driver (engage, set speed +, a
+    brake-pedal cancel, resume) against the monitor's ACC, recorded; ``safeacc monitor
+    --shadow LOG --acc`` replays it to the same SpeedCommands and the same ACC counters,
+    and the replayed AccStatus is one frame per period."""
+    path = tmp_path / "acc.asc"
+    drive = "0:main_on 0.5:set 1:speed_up 3:brake:0.5:-2 5:resume"
+    args = ["bus-sim", "--interface", "virtual", "--channel", channel(), "--with-monitor",
+            "--scenario", "sinusoid", "--amplitude", "2", "--period", "20", "--duration", "8",
+            "--driver", drive, "--record", str(path), "--json",
+            "--log-level", "WARNING"]  # fmt: skip
+    assert main(args) == 0
+    live = json.loads(capsys.readouterr().out)
+    acc = live["acc"]
+    assert acc["engagements"] == 2 and acc["stale_periods"] == 0  # set, then resume
+    assert acc["states"]["STANDBY"] > 0 and acc["states"].get("FOLLOW", 0) > 0
+    assert live["collided"] is False
+    out = tmp_path / "replay"
+    assert main(["monitor", "--shadow", str(path), "--out", str(out), "--acc"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["periods"] == live["bus"]["periods"] == 80
+    assert report["acc"] == acc
+    codec = Codec()
+    recorded_commands = [codec.decode(m) for m in can.LogReader(path)
+                         if m.arbitration_id == 0x200]  # fmt: skip
+    replayed = [codec.decode(m) for m in can.LogReader(out / "commands.asc")
+                if m.arbitration_id == 0x200]  # fmt: skip
+    assert [c["AccelRequest"] for c in replayed] == [c["AccelRequest"] for c in recorded_commands]
+    status = database().get_message_by_name("AccStatus").frame_id
+    assert sum(m.arbitration_id == status for m in can.LogReader(out / "commands.asc")) == 80
+    bad = main(["bus-sim", "--interface", "virtual", "--with-monitor", "--driver", "0:honk"])
+    assert bad == 2 and "honk" in capsys.readouterr().err
 
 
 EXAMPLE = REPO_ROOT / "examples" / "monitor-sudden-brake.asc"
