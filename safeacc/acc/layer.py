@@ -26,7 +26,9 @@ about a virtual target: at d_c plus the gap error to the reference where that er
 negative (too close: the MPC backs off to the reference exactly, since the gap enters
 the cost affinely), moving at the smaller of the set speed and the *approach speed*,
 the lead's speed plus a closing speed that falls to 0 at the reference (a braking curve
-at ``acc.approach_brake`` far from it, linear near it).  Speed control (no target) is
+at ``acc.approach_brake`` far from it, linear near it) and below the lead's speed inside
+it (a back-off linear in the gap error, at most the closing speed's declared error: it
+takes up a sensor bias the MPC's gap cost alone left standing).  Speed control (no target) is
 the virtual target at d_c moving at the set speed.  The MPC's horizon (1 s) is too
 short to see a slow car 100 m ahead; the approach speed makes it slow down in time, at
 about ``acc.approach_brake``.  Everything is continuous in the gap, so the MPC's
@@ -36,9 +38,11 @@ The gap reference (:func:`gap_reference`) is the larger of the driver's time gap
 d0 + t_gap v (ISO 15622), and the *envelope gap* (:func:`envelope_gap`): the smallest gap
 at which v_max stays ``acc.vmax_margin`` above the speed, with the acceleration at the
 comfort limit, its measurement error, and the widening of the frames' alignment at
-``acc.offset_budget`` of sampling offset.  Asking for no less keeps steady following
-inside v_max with a margin: the Switch does not fall to v_max every period (the chatter
-of issue 14) and a sampling offset within the budget does not reach the emergency rule.
+``acc.offset_budget`` of sampling offset, plus the :func:`tracking_deficit`, how far
+inside the reference steady following may settle when the measured closing speed errs
+by its declared bound.  Asking for no less keeps steady following inside v_max with a
+margin: the Switch does not fall to v_max every period (the chatter of issue 14) and a
+sampling offset within the budget does not reach the emergency rule.
 """
 
 from __future__ import annotations
@@ -88,6 +92,13 @@ class LayerParams:
     in the comfort limits, (a_c + b_c) / tau_min at the lowest speed."""
     max_accel: Num
     """a_m [m/s^2]: vehicle.max_accel (an exact rational in the proofs)."""
+    max_brake: float
+    """B [m/s^2]: vehicle.max_brake, the ego's largest deceleration (the alignment of
+    the frames raises the speed by B times the offset when the lead frame is the older,
+    :func:`safeacc.monitor.glue.align`)."""
+    closing_error: float
+    """[m/s]: bound on the error of the measured closing speed the MPC is given, lead
+    speed minus ego speed: uncertainty.lead_speed_error + uncertainty.ego_speed_error."""
     brake: Num
     """b [m/s^2]: safe.emergency_brake (an exact rational in the proofs)."""
     latency: float
@@ -111,6 +122,8 @@ class LayerParams:
             ),
             comfort_rate=(accel_low + brake_low) / config.uncertainty.actuator_lag_min,
             max_accel=config.vehicle.max_accel,
+            max_brake=config.vehicle.max_brake,
+            closing_error=config.uncertainty.lead_speed_error + config.uncertainty.ego_speed_error,
             brake=config.safe.emergency_brake,
             latency=config.uncertainty.latency,
             lag=config.vehicle.actuator_lag,
@@ -196,11 +209,19 @@ def conditions(
 def envelope_gap(p: LayerParams, speed: float) -> float:
     """The smallest gap [m] (to ``ENVELOPE_TOLERANCE``, rounded up) at which v_max, for
     the acceleration at the comfort limit and the sampling offset ``acc.offset_budget``,
-    is at least ``speed + acc.vmax_margin`` [m/s] (module docstring)."""
+    is at least ``speed + acc.vmax_margin`` [m/s] (module docstring).
+
+    The offset widens the measurements as :func:`safeacc.monitor.glue.align` does for
+    an offset of either sign up to the budget t_o: the acceleration by the comfort
+    rate times t_o, the speed by max(a_m, B) t_o (a_m t_o when the lead frame is the
+    newer, B t_o when it is the older: the ego may have been braking at B since).
+    The rise counted was a_m t_o before, though the monitor's LeadObject is the older
+    frame: at 40 ms the decision's speed was raised by 0.48 m/s (B = 12 m/s^2), of which
+    the envelope counted 0.15 m/s (a_m = 3 m/s^2 over the 50 ms budget)."""
     acc = p.acc
     budget = acc.offset_budget
     accel = acc.comfort(speed)[0] + p.comfort_rate * budget
-    raised = speed + p.max_accel * budget
+    raised = speed + max(p.max_accel, p.max_brake) * budget
     want = speed + acc.vmax_margin
 
     def enough(gap: float) -> bool:
@@ -221,20 +242,45 @@ def time_gap_target(p: LayerParams, setting: int, speed: float) -> float:
     return p.acc.standstill_gap + p.acc.time_gap(setting) * max(speed, 0.0)
 
 
+def tracking_deficit(p: LayerParams) -> float:
+    """[m]: how far inside the gap reference steady following may settle when the
+    measured closing speed errs by its bound ``p.closing_error`` (delta = lead speed
+    error + ego speed error), with the approach speed's back-off
+    (:func:`approach_speed`): delta / ``acc.approach_gain``.
+
+    In steady following the true speeds are equal, so the MPC's measured ego speed is
+    off the measured lead speed by at most delta; the MPC settles where its target
+    speed, lead + k e (k = approach_gain, e < 0 the gap error; the back-off is capped at
+    delta, so it reaches k e = -delta), meets its own speed, and its own gap cost only
+    adds to the back-off: |e| <= delta / k.  Without the back-off the MPC's gap cost
+    alone (its 1 s horizon, weights ``acc.mpc_weights``) held the error: with the bus's
+    biased errors (delta = 0.25 m/s) it settled about 5 m inside the reference, which
+    took 1.7 m/s of v_max (issue 14)."""
+    return p.closing_error / p.acc.approach_gain
+
+
 def gap_reference(p: LayerParams, setting: int, speed: float) -> float:
-    """The gap [m] the MPC is asked to keep: the time gap, at least the envelope gap."""
-    return max(time_gap_target(p, setting, speed), envelope_gap(p, speed))
+    """The gap [m] the MPC is asked to keep: the time gap, at least the envelope gap
+    plus the :func:`tracking_deficit` (so that the car stays ``acc.vmax_margin`` below
+    v_max wherever within the declared errors steady following settles)."""
+    return max(time_gap_target(p, setting, speed), envelope_gap(p, speed) + tracking_deficit(p))
 
 
 def approach_speed(p: LayerParams, gap_error: float, lead_speed: float) -> float:
     """The speed [m/s] at which to approach a target ``gap_error`` [m] beyond the gap
     reference: the lead's speed plus the closing speed from which the error is taken
     up at ``acc.approach_brake``, sqrt(2 b_a e), and near the reference the linear
-    ``acc.approach_gain`` e (the smaller of the two; 0 at or inside the reference).
-    Behind a stopped lead (below :data:`STOPPED_LEAD`) the braking curve alone, so the
-    car comes to a stop at the reference instead of creeping towards it."""
-    e = max(gap_error, 0.0)
+    ``acc.approach_gain`` e (the smaller of the two).  Inside the reference (e < 0) the
+    lead's speed less the back-off -k e, at most ``p.closing_error``: enough to take up a
+    bias of the measured closing speed (:func:`tracking_deficit`), and no more, so a
+    cut-in is still taken up by the MPC's gap cost as before (never below 0: the lead
+    does not reverse).  Behind a stopped lead
+    (below :data:`STOPPED_LEAD`) the braking curve alone (0 inside the reference), so
+    the car comes to a stop at the reference instead of creeping towards it."""
     acc = p.acc
+    if gap_error < 0.0 and lead_speed >= STOPPED_LEAD:
+        return max(lead_speed - min(-acc.approach_gain * gap_error, p.closing_error), 0.0)
+    e = max(gap_error, 0.0)
     braking = math.sqrt(2.0 * acc.approach_brake * e)
     if lead_speed < STOPPED_LEAD:  # stop at the reference in finite time, not creep
         return braking

@@ -233,8 +233,8 @@ def test_cut_in_and_cut_out_are_target_changes(kind: str) -> None:
     assert trace.gap[-1] == pytest.approx(final_ref, abs=1.0)
     if kind == "cut-out":  # resumes towards the set speed at comfort acceleration
         assert trace.ego_speed[-1] == pytest.approx(25.0, abs=0.3)
-        after = [r for r in recs if r.time > 20.0]
-        assert max(r.request for r in after) <= CONFIG.acc.comfort(20.0)[0] + 1e-9
+        after = [(r, v) for r, v in zip(recs, trace.ego_speed, strict=False) if r.time > 20.0]
+        assert all(r.request <= CONFIG.acc.comfort(v)[0] + 1e-9 for r, v in after)
 
 
 def test_the_acc_never_sends_more_than_the_decision_or_than_v_max_allows() -> None:

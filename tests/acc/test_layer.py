@@ -26,7 +26,9 @@ def test_envelope_gap_grows_with_speed_and_is_the_smallest() -> None:
     v = 20.0
     g = layer.envelope_gap(P, v)
     accel = CONFIG.acc.comfort(v)[0] + P.comfort_rate * CONFIG.acc.offset_budget
-    raised = v + P.max_accel * CONFIG.acc.offset_budget
+    # the alignment's widening for an offset of either sign: B t_o when the lead frame is
+    # the older (safeacc.monitor.glue.align)
+    raised = v + max(P.max_accel, P.max_brake) * CONFIG.acc.offset_budget
 
     def margin(gap: float) -> float:
         return layer.vmax_of(P, Measured(gap, raised, accel, 0.0))[1] - (raised - v) - v
@@ -35,9 +37,28 @@ def test_envelope_gap_grows_with_speed_and_is_the_smallest() -> None:
     assert margin(g - 2 * layer.ENVELOPE_TOLERANCE) < CONFIG.acc.vmax_margin
 
 
+def test_gap_reference_allows_for_the_tracking_deficit() -> None:
+    """Steady following settles at most delta / k inside the reference (delta the
+    closing speed's error bound): the reference is that much beyond the envelope gap."""
+    deficit = layer.tracking_deficit(P)
+    assert deficit == pytest.approx(
+        (CONFIG.uncertainty.lead_speed_error + CONFIG.uncertainty.ego_speed_error)
+        / CONFIG.acc.approach_gain
+    )
+    for v in (0.0, 5.0, 10.0, 20.0, 30.0):
+        ref = layer.gap_reference(P, 2, v)
+        assert ref >= layer.envelope_gap(P, v) + deficit
+        assert ref >= layer.time_gap_target(P, 2, v)
+
+
 def test_approach_speed_is_continuous_and_zero_at_the_reference() -> None:
     assert layer.approach_speed(P, 0.0, 12.0) == 12.0
-    assert layer.approach_speed(P, -5.0, 12.0) == 12.0
+    # Inside the reference: the back-off k e, at most the closing speed's error bound.
+    k, delta = CONFIG.acc.approach_gain, P.closing_error
+    assert layer.approach_speed(P, -1.0, 12.0) == pytest.approx(12.0 - k)
+    assert layer.approach_speed(P, -5.0, 12.0) == pytest.approx(12.0 - delta)
+    assert layer.approach_speed(P, -1e-9, 12.0) == pytest.approx(12.0)
+    assert layer.approach_speed(P, -5.0, 0.0) == 0.0
     assert layer.approach_speed(P, 1.0, 12.0) == pytest.approx(12.3)
     far = layer.approach_speed(P, 100.0, 5.0)
     assert far == pytest.approx(5.0 + math.sqrt(2 * CONFIG.acc.approach_brake * 100.0))
@@ -60,7 +81,8 @@ def test_advanced_observation_targets() -> None:
     close = Observation(ref - 5.0, 20.0, 0.0, 18.0, -0.5)
     got = layer.advanced_observation(P, FOLLOW, close, target=True)
     assert got.gap == pytest.approx(CONFIG.mpc.gap_target - 5.0)
-    assert (got.lead_speed, got.lead_accel) == (18.0, -0.5)
+    assert got.lead_speed == pytest.approx(layer.approach_speed(P, -5.0, 18.0))
+    assert got.lead_accel == -0.5
     # A fast lead beyond the reference: the set speed caps the target.
     beyond = layer.advanced_observation(P, FOLLOW, Observation(ref + 50, 20.0, 0.0, 24.0), True)
     assert beyond.lead_speed == 25.0 and beyond.gap == CONFIG.mpc.gap_target

@@ -135,24 +135,16 @@ def test_steady_following_with_sampling_offset_no_emergency_no_chatter(offset: f
     assert all(s["TargetDetected"] == 1 and s["TakeOverRequest"] == 0 for s in r.status[10:])
 
 
-KNOWN_EMERGENCY = pytest.mark.xfail(
-    strict=True,
-    reason="since the lag credit of issue 13 (v_max lower), 40 ms with every error biased "
-    "at its bound gives 3 EMERGENCY periods at 34 s: the ACC's envelope gap does not yet "
-    "keep enough margin (known, reported)",
-)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("offset", "kind"),
-    [
-        *[(o, k) for o in (0.0, 0.02, 0.03) for k in ("bias", "uniform")],
-        pytest.param(0.04, "bias", marks=KNOWN_EMERGENCY),
-        (0.04, "uniform"),
-    ],
+    [(o, k) for o in (0.0, 0.02, 0.03, 0.04, 0.05) for k in ("bias", "uniform")],
 )
 def test_steady_following_offsets_within_the_budget(offset: float, kind: str) -> None:
+    """Offsets up to acc.offset_budget with the errors biased at their bounds or uniform.
+    With every error biased the MPC's measured closing speed errs by 0.25 m/s: before
+    the gap reference allowed for the steady deficit that leaves (and for the B t_o the
+    alignment adds to the speed), 40 ms gave 3 EMERGENCY periods at 34 s, 50 ms 6."""
     f = steady(run(following(), engaged(), offset=offset, kind=kind))
     assert f["emergency_total"] == 0 and f["requests_below"] == 0
     assert f["chatter_per_min"] <= 3.0
