@@ -269,7 +269,8 @@ def mutants(path: str, functions: set[str] | None) -> list[tuple[Mutant, str]]:
 
 
 def _prove(workdir: Path, config: Path | None, timeout: float) -> tuple[bool, str]:
-    cmd = [sys.executable, "-m", "safeacc", "prove", "--fail-fast", "--timeout", str(timeout)]
+    cmd = [sys.executable, "-m", "safeacc", "prove", "--fail-fast", "--jobs", "1"]
+    cmd += ["--timeout", str(timeout)]  # one process: the workers are the mutants
     if config is not None:
         cmd += ["--config", str(config)]
     env = dict(os.environ, PYTHONPATH=str(workdir))

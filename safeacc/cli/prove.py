@@ -9,7 +9,7 @@ import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from safeacc.cli.common import add_config_flag, config_from_args, output_file
+from safeacc.cli.common import add_config_flag, config_from_args, count, output_file
 
 if TYPE_CHECKING:
     from safeacc.proofs.core import Result
@@ -25,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--fail-fast", action="store_true", help="stop at the first obligation that fails"
     )
+    p.add_argument(
+        "--jobs", type=count(1), default=2, metavar="N",
+        help="prove in N processes (default 2; 1: in this process)",
+    )  # fmt: skip
 
 
 def render(results: Sequence[Result]) -> str:
@@ -55,7 +59,10 @@ def run(args: argparse.Namespace) -> int:
 
     config = config_from_args(args)  # a bad file: safeacc.cli.main reports it, exit 2
     start = time.perf_counter()
-    results = run_all(config, timeout_s=args.timeout, only=args.only, fail_fast=args.fail_fast)
+    results = run_all(
+        config, timeout_s=args.timeout, only=args.only, fail_fast=args.fail_fast,
+        jobs=args.jobs,
+    )  # fmt: skip
     if not results:
         print(f"safeacc prove: error: no obligation matches --only {args.only}", file=sys.stderr)
         return 2

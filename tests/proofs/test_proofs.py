@@ -63,6 +63,25 @@ def test_every_obligation_passes_on_every_example(path):
     assert all(r.passed for r in results), [(r.number, r.status) for r in results if not r.passed]
 
 
+def _outcome(results, values=True):
+    return [(r.number, r.status, r.assumptions, values and r.counterexample) for r in results]
+
+
+def test_parallel_proving_gives_the_results_of_one_process():
+    """``safeacc prove --jobs 2``: the same obligations, in the same order, with the same
+    outcomes as one process, and the same counterexamples on every run (each obligation
+    in a fresh fork); with ``fail_fast`` it stops after the first failure in order."""
+    cfg = Config()
+    two = run_all(cfg, only="4", jobs=2)
+    assert _outcome(run_all(cfg, only="4", jobs=2)) == _outcome(two)  # (before z3 runs here)
+    assert _outcome(two, values=False) == _outcome(run_all(cfg, only="4"), values=False)
+    assert any(r.counterexample for r in two)  # 4c's, compared by value above
+    bad = cfg.replace(safe={"vmax_model": "ideal"})
+    one, par = run_all(bad, fail_fast=True), run_all(bad, fail_fast=True, jobs=2)
+    assert _outcome(par, values=False) == _outcome(one, values=False)
+    assert not one[-1].passed and all(r.passed for r in one[:-1])
+
+
 def test_ideal_vmax_is_unsafe_with_lag_and_the_replay_collides():
     cfg = Config().replace(safe={"vmax_model": "ideal"})
     results = _by_number(run_all(cfg, only="5l"))
