@@ -53,6 +53,7 @@ def run(repeats: int = DEFAULT_REPEATS) -> dict[str, Any]:
         relative_json = Path(tmp) / "relative.json"
         commands = {
             "prove_default": [py, "-m", "safeacc", "prove"],
+            "prove_one_process": [py, "-m", "safeacc", "prove", "--jobs", "1"],
             "prove_relative": [
                 py, "-m", "safeacc", "prove", "--config", str(RELATIVE_CONFIG),
                 "--json", str(relative_json),
@@ -93,7 +94,8 @@ def format_report(r: dict[str, Any]) -> str:
         "|---|---|---|",
     ]
     labels = {
-        "prove_default": "`safeacc prove` (defaults)",
+        "prove_default": "`safeacc prove` (defaults, 2 processes)",
+        "prove_one_process": "`safeacc prove --jobs 1` (baseline: one process)",
         "prove_relative": f"`safeacc prove --config {RELATIVE_CONFIG}`",
         "import_prove": "`python -c 'import safeacc.cli.prove'` (baseline: imports only)",
         "python": "`python -c pass` (the interpreter)",

@@ -14,11 +14,11 @@ from collections.abc import Callable, Sequence
 from importlib import metadata
 from typing import NoReturn
 
-from safeacc.cli import bus_sim, evaluate, falsify, monitor, prove, simulate, train
+from safeacc.cli import bus_sim, evaluate, falsify, monitor, prove, replay, simulate, train
 
 Handler = Callable[[argparse.Namespace], int]
 
-COMMANDS = (simulate, evaluate, prove, monitor, bus_sim, falsify, train)
+COMMANDS = (simulate, evaluate, prove, monitor, replay, bus_sim, falsify, train)
 """The command modules, in the order ``--help`` lists them."""
 DESCRIPTION = (
     "The hybrid collision-avoidance controller of Wang, Zheng, Zhang and Sifakis (MPC "

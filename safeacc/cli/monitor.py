@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import signal
 import sys
 import threading
@@ -26,6 +25,7 @@ from safeacc.cli.common import (
     setup_logging,
     solver_factory,
 )
+from safeacc.cli.replay import add_shadow_flags
 
 
 def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -60,13 +60,9 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     p.add_argument(
         "--shadow", type=Path, metavar="LOG", default=None,
         help="shadow mode: run on a recorded bus log (.asc, .blf, .log, .csv, .mf4) on its own "
-        "clock, never send; write what it would have commanded into --out",
+        "clock, never send; write what it would have commanded into --out (= safeacc replay)",
     )  # fmt: skip
-    p.add_argument(
-        "--out", type=Path, metavar="DIR", default=None,
-        help="shadow mode: the folder for commands.<suffix of LOG> and report.json "
-        "(default: LOG without its suffix, plus -shadow)",
-    )  # fmt: skip
+    add_shadow_flags(p)
     mpc_fault_flag(p)
     p.set_defaults(handler=cmd_monitor)
 
@@ -134,41 +130,7 @@ def _solver(args: argparse.Namespace, config: Any, advanced: str) -> Any:
 
 
 def _shadow(args: argparse.Namespace) -> int:
-    """``--shadow LOG``: the monitor on the log; commands.<suffix> and report.json into
-    ``--out``.  2 with one line on stderr for a bad log (nothing is written then)."""
-    import can
+    """``--shadow LOG``: :func:`safeacc.cli.replay.run` (``safeacc replay LOG``)."""
+    from safeacc.cli import replay
 
-    from safeacc.can_bridge import database
-    from safeacc.monitor.options import load, validate_options
-    from safeacc.monitor.shadow import ShadowError, shadow
-
-    setup_logging(args.log_level if args.log_level != "INFO" else "WARNING")
-    config, options = load(args.config)
-    if args.advanced is not None:
-        options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
-    log: Path = args.shadow
-    out: Path = args.out or log.with_name(log.stem + "-shadow")
-    try:
-        solver = _solver(args, config, options.advanced)
-        commands: list[can.Message] = []
-        ours = {database().get_message_by_name(n).frame_id
-                for n in ("SpeedCommand", "MonitorStatus", "AccStatus")}  # fmt: skip
-
-        class _Keep(can.Listener):
-            def on_message_received(self, msg: can.Message) -> None:
-                if msg.arbitration_id in ours:
-                    commands.append(msg)
-
-        result = shadow(log, config, options, solver=solver, record=_Keep(), acc=args.acc)
-    except (ShadowError, ValueError) as exc:
-        print(f"safeacc monitor: error: {exc}", file=sys.stderr)
-        return 2
-    out.mkdir(parents=True, exist_ok=True)
-    suffix = log.suffix if log.suffix.lower() in (".asc", ".blf", ".log", ".csv") else ".asc"
-    with can.Logger(str(out / f"commands{suffix}")) as writer:
-        for msg in commands:
-            writer.on_message_received(msg)
-    report = result.report()
-    (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
-    print(json.dumps({"out": str(out), **report}, sort_keys=True))
-    return 0
+    return replay.run(args.shadow, args, "safeacc monitor")

@@ -66,6 +66,13 @@ def test_the_cli_writes_the_commands_and_a_report(tmp_path) -> None:
     assert report["modes"] == dict(live.modes())
     commands = [m for m in can.LogReader(out / "commands.asc") if m.arbitration_id == 0x200]
     assert len(commands) == len(live.records)
+    again = tmp_path / "replay"  # `safeacc replay LOG` is the same, with the plot
+    assert main(["replay", str(path), "--out", str(again)]) == 0
+    assert json.loads((again / "report.json").read_text()) == report
+    assert (again / "commands.asc").read_bytes().count(b"\n") == (
+        (out / "commands.asc").read_bytes().count(b"\n")
+    )
+    assert (again / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize(
@@ -88,6 +95,10 @@ def test_bad_logs_give_one_line(tmp_path, capsys, name: str, text: str, needle: 
     assert not (tmp_path / "o").exists()
     assert fast_entry(["--shadow", str(path), "--out", str(tmp_path / "o")]) == 2
     assert needle in capsys.readouterr().err
+    assert main(["replay", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("safeacc replay: error:") and needle in err[0]
+    assert not (tmp_path / "o").exists()
 
 
 def test_the_fast_entry_point_does_not_load_the_other_commands(tmp_path, capsys) -> None:
@@ -100,7 +111,10 @@ def test_the_fast_entry_point_does_not_load_the_other_commands(tmp_path, capsys)
             "print(sorted(m for m in sys.modules if m.startswith('safeacc.cli.')))")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=REPO_ROOT).stdout  # fmt: skip
-    assert out.strip() == "['safeacc.cli.choices', 'safeacc.cli.common', 'safeacc.cli.monitor']"
+    assert out.strip() == (
+        "['safeacc.cli.choices', 'safeacc.cli.common', 'safeacc.cli.monitor', "
+        "'safeacc.cli.replay']"
+    )
     assert fast_entry(["--shadow", str(tmp_path / "none.asc")]) == 2
     assert "no such log" in capsys.readouterr().err
 
