@@ -22,6 +22,8 @@ BATCH_CHUNK = 5000
 """``safeacc.falsify.batch.BATCH_CHUNK``."""
 OBJECTIVES = ("min_gap", "min_ttc")
 """``safeacc.falsify.campaign.OBJECTIVES``."""
+WORLDS = ("declared", "model")
+"""``safeacc.falsify.worlds.WORLDS``."""
 EXECUTORS = ("local", "ray")
 """``safeacc.sim.executors.KINDS``."""
 INITIAL_GAP = 10.0

@@ -151,7 +151,9 @@ def add_world_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--world", choices=("model", "inside"), default="model",
         help="'inside': the worst world the declared [uncertainty] admits (every error "
-        "biased at its bound, the largest lag, the full latency); flags below override it",
+        "biased at its bound, the lag applying at the fastest and releasing at the slowest "
+        "declared, the full latency, the steepest downhill, tyres at brake_min); flags below "
+        "override it (--true-lag: a constant lag)",
     )  # fmt: skip
     g.add_argument("--true-lag", type=float, default=None, help="true actuator lag tau [s]")
     g.add_argument("--latency", type=float, default=None, help="sample -> actuator delay [s]")
@@ -184,8 +186,11 @@ def world_from_args(args: argparse.Namespace, config: Config) -> World:
         "seed": args.world_seed,
     }
     try:
+        constant = args.true_lag is not None
         return World(
-            actuator_lag=args.true_lag if args.true_lag is not None else base.actuator_lag,
+            actuator_lag=args.true_lag if constant else base.actuator_lag,
+            lag=None if constant else base.lag,  # inside: the direction-dependent lag
+            road=base.road,
             latency=args.latency if args.latency is not None else base.latency,
             latency_model=args.latency_model or base.latency_model,
             latency_seed=args.world_seed,

@@ -46,6 +46,7 @@ def cmd_falsify(args: argparse.Namespace) -> int:
     """The campaign, its outputs and the summary lines (bad input: safeacc.cli.main, 2)."""
     from safeacc import data
     from safeacc.falsify import margin as falsify_margin
+    from safeacc.falsify import worlds
     from safeacc.falsify.campaign import random_campaign, search_campaign, worst
     from safeacc.falsify.families import Context, load_cycles
     from safeacc.falsify.report import write
@@ -59,7 +60,7 @@ def cmd_falsify(args: argparse.Namespace) -> int:
     cycles = load_cycles(cycles_dir) if cycles_dir is not None else ()
     families = _families(args.families, bool(cycles))
     controllers = _controllers(args.controller)
-    ctx = Context(config, cycles)
+    ctx = Context(config, cycles, worlds.params(config) if args.world == "declared" else ())
     start = time.perf_counter()
     with make_executor(args.executor, args.address, args.workers) as ex:
         started = time.perf_counter()  # the executor is up (Ray's start-up takes seconds)
@@ -96,7 +97,8 @@ def cmd_falsify(args: argparse.Namespace) -> int:
     ran = runs - camp.resumed  # the runs read from a checkpoint took no time here
     meta = {
         "n": args.n,
-        "backend": args.backend,
+        "backend": args.backend if args.world == "model" else "single",
+        "world": args.world,
         "batch_size": args.batch_size,
         "executor": args.executor,
         "address": args.address,
@@ -176,6 +178,13 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         help="CMA-ES search minimising --objective instead of random sampling",
     )
     p.add_argument("--objective", choices=choices.OBJECTIVES, default="min_gap")
+    p.add_argument(
+        "--world", choices=choices.WORLDS, default="declared",
+        help="declared (default): each scenario also draws its world inside the declared "
+        "[uncertainty] (a lag changing inside its range, the grade, the tyres down to "
+        "brake_min, every sensor error at its bound, the latency; safeacc.falsify.worlds), "
+        "run one by one; model: the model's own world (the batched simulator's)",
+    )  # fmt: skip
     p.add_argument(
         "--families",
         default=None,

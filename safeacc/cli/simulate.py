@@ -39,16 +39,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from safeacc.paper.plots import plot_trace
     from safeacc.sim.simulation import simulate
 
-    config, recorded = config_from_args(args), None
+    config, recorded, world = config_from_args(args), None, None
     if args.scenario_file is not None:
         from safeacc.falsify.report import read_scenario_file
+        from safeacc.falsify.worlds import world as spec_world
 
         replay = read_scenario_file(args.scenario_file)
         config = config if args.config else replay.config  # the campaign's configuration
         recorded = replay.outcome
-    trace = simulate(
-        args.controller, scenario_from_args(args), config, world_from_args(args, config)
-    )
+        if args.world == "model":  # the campaign's world, unless --world inside is given
+            world = spec_world(replay.spec, config)
+    if world is None:
+        world = world_from_args(args, config)
+    trace = simulate(args.controller, scenario_from_args(args), config, world)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     rows = trace.rows()

@@ -50,6 +50,7 @@ from safeacc.falsify import batch as falsify_batch
 from safeacc.falsify.batch import BATCH_CHUNK, Records, SampledSpecs
 from safeacc.falsify.checkpoint import Checkpoint, campaign_key
 from safeacc.falsify.families import Context, ScenarioSpec, decode, parameters, sample
+from safeacc.falsify.worlds import world
 from safeacc.sim.executors import Executor
 from safeacc.sim.simulation import Trace, simulate
 
@@ -94,7 +95,7 @@ def outside_invariant(trace: Trace, spec: ScenarioSpec) -> bool:
 
 def run_job(job: Job) -> dict[str, Any]:
     """Simulate one job; its record (small, JSON-able, deterministic)."""
-    trace = simulate(job.controller, job.spec.scenario(), job.config)
+    trace = simulate(job.controller, job.spec.scenario(), job.config, world(job.spec, job.config))
     m = trace.metrics()
     impact = float(trace.ego_speed[-1] - trace.lead_speed[-1]) if trace.collided else 0.0
     return {
@@ -177,7 +178,8 @@ def random_campaign(
 ) -> Campaign:
     """``n`` random scenarios (indices 0..n-1 of ``seed``) for every controller.
 
-    ``backend`` "batch": mpc, safe and hybrid on the batched simulator, ``chunk``
+    ``backend`` "batch": mpc, safe and hybrid on the batched simulator (in the model's
+    own world; a campaign in a declared world, ``ctx.world``, runs one by one), ``chunk``
     scenarios per executor item (:func:`safeacc.falsify.batch.random_parts`), the others
     one by one, :data:`SINGLE_CHUNK` at a time; "single": every controller one by one.
     With ``checkpoint`` (a folder) every finished chunk is kept there; with ``resume``
@@ -185,7 +187,8 @@ def random_campaign(
     (:mod:`safeacc.falsify.checkpoint`): the campaign is the uninterrupted one.
     """
     _check(controllers, n, families)
-    chosen = falsify_batch.backends(controllers, backend)
+    # The batched simulator runs the model's own world only: a declared one runs singly.
+    chosen = falsify_batch.backends(controllers, "single" if ctx.world else backend)
     batched = [c for c in controllers if chosen[c] == "batch"]
     single = [c for c in controllers if chosen[c] == "single"]
     camp = Campaign("random", seed, tuple(families), tuple(controllers), backends=chosen)

@@ -50,6 +50,7 @@ def campaign_key(
         "chunk": chunk,
         "config_sha256": hashlib.sha256(repr(ctx.config).encode()).hexdigest(),
         "cycles_sha256": hashlib.sha256(repr(ctx.cycles).encode()).hexdigest(),
+        "world_sha256": hashlib.sha256(repr(ctx.world).encode()).hexdigest(),
     }
 
 

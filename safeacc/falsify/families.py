@@ -103,6 +103,9 @@ class Context:
 
     config: Config
     cycles: tuple[Cycle, ...] = ()
+    world: tuple[Param, ...] = ()
+    """The world's coordinates (:func:`safeacc.falsify.worlds.params`: the declared
+    bounds, drawn per scenario), () for the model's own world."""
 
 
 @dataclass(frozen=True)
@@ -553,7 +556,7 @@ def family(name: str) -> Family:
 
 def parameters(name: str, ctx: Context) -> tuple[Param, ...]:
     """All unit-cube coordinates of family ``name``: its own, the event's, the start's."""
-    return family(name).params(ctx) + EVENT_PARAMS + START_PARAMS
+    return family(name).params(ctx) + EVENT_PARAMS + START_PARAMS + ctx.world
 
 
 @dataclass(frozen=True)
@@ -650,6 +653,7 @@ def decode(
     start = decode_start(values, ctx.config)
     for p in START_PARAMS:
         del values[p.name]
+    world = {p.name: values.pop(p.name) for p in ctx.world}  # the family's are the rest
     fam = family(name)
     fam.snap(values, ctx)
     source = fam.source(values, ctx)
@@ -659,7 +663,7 @@ def decode(
     values["event_time"] = float(values["event_time"]) * span
     return ScenarioSpec(
         family=name,
-        params=values,
+        params=values | world,
         start=start,
         seed=seed,
         index=index,

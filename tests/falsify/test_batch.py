@@ -99,7 +99,8 @@ def test_batch_worst_cases_replay_one_by_one(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "camp"
-    args = ["falsify", "--controller", "mpc", "--controller", "hybrid", "--n", "24",
+    args = ["falsify", "--world", "model", "--controller", "mpc", "--controller", "hybrid",
+            "--n", "24",
             "--seed", "4", "--out", str(out), "--workers", "1", "--quiet", "--worst", "2",
             "--families", "cruise_brake,sinusoid,cut_in"]  # fmt: skip
     assert main(args) == 0

@@ -11,6 +11,7 @@ import pytest
 import safeacc
 from safeacc.cli.main import main
 from safeacc.core.config import Config
+from safeacc.falsify import worlds
 from safeacc.falsify.batch import load_records
 from safeacc.falsify.campaign import (
     OUTSIDE_PENALTY,
@@ -157,7 +158,9 @@ def test_cli_writes_the_summary_and_worst_cases_that_replay(
         for rel in s["worst"]:
             replay = read_scenario_file(out / rel)
             assert replay.config == Config()
-            trace = safeacc.simulate(name, replay.spec.scenario(), replay.config)
+            world = worlds.world(replay.spec, replay.config)  # the declared one (default)
+            assert world is not None
+            trace = safeacc.simulate(name, replay.spec.scenario(), replay.config, world)
             m = trace.metrics()
             assert m["collided"] == replay.outcome["collided"]
             assert m["min_gap"] == replay.outcome["min_gap"]  # the same run, bit for bit

@@ -94,7 +94,8 @@ def test_records_round_trip_through_npz(tmp_path: Path) -> None:
 def test_falsify_resume_on_the_command_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    flags = ["--controller", "hybrid", "--controller", "idm", "--n", "12", "--seed", "3",
+    flags = ["--world", "model", "--controller", "hybrid", "--controller", "idm", "--n", "12",
+             "--seed", "3",
              "--no-cycles", "--families", "sinusoid,cut_in", "--workers", "1", "--quiet",
              "--batch-size", "5", "--worst", "2"]  # fmt: skip
     assert main(["falsify", *flags, "--out", str(tmp_path / "whole")]) == 0
