@@ -151,3 +151,19 @@ def test_a_bad_executor_flag_leaves_no_folder(
     err = _refused(["evaluate", "--address", "x", "--no-cycles", "--out", str(out)], capsys)
     assert "--address is for --executor ray only" in err
     assert not out.exists()
+
+
+def test_world_inside_from_the_flags_is_the_declared_worst_world() -> None:
+    """``--world inside`` is :meth:`World.inside`: the direction-dependent lag and the
+    road (steepest downhill, tyres at brake_min) too; ``--true-lag`` makes it constant."""
+    from safeacc.cli.common import world_from_args
+    from safeacc.core.config import load_config
+    from safeacc.sim.world import World
+    from tests.conftest import REPO_ROOT
+
+    config = load_config(REPO_ROOT / "examples" / "realistic_brakes.toml")
+    args = build_parser().parse_args(["simulate", "--world", "inside"])
+    assert world_from_args(args, config) == World.inside(config)
+    args = build_parser().parse_args(["simulate", "--world", "inside", "--true-lag", "0.4"])
+    w = world_from_args(args, config)
+    assert w.lag is None and w.actuator_lag == 0.4 and w.road == World.inside(config).road
