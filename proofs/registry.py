@@ -50,9 +50,9 @@ def run_all(
 ) -> list[Result]:
     """Prove every obligation (or those whose number starts with ``only``) for ``config``,
     in order; with ``fail_fast``, stop after the first that does not pass.  ``jobs`` > 1
-    proves them in that many processes, each obligation in a fresh one (:func:`_parallel`):
-    the same statuses, in the same order, as one process; the values z3 picks for an
-    expected counterexample (4c) may differ from one process's, where they depend on the
+    proves them in that many processes, each with a fixed share (:func:`_parallel`): the
+    same statuses, in the same order, as one process; the values z3 picks for an expected
+    counterexample (4c) may differ from one process's, where they depend on the
     obligations proved before.  Either is deterministic."""
     chosen = [ob for ob in OBLIGATIONS if not only or ob.number.startswith(only)]
     if jobs <= 1 or len(chosen) < 2:
@@ -65,30 +65,37 @@ def run_all(
     return _parallel(chosen, config, timeout_s, fail_fast, jobs)
 
 
-def _prove_at(index: int, config: Config, timeout_s: float) -> Result:
-    return prove(OBLIGATIONS[index], config, timeout_s)
+def _prove_share(
+    indices: list[int], config: Config, timeout_s: float, fail_fast: bool
+) -> list[Result]:
+    results: list[Result] = []
+    for i in indices:
+        results.append(prove(OBLIGATIONS[i], config, timeout_s))
+        if fail_fast and not results[-1].passed:
+            break
+    return results
 
 
 def _parallel(
     chosen: list[Obligation], config: Config, timeout_s: float, fail_fast: bool, jobs: int
 ) -> list[Result]:
-    # One forked worker per obligation (maxtasksperchild=1): each starts from this
-    # process's state, with z3 and the obligations imported, so what z3 answers (a
-    # counterexample's values too) does not depend on which obligations a worker proved
-    # before: the same output for any schedule.  (concurrent.futures cannot recycle
-    # forked workers.)  Elsewhere than on POSIX the platform's default start method.
+    # A fixed share of the obligations per worker, each worker a fresh fork of this process
+    # (maxtasksperchild=1) proving its share in order: what z3 answers (a counterexample's
+    # values too) depends on the share alone, not on the schedule, so every run prints the
+    # same.  Forked, the workers start with z3 and the obligations imported.  The shares
+    # deal the obligations from the last (the driving ones take longest) round the workers.
     method = "fork" if "fork" in mp.get_all_start_methods() else None
-    index = {id(ob): i for i, ob in enumerate(OBLIGATIONS)}
+    where = {id(ob): i for i, ob in enumerate(OBLIGATIONS)}
+    dealt = [where[id(ob)] for ob in reversed(chosen)]
+    shares = [sorted(dealt[k::jobs]) for k in range(jobs)]
     with mp.get_context(method).Pool(jobs, maxtasksperchild=1) as pool:
-        # The last obligations (the driving ones) take longest: submitted first, they
-        # do not end the run alone.
-        pending = {
-            id(ob): pool.apply_async(_prove_at, (index[id(ob)], config, timeout_s))
-            for ob in reversed(chosen)
-        }
-        results = []
-        for ob in chosen:
-            results.append(pending[id(ob)].get())
-            if fail_fast and not results[-1].passed:
-                break
+        parts = pool.starmap(_prove_share, [(s, config, timeout_s, fail_fast) for s in shares])
+    found = {r.number: r for part in parts for r in part}
+    results = []
+    for ob in chosen:  # in order, up to the first failure (every share stops at its own)
+        if ob.number not in found:
+            break
+        results.append(found[ob.number])
+        if fail_fast and not results[-1].passed:
+            break
     return results
