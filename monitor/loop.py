@@ -76,7 +76,6 @@ from safeacc.core.uncertainty import Measured
 from safeacc.monitor import glue
 from safeacc.monitor.advanced import AdvancedWorker, Factory, Plan, Proposal, default_factory
 from safeacc.monitor.clock import PeriodClock, Tick, WallClock
-from safeacc.monitor.driver import DriverLink, acc_mpc_config
 from safeacc.monitor.inputs import INPUTS, Frame, InputStore, Received, can_filters
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, validate_options
@@ -84,6 +83,7 @@ from safeacc.monitor.outputs import MODES, Output
 
 if TYPE_CHECKING:
     from safeacc.control.mpc import MPCResult
+    from safeacc.monitor.driver import DriverLink
 
 from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, Violation
 
@@ -292,7 +292,12 @@ class Monitor:
         self._record = record
         self._period_s = self.config.control.period
         self._clock: PeriodClock = clock or WallClock(self._period_s)
-        mpc_config = acc_mpc_config(self.config) if acc else self.config
+        if acc:  # the ACC's modules (its layer names the MPC's types): only when it runs
+            from safeacc.monitor.driver import DriverLink, acc_mpc_config
+
+            mpc_config = acc_mpc_config(self.config)
+        else:
+            mpc_config = self.config
         self._factory: Factory = solver or default_factory(self.options.advanced, mpc_config)
         self._advanced: AdvancedWorker | None = None
         self._glue = glue.GlueParams.from_config(self.config, self.options)
@@ -333,7 +338,7 @@ class Monitor:
         self._faults: frozenset[str] = frozenset()
         self._rejected_seen = 0
         # The ACC (issue 14, safeacc.monitor.driver): DriverInput in, AccStatus out.
-        self.driver = DriverLink(self.config, self.options) if acc else None
+        self.driver: DriverLink | None = DriverLink(self.config, self.options) if acc else None
 
     # ------------------------------------------------------------------ lifecycle
 

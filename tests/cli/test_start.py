@@ -63,3 +63,17 @@ def test_every_command_is_still_listed() -> None:
     text = main.build_parser().format_help()
     for command in main.COMMANDS:
         assert command.__name__.rsplit(".", 1)[1].replace("_", "-") in text
+
+
+def test_the_monitor_loads_neither_numpy_nor_the_mpc_without_the_acc() -> None:
+    """Issue 15 (never silent at start): the monitor's process imports the proved layer,
+    python-can and the codec; the MPC (and numpy) only in its worker, or with the ACC."""
+    probe = (
+        "import sys, safeacc.monitor.loop\n"
+        "print(sorted(m for m in ('numpy', 'safeacc.control.mpc', 'safeacc.acc.layer') "
+        "if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout.strip() == "[]"
