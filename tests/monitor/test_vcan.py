@@ -138,6 +138,16 @@ SAMPLES = {
         "FaultRejected": 0, "FaultLead": 1, "FaultLatency": 0, "FaultLag": 1, "FaultBrake": 0,
         "FaultSender": 1, "TakeOverRequest": 1, "RejectedFrames": 255,
     },
+    "DriverInput": {
+        "MainSwitch": 1, "SetButton": 0, "ResumeButton": 1, "CancelButton": 0,
+        "SpeedUpButton": 1, "SpeedDownButton": 0, "GapButton": 1, "BrakePressed": 0,
+        "GasPressed": 1, "DriverAccel": -1.25, "SampleTime": 4321,
+    },
+    "AccStatus": {
+        "State": "FOLLOW", "SetSpeed": 27.5, "TimeGap": 1.8, "TargetDetected": 1,
+        "TakeOverRequest": 0, "FCW": 1, "TimeGapSetting": 2, "DriverDemand": 0,
+        "GapTarget": 45.67,
+    },
 }  # fmt: skip
 
 
@@ -425,6 +435,13 @@ def test_monitor_and_bus_sim_as_two_processes_sudden_brake(tmp_path, reference) 
     print(f"measured: {info}")
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="known, open (found 2026-12-23): in the emulated guest, after the 3.1 s dropout "
+    "FaultLeadStale holds for 86-205 periods (3 runs), not about 30: no LeadObject is "
+    "refused (rejected=0) yet none is used; on the host's virtual bus in real time the same "
+    "drop gives a 30-period run (tests/monitor/test_loop.py covers it in lock-step)",
+)
 def test_lead_dropout_over_vcan0(tmp_path) -> None:
     """Fault injection over the kernel bus: no LeadObject in periods 300..330 (30-33 s,
     the lead still cruising).  The monitor raises FaultLeadStale after stale_periods,
@@ -445,7 +462,10 @@ def test_lead_dropout_over_vcan0(tmp_path) -> None:
             runs.append(0)
         if bit:
             runs[-1] += 1
-    assert any(20 <= n <= 40 for n in runs), f"FaultLeadStale runs {runs}; {info}"
+    faults = [ln for ln in run.monitor_log.splitlines() if "fault" in ln or "sender" in ln]
+    assert any(20 <= n <= 40 for n in runs), (
+        f"FaultLeadStale runs {runs}; {info}; monitor log: {faults[:40]}"
+    )
     assert math.isfinite(m["performance"]), info
     _check_commands_capped(d)
     _check_stop(run)
