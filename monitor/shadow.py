@@ -130,8 +130,9 @@ def shadow(
     period = config.control.period
     wanted = set(input_ids())
     db = database()
-    sends = ("SpeedCommand", "MonitorStatus", *(("AccStatus",) if acc else ()))
-    outputs = {db.get_message_by_name(n).frame_id for n in (*sends, "AccStatus")}
+    outputs = {db.get_message_by_name(n).frame_id
+               for n in ("SpeedCommand", "MonitorStatus", "AccStatus")}  # fmt: skip
+    sends = 3 if acc else 2  # frames the monitor sends a period (AccStatus with the ACC)
     channel = f"safeacc-shadow-{uuid.uuid4().hex}"
     clock = LockstepClock()
     n = sent = 0
@@ -145,7 +146,7 @@ def shadow(
                 if t0 is None:
                     t0 = msg.timestamp
                 while msg.timestamp > t0 + k * period + 1e-9:  # the periods before it
-                    _tick(clock, feed, sent, t0 + k * period, k, record, len(sends))
+                    _tick(clock, feed, sent, t0 + k * period, k, record, sends)
                     k, ticked = k + 1, sent
                 if record is not None and msg.arbitration_id not in outputs:
                     record.on_message_received(msg)  # (not a recorded monitor's commands)
@@ -155,7 +156,7 @@ def shadow(
             if t0 is None:
                 raise ShadowError(f"{path}: the log holds no frame")
             if sent > ticked:  # input frames after the last period run: their period
-                _tick(clock, feed, sent, t0 + k * period, k, record, len(sends))
+                _tick(clock, feed, sent, t0 + k * period, k, record, sends)
     records = monitor.records
     modes = Counter(r.mode for r in records)
     faults = Counter(b for r in records for b in r.faults)

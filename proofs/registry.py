@@ -54,20 +54,17 @@ def run_all(
     same statuses, in the same order, as one process; the values z3 picks for an expected
     counterexample (4c) may differ from one process's, where they depend on the
     obligations proved before.  Either is deterministic."""
-    chosen = [ob for ob in OBLIGATIONS if not only or ob.number.startswith(only)]
+    chosen = [i for i, ob in enumerate(OBLIGATIONS) if not only or ob.number.startswith(only)]
     if jobs <= 1 or len(chosen) < 2:
-        results: list[Result] = []
-        for ob in chosen:
-            results.append(prove(ob, config, timeout_s))
-            if fail_fast and not results[-1].passed:
-                break
-        return results
+        return _prove_share(chosen, config, timeout_s, fail_fast)
     return _parallel(chosen, config, timeout_s, fail_fast, jobs)
 
 
 def _prove_share(
     indices: list[int], config: Config, timeout_s: float, fail_fast: bool
 ) -> list[Result]:
+    """The obligations at ``indices`` of :data:`OBLIGATIONS`, in order (``fail_fast``: up
+    to the first that does not pass)."""
     results: list[Result] = []
     for i in indices:
         results.append(prove(OBLIGATIONS[i], config, timeout_s))
@@ -77,7 +74,7 @@ def _prove_share(
 
 
 def _parallel(
-    chosen: list[Obligation], config: Config, timeout_s: float, fail_fast: bool, jobs: int
+    chosen: list[int], config: Config, timeout_s: float, fail_fast: bool, jobs: int
 ) -> list[Result]:
     # A fixed share of the obligations per worker, each worker a fresh fork of this process
     # (maxtasksperchild=1) proving its share in order: what z3 answers (a counterexample's
@@ -85,17 +82,17 @@ def _parallel(
     # same.  Forked, the workers start with z3 and the obligations imported.  The shares
     # deal the obligations from the last (the driving ones take longest) round the workers.
     method = "fork" if "fork" in mp.get_all_start_methods() else None
-    where = {id(ob): i for i, ob in enumerate(OBLIGATIONS)}
-    dealt = [where[id(ob)] for ob in reversed(chosen)]
+    dealt = chosen[::-1]
     shares = [sorted(dealt[k::jobs]) for k in range(jobs)]
     with mp.get_context(method).Pool(jobs, maxtasksperchild=1) as pool:
         parts = pool.starmap(_prove_share, [(s, config, timeout_s, fail_fast) for s in shares])
     found = {r.number: r for part in parts for r in part}
     results = []
-    for ob in chosen:  # in order, up to the first failure (every share stops at its own)
-        if ob.number not in found:
+    for i in chosen:  # in order, up to the first failure (every share stops at its own)
+        number = OBLIGATIONS[i].number
+        if number not in found:
             break
-        results.append(found[ob.number])
+        results.append(found[number])
         if fail_fast and not results[-1].passed:
             break
     return results

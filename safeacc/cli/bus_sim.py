@@ -88,12 +88,11 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
         injected = [faults.parse(spec, config.control.period) for spec in args.fault]
         acc = args.driver is not None
         if acc:
-            from safeacc.monitor.driver import DriverSender, acc_mpc_config, parse_script
+            from safeacc.monitor.driver import DriverSender, parse_script
 
             drive = parse_script(args.driver)
             injected.append(DriverSender(script=drive, period=config.control.period))
-        mpc_config = acc_mpc_config(config) if acc else config
-        solver = solver_factory(args, mpc_config, options.advanced)
+        solver = solver_factory(args, config, options.advanced, acc)
     except ValueError as exc:
         print(f"safeacc bus-sim: error: {exc}", file=sys.stderr)
         return 2

@@ -266,12 +266,19 @@ def mpc_fault_flag(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def solver_factory(args: argparse.Namespace, config: Any, advanced: str = "mpc") -> Any:
+def solver_factory(
+    args: argparse.Namespace, config: Any, advanced: str = "mpc", acc: bool = False
+) -> Any:
     """The monitor's solver factory (the MPC, or the learned policy for ``advanced`` =
-    "learned") with the ``--mpc-fault`` wrappers (ValueError if bad)."""
+    "learned") with the ``--mpc-fault`` wrappers (ValueError if bad); with ``acc`` on the
+    ACC's MPC configuration (the driver's references, safeacc.monitor.driver)."""
     from safeacc.monitor.advanced import default_factory
     from safeacc.monitor.faults import parse_solver
 
+    if acc:
+        from safeacc.monitor.driver import acc_mpc_config
+
+        config = acc_mpc_config(config)
     factory: Any = default_factory(advanced, config)
     for spec in args.mpc_fault:
         factory = parse_solver(spec, factory)

@@ -16,7 +16,6 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Any
 
 from safeacc.cli.common import (
     bus_flags,
@@ -94,7 +93,7 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     if args.advanced is not None:
         options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
     try:
-        solver = _solver(args, config, options.advanced)
+        solver = solver_factory(args, config, options.advanced, args.acc)
     except ValueError as exc:
         print(f"safeacc monitor: error: {exc}", file=sys.stderr)
         return 2
@@ -117,16 +116,6 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
         if recorder is not None:
             recorder.stop()
     return 0
-
-
-def _solver(args: argparse.Namespace, config: Any, advanced: str) -> Any:
-    """The worker's solver factory with the ``--mpc-fault`` faults (ValueError if one is
-    bad); with ``--acc`` on the ACC's MPC configuration (the driver's references)."""
-    if args.acc:
-        from safeacc.monitor.driver import acc_mpc_config
-
-        config = acc_mpc_config(config)
-    return solver_factory(args, config, advanced)
 
 
 def _shadow(args: argparse.Namespace) -> int:

@@ -64,7 +64,6 @@ def run(log: Path, args: argparse.Namespace, prog: str) -> int:
     import can
 
     from safeacc.can_bridge import database
-    from safeacc.monitor.driver import acc_mpc_config
     from safeacc.monitor.options import load, validate_options
     from safeacc.monitor.shadow import ShadowError, shadow
 
@@ -74,8 +73,7 @@ def run(log: Path, args: argparse.Namespace, prog: str) -> int:
         options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
     out: Path = args.out or log.with_name(log.stem + "-shadow")
     try:
-        mpc_config = acc_mpc_config(config) if args.acc else config
-        solver = solver_factory(args, mpc_config, options.advanced)
+        solver = solver_factory(args, config, options.advanced, args.acc)
         commands: list[can.Message] = []
         ours = {database().get_message_by_name(n).frame_id
                 for n in ("SpeedCommand", "MonitorStatus", "AccStatus")}  # fmt: skip

@@ -56,6 +56,7 @@ import pytest
 
 from safeacc import can_bridge
 from safeacc.can_bridge import Codec, FrameError, Reason, database
+from tests.can_bridge.test_can_bridge import SAMPLES as CODEC_SAMPLES
 from tests.conftest import REPO_ROOT
 
 CHANNEL = "vcan0"
@@ -138,16 +139,9 @@ SAMPLES = {
         "FaultRejected": 0, "FaultLead": 1, "FaultLatency": 0, "FaultLag": 1, "FaultBrake": 0,
         "FaultSender": 1, "TakeOverRequest": 1, "RejectedFrames": 255,
     },
-    "DriverInput": {
-        "MainSwitch": 1, "SetButton": 0, "ResumeButton": 1, "CancelButton": 0,
-        "SpeedUpButton": 1, "SpeedDownButton": 0, "GapButton": 1, "BrakePressed": 0,
-        "GasPressed": 1, "DriverAccel": -1.25, "SampleTime": 4321,
-    },
-    "AccStatus": {
-        "State": "FOLLOW", "SetSpeed": 27.5, "TimeGap": 1.8, "TargetDetected": 1,
-        "TakeOverRequest": 0, "FCW": 1, "TimeGapSetting": 2, "DriverDemand": 0,
-        "GapTarget": 45.67,
-    },
+    # the ACC's messages: the codec test's values
+    "DriverInput": CODEC_SAMPLES["DriverInput"],
+    "AccStatus": CODEC_SAMPLES["AccStatus"],
 }  # fmt: skip
 
 
