@@ -58,6 +58,7 @@ import numpy as np
 
 from safeacc.can_bridge import Codec, FrameError, signal, stamp
 from safeacc.control.interface import Command, Observation
+from safeacc.core import model
 from safeacc.core.config import Config, validate
 from safeacc.core.numeric import clip
 from safeacc.monitor.clock import LockstepClock
@@ -509,6 +510,8 @@ def run_bus_sim(
     sim = BusSim(
         bus, config, options, clock=clock, faults=faults, errors=errors, record=record, **kwargs
     )
+    if clock is None:  # real time: nothing may load mid-run
+        model.preload()
     trace = simulate(sim, scenario, sim.config, world)
     extra = {**trace.extra, "bus": sim}
     return dataclasses.replace(trace, controller="bus-sim", extra=extra)

@@ -5,7 +5,7 @@ instant, and an ``age``: how much older that instant is than the latency allows.
 monitor has a LeadObject sampled at t_l and an EgoState sampled at t_e (their
 ``SampleTime`` stamps), and its own clock.  These functions, written against
 :class:`safeacc.core.numeric.Ops` so that z3 proves the very code that runs (obligations 9a
-and 9b, ``proofs/monitor_glue.py``), make that one instant the lead frame's:
+and 9b, ``proofs/glue.py``), make that one instant the lead frame's:
 
 * :func:`offset_bounds`: the true offset t_l - t_e is only known to an interval: each
   stamp is its sample instant rounded down to a millisecond, and each sender's clock

@@ -13,8 +13,6 @@ from safeacc.proofs import (
     driving,
     functions,
     glue,
-    ladder,
-    monitor_glue,
     plant,
     rounding,
     safe_mode,
@@ -25,7 +23,6 @@ from safeacc.proofs.core import Obligation, Result, prove
 
 OBLIGATIONS: tuple[Obligation, ...] = (
     *functions.OBLIGATIONS,
-    *ladder.OBLIGATIONS,
     *automaton.OBLIGATIONS,
     *switch.OBLIGATIONS,
     *plant.OBLIGATIONS,
@@ -35,7 +32,6 @@ OBLIGATIONS: tuple[Obligation, ...] = (
     *vmax_meaning.OBLIGATIONS,
     *rounding.OBLIGATIONS,
     *glue.OBLIGATIONS,
-    *monitor_glue.OBLIGATIONS,
     *behaviour.OBLIGATIONS,
     *driving.OBLIGATIONS,
 )

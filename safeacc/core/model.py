@@ -28,6 +28,7 @@ flat road's, bit for bit.
 
 from __future__ import annotations
 
+import importlib
 import math
 from dataclasses import dataclass
 
@@ -35,6 +36,18 @@ import numpy as np
 
 STANDSTILL = 1e-12
 """[m/s]: speeds at or below this after a step are standstill (rounding residue)."""
+LAZY_IMPORTS = ("scipy.optimize",)
+"""Modules :func:`advance` imports on its first stop (the root finder), not at import:
+``safeacc prove`` never stops a car and would pay 0.8 s for scipy.  A real-time caller
+loads them first with :func:`preload`."""
+
+
+def preload() -> None:
+    """Import :data:`LAZY_IMPORTS` now.  For a plant paced by the wall clock (bus-sim in
+    real time): loaded at the first stop instead, scipy stalled the plant, and every
+    sensor frame with it, for about 8 s in the emulated vcan guest."""
+    for name in LAZY_IMPORTS:
+        importlib.import_module(name)
 
 
 @dataclass(frozen=True)
@@ -132,7 +145,7 @@ def advance(
     if falling is not None:
         t_lo, t_hi = falling
         if lag_motion(v0, a0, u, t_hi, tau, g)[1] < 0.0:
-            from scipy.optimize import brentq  # here: scipy costs ``safeacc prove`` 0.8 s
+            from scipy.optimize import brentq  # lazy (LAZY_IMPORTS): scipy costs prove 0.8 s
 
             t_stop = brentq(
                 lambda s: lag_motion(v0, a0, u, s, tau, g)[1],

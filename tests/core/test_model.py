@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ import scipy.linalg
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
+from safeacc.core import model
 from safeacc.core.model import Plant, advance, discretise, lag_motion
 
 TAUS = st.floats(0.05, 2.0)
@@ -200,3 +203,30 @@ def test_plant_properties(inputs: list[float], v0: float) -> None:
         assert -12.0 - 1e-9 <= p.actuator <= 3.0 + 1e-9
         if p.speed == 0.0:
             assert p.accel == 0.0 or p.actuator > 0.0
+
+
+_STOP_PROBE = """
+import sys
+from safeacc.core import model
+if sys.argv[1] == "preload":
+    model.preload()
+before = set(sys.modules)
+dp, v, a = model.advance(1.0, -5.0, -5.0, 2.0, 0.3)  # stops within the 2 s
+assert v == 0.0, v
+print(" ".join(sorted(set(sys.modules) - before)))
+"""
+
+
+@pytest.mark.parametrize("mode", ["preload", "cold"])
+def test_preload_loads_what_the_first_stop_would(mode: str) -> None:
+    """A real-time plant (bus-sim) calls ``model.preload`` so that nothing loads mid-run
+    (the first stop imported scipy and stalled the emulated guest's bus-sim 8 s).  In a
+    fresh interpreter: cold, the first stop imports every module of ``LAZY_IMPORTS``;
+    after ``preload`` it imports none."""
+    out = subprocess.run(
+        [sys.executable, "-c", _STOP_PROBE, mode], capture_output=True, text=True, check=True
+    ).stdout.split()
+    if mode == "preload":
+        assert out == []
+    else:
+        assert set(model.LAZY_IMPORTS) <= set(out), out

@@ -43,7 +43,7 @@ from safeacc.monitor.inputs import KEEP, InputStore, can_filters
 from safeacc.monitor.options import MonitorOptions, load, options_from_dict, validate_options
 from safeacc.monitor.outputs import FAULT_BITS, Output, floor_to
 from safeacc.monitor.plausibility import EgoObserver, GapObserver
-from safeacc.proofs import monitor_glue
+from safeacc.proofs import glue as glue_proofs
 from safeacc.proofs.core import COUNTEREXAMPLE, PROVED, prove
 from safeacc.sim.scenarios import sinusoid, sudden_brake, with_instant_stop
 from safeacc.sim.simulation import Trace, simulate
@@ -201,24 +201,24 @@ def test_age_excess_counts_the_path_after_the_tick() -> None:
 
 def test_obligation_8a_fails_for_a_glue_that_forgets_the_time_offset(monkeypatch) -> None:
     """A mutant that moves no frame in time (a frame of another instant taken as is)."""
-    ob = monitor_glue.OBLIGATIONS[0]
+    ob = glue_proofs.OBLIGATIONS[1]
     assert prove(ob, CONFIG).status == PROVED
 
     def naive(gap, rel, speed, accel, offset, p, ops, margins=None, accel_rate=None):
         return glue.Measured(gap, speed, accel, ops.max(speed + rel, 0.0))
 
-    monkeypatch.setattr(monitor_glue, "align", naive)
+    monkeypatch.setattr(glue_proofs, "align", naive)
     assert prove(ob, CONFIG).status == COUNTEREXAMPLE
 
 
 def test_obligation_8b_fails_when_the_path_is_left_out(monkeypatch) -> None:
-    ob = monitor_glue.OBLIGATIONS[1]
+    ob = glue_proofs.OBLIGATIONS[2]
     assert prove(ob, CONFIG).status == PROVED
 
     def naive(now, lead_stamp, p, ops):
         return ops.max(now - lead_stamp - p.latency, 0.0)
 
-    monkeypatch.setattr(monitor_glue, "age_excess", naive)
+    monkeypatch.setattr(glue_proofs, "age_excess", naive)
     assert prove(ob, CONFIG).status == COUNTEREXAMPLE
 
 

@@ -429,13 +429,6 @@ def test_monitor_and_bus_sim_as_two_processes_sudden_brake(tmp_path, reference) 
     print(f"measured: {info}")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known, open (found 2026-12-23): in the emulated guest, after the 3.1 s dropout "
-    "FaultLeadStale holds for 86-205 periods (3 runs), not about 30: no LeadObject is "
-    "refused (rejected=0) yet none is used; on the host's virtual bus in real time the same "
-    "drop gives a 30-period run (tests/monitor/test_loop.py covers it in lock-step)",
-)
 def test_lead_dropout_over_vcan0(tmp_path) -> None:
     """Fault injection over the kernel bus: no LeadObject in periods 300..330 (30-33 s,
     the lead still cruising).  The monitor raises FaultLeadStale after stale_periods,
@@ -463,6 +456,7 @@ def test_lead_dropout_over_vcan0(tmp_path) -> None:
     assert math.isfinite(m["performance"]), info
     _check_commands_capped(d)
     _check_stop(run)
+    print(f"measured: FaultLeadStale runs {runs}; {info}")
 
 
 def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
