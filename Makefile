@@ -54,8 +54,9 @@ test-vcan: $(STAMP)
 	  env HYPOTHESIS_STORAGE_DIRECTORY=/tmp/hypothesis \
 	  $(CURDIR)/$(BIN)/python -m pytest -m vcan -q -p no:cacheprovider tests/monitor/test_vcan.py
 
-## Mutation testing of the proved functions: every mutant must fail `safeacc prove` or be
-## listed, with its reason, in tools/mutants_harmless.toml (tools/mutate.py).
+## Mutation testing of the proved functions (tools/mutate.py): each mutant is killed by
+## `safeacc prove`, killed by the behaviour checks, equivalent (every trace of a driving
+## study byte-identical), or a survivor, which must be listed in tools/mutants_open.toml.
 mutants: $(STAMP)
 	$(BIN)/python tools/mutate.py --workers 2 --out results/mutants
 

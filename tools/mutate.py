@@ -19,16 +19,22 @@ configuration, then on :data:`EXAMPLES` while it survives).  A mutant is
 *killed* when ``prove`` fails (a counterexample, unknown or a timeout are all failures,
 as they are in CI) or crashes; it *survives* when every configuration is proved.
 
-A survivor is also run on a small driving study (:data:`DRIVE_SCRIPT`): one that drives
-differently from the unmutated code (mean speed, emergency periods, modes, smallest
-gap) is marked DRIVES DIFFERENTLY, whatever its written reason says: the proofs miss a
-behaviour the car shows (reported; the README counts them).  Every survivor must be
-listed in :data:`HARMLESS` (``tools/mutants_harmless.toml``) with its reason.  The
-script exits 1 when a survivor is not listed, so a new hole in the proofs fails CI, and
-prints the kill rate and every survivor.  Written by
+A mutant the prover does not kill is judged by behaviour, in this order:
+
+* *killed by the checks*: the behaviour checks (:data:`JUDGE_TESTS`, named deterministic
+  tests of how the core drives: the levels it climbs, the rates SAFE mode uses, what the
+  Switch passes through, the differential and robustness checks) fail on it;
+* *equivalent*: its traces on the driving study and a fixed falsification sample
+  (:data:`DRIVE_SCRIPT`: every array of every trace, hashed) are byte-identical to the
+  unmutated code's, checked by running it;
+* *survived* otherwise: it changes how the car drives and nothing catches it, a hole.
+
+A written reason makes no mutant harmless: a survivor must be listed in :data:`OPEN`
+(``tools/mutants_open.toml``, the known holes, each with what it changes and the check
+it lacks), so a new hole fails CI (exit 1); the report counts each group.  Written by
 hand because the maintained mutation tools (mutmut, cosmic-ray) mutate whole files and
-judge by a test suite, whereas here the judge is the prover and the sites are chosen
-among the functions it covers.
+judge by a test suite, whereas here the first judge is the prover and the sites are
+chosen among the functions it covers.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGETS = {
@@ -73,7 +80,9 @@ reading's closing-speed bounds, and the envelope's pieces for a latency of more 
 one period that is not a multiple of it.  Their survivors are also proved on
 ``examples/relative_reading.toml`` (that reading, a 0.15 s latency)."""
 READING_EXAMPLE = ROOT / "examples" / "relative_reading.toml"
-HARMLESS = ROOT / "tools" / "mutants_harmless.toml"
+OPEN = ROOT / "tools" / "mutants_open.toml"
+VERDICTS = ("killed", "killed by checks", "equivalent", "survived")
+"""The groups of the report, in order (module docstring)."""
 JUDGE_TESTS = (
     "tests/core/test_vmax.py",
     "tests/core/test_hybrid.py",
@@ -84,15 +93,29 @@ JUDGE_TESTS = (
     "tests/proofs/test_differential.py",
     "tests/sim/test_robust.py",
 )
-"""A second judge for the prover's survivors: the fast tests of the core (a survivor they
-kill changes behaviour the proofs do not claim, such as efficiency)."""
+"""The behaviour checks, the second judge of the prover's survivors: the fast tests of the
+core (a survivor they kill changes behaviour the proofs do not claim, such as how high
+the Safe Controller climbs or how hard SAFE mode brakes)."""
+TESTS_TIMEOUT = 120.0
+"""[s] of wall time for :data:`JUDGE_TESTS`, and for :data:`DRIVE_SCRIPT`, on one mutant
+(about 11 s and 3 s on the unmutated code on one core)."""
 DRIVE_SCRIPT = """
+import hashlib
 import json
 import numpy as np
 from safeacc.core.config import Config, load_config
+from safeacc.falsify import families, worlds
 from safeacc.sim import scenarios
 from safeacc.sim.simulation import simulate
 from safeacc.sim.world import World
+ARRAYS = ("t", "gap", "ego_speed", "ego_accel", "lead_speed", "target_speed",
+          "accel_request", "v_max", "v_safe", "v_mpc", "mode", "emergency", "solver_ok")
+digest = hashlib.sha256()
+def traced(t):
+    for name in ARRAYS:
+        digest.update(name.encode() + np.ascontiguousarray(getattr(t, name)).tobytes())
+    digest.update(repr((t.collided, t.collision_time)).encode())
+    return t
 out = []
 for cfg in (Config(), load_config("examples/paper.toml")):
     world = World.inside(cfg)
@@ -103,19 +126,27 @@ for cfg in (Config(), load_config("examples/paper.toml")):
     ]
     for lead in leads:
         for controller in ("hybrid", "safe"):
-            t = simulate(controller, lead, cfg, world)
+            t = traced(simulate(controller, lead, cfg, world))
             modes = {m: int(np.sum(t.mode == m)) for m in ("mpc", "safe", "vmax")}
             speed, gap = round(float(np.mean(t.ego_speed)), 6), round(float(np.min(t.gap)), 6)
             row = [controller, lead.name, bool(t.collided), speed, int(np.sum(t.emergency))]
             out.append([*row, modes, gap])
-print(json.dumps(out))
-"""
+cfg = Config()
+ctx = families.Context(cfg, (), worlds.params(cfg))
+for index in range(SAMPLE):
+    spec = families.sample(0, index, ctx)
+    traced(simulate("hybrid", spec.scenario(), cfg, worlds.world(spec, cfg)))
+print(json.dumps({"summary": out, "digest": digest.hexdigest()}))
+""".replace("SAMPLE", "16")
 """How the car drives, for the behaviour judge of the prover's survivors: the Hybrid and
 the Safe Controller on three leads (a sinusoid, one with an instant stop, a sudden
-brake), on the defaults in the declared world and on the paper's idealisation: collided,
-mean speed [m/s], emergency periods, periods per mode, smallest gap [m] (rounded to
-1e-6).  A survivor whose summary differs from the unmutated code's drives differently:
-the proofs miss a behaviour, and the survivor cannot be listed as harmless."""
+brake), on the defaults in the declared world and on the paper's idealisation, plus the
+Hybrid on the first 16 scenarios of the falsifier's random campaign with seed 0 in the
+declared world (every family, a world drawn per scenario).  It prints a summary
+(collided, mean speed [m/s], emergency periods, periods per mode, smallest gap [m],
+rounded to 1e-6) and the SHA-256 of every array of every trace: a survivor with the same
+digest as the unmutated code is *equivalent*; one whose summary differs drives
+differently."""
 EXAMPLES = [ROOT / "examples" / "paper.toml", ROOT / "examples" / "realistic_brakes.toml"]
 """Configurations a surviving mutant is also proved on: the idealisation (no latency, a
 point lag, the out-of-nominal reach without lag terms) and the declared passenger car
@@ -288,22 +319,33 @@ def _prove(workdir: Path, config: Path | None, timeout: float) -> tuple[bool, st
     return False, (proc.stderr.strip().splitlines() or ["crashed"])[-1][:160]
 
 
-def _drives(workdir: Path) -> str:
-    """:data:`DRIVE_SCRIPT`'s summary (JSON) for the code in ``workdir``, or the error."""
+def _drives(workdir: Path) -> dict[str, Any] | str:
+    """:data:`DRIVE_SCRIPT`'s output for the code in ``workdir``, or the error."""
     env = dict(os.environ, PYTHONPATH=str(workdir))
-    proc = subprocess.run(
-        [sys.executable, "-c", DRIVE_SCRIPT], cwd=workdir, env=env, capture_output=True, text=True
-    )
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", DRIVE_SCRIPT], cwd=workdir, env=env, capture_output=True,
+            text=True, timeout=TESTS_TIMEOUT,
+        )  # fmt: skip
+    except subprocess.TimeoutExpired:
+        return f"did not finish in {TESTS_TIMEOUT:.0f} s"
     if proc.returncode != 0:
         return "crashed: " + (proc.stderr.strip().splitlines() or ["?"])[-1][:160]
-    return proc.stdout.strip()
+    result: dict[str, Any] = json.loads(proc.stdout)
+    return result
 
 
 def _tests(workdir: Path) -> bool:
-    """True when the judge tests pass on the mutant."""
+    """True when the behaviour checks pass on the mutant within :data:`TESTS_TIMEOUT` (a
+    check that does not finish fails, as it would in CI)."""
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *JUDGE_TESTS]
     env = dict(os.environ, PYTHONPATH=str(workdir))
-    proc = subprocess.run(cmd, cwd=workdir, env=env, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(
+            cmd, cwd=workdir, env=env, capture_output=True, text=True, timeout=TESTS_TIMEOUT
+        )
+    except subprocess.TimeoutExpired:
+        return False
     return proc.returncode == 0
 
 
@@ -318,7 +360,7 @@ def _copy_tree(work: Path) -> None:
     shutil.copy(ROOT / "pyproject.toml", work / "pyproject.toml")
 
 
-def baseline_drive() -> str:
+def baseline_drive() -> dict[str, Any] | str:
     """:data:`DRIVE_SCRIPT`'s summary for the unmutated code."""
     with tempfile.TemporaryDirectory(prefix="safeacc-baseline-") as tmp:
         _copy_tree(Path(tmp))
@@ -330,12 +372,11 @@ def run_one(
     source: str,
     timeout: float,
     examples: list[Path],
-    judge_tests: bool,
-    baseline: str,
+    baseline: dict[str, Any],
 ) -> dict[str, object]:
     """Prove one mutant on the default configuration and ``examples``; a survivor is then
-    judged by how it drives (:data:`DRIVE_SCRIPT` against ``baseline``) and, with
-    ``judge_tests``, by :data:`JUDGE_TESTS` too."""
+    judged by the behaviour checks (:data:`JUDGE_TESTS`) and, when they pass, by its
+    traces (:data:`DRIVE_SCRIPT` against ``baseline``): equivalent or survived."""
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="safeacc-mutant-") as tmp:
         work = Path(tmp)
@@ -352,14 +393,24 @@ def run_one(
                 name = "defaults" if config is None else config.name
                 verdict, detail = "killed", f"{name}: {detail}"
                 break
-        tests_kill = None if verdict == "killed" or not judge_tests else not _tests(work)
-        drives_differently = None if verdict == "killed" else _drives(work) != baseline
+        drives_differently = None
+        if verdict == "survived" and not _tests(work):
+            verdict, detail = "killed by checks", "a behaviour check failed"
+        elif verdict == "survived":
+            drive = _drives(work)
+            same = isinstance(drive, dict) and drive["digest"] == baseline["digest"]
+            drives_differently = not isinstance(drive, dict) or (
+                drive["summary"] != baseline["summary"]
+            )
+            if same:
+                verdict, detail = "equivalent", "every trace byte-identical"
+            else:
+                detail = "traces differ" + (" (drives differently)" if drives_differently else "")
     return {
         **asdict(mutant),
         "id": mutant.ident,
         "verdict": verdict,
         "detail": detail,
-        "killed_by_tests": tests_kill,
         "drives_differently": drives_differently,
         "seconds": round(time.perf_counter() - start, 1),
     }
@@ -383,11 +434,6 @@ def main(argv: list[str] | None = None) -> int:
         default="paper",
         help="configurations a survivor is proved on besides the defaults (default: paper)",
     )
-    parser.add_argument(
-        "--judge-tests",
-        action="store_true",
-        help="also run the core's fast tests on every survivor (informative, slow)",
-    )
     args = parser.parse_args(argv)
     todo = [
         (m, src)
@@ -400,49 +446,32 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{m.path}:{m.line} {m.ident}")
         print(f"{len(todo)} mutants")
         return 0
-    harmless = tomllib.loads(HARMLESS.read_text()).get("survivor", {}) if HARMLESS.exists() else {}
+    known = tomllib.loads(OPEN.read_text()).get("open", {}) if OPEN.exists() else {}
     start = time.perf_counter()
     baseline = baseline_drive()
-    if not baseline.startswith("["):
-        print(f"the unmutated code's drive summary failed: {baseline}")
+    if not isinstance(baseline, dict):
+        print(f"the unmutated code's drive study failed: {baseline}")
         return 1
     with ThreadPoolExecutor(max_workers=args.workers) as pool:
         examples = EXAMPLES if args.examples == "paper" else sorted(ROOT.glob("examples/*.toml"))
         results = list(
-            pool.map(
-                lambda ms: run_one(
-                    ms[0], ms[1], args.timeout, examples, args.judge_tests, baseline
-                ),
-                todo,
-            )
+            pool.map(lambda ms: run_one(ms[0], ms[1], args.timeout, examples, baseline), todo)
         )
-    killed = [r for r in results if r["verdict"] == "killed"]
-    survivors = [r for r in results if r["verdict"] == "survived"]
-    unexplained = [r for r in survivors if r["id"] not in harmless]
-    driving = [r for r in survivors if r["drives_differently"]]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "mutants.json").write_text(json.dumps(results, indent=1))
-    rate = len(killed) / len(results) if results else 1.0
-    print(f"{len(results)} mutants, {len(killed)} killed ({rate:.1%}), {len(survivors)} survived,"
-          f" in {time.perf_counter() - start:.0f} s")  # fmt: skip
-    if args.judge_tests:
-        by_tests = sum(bool(r["killed_by_tests"]) for r in survivors)
-        print(f"  of the survivors, {by_tests} are killed by the core's fast tests")
-    for r in survivors:
-        reason = harmless.get(r["id"], "NOT EXPLAINED")
-        tested = {None: "", True: " (killed by the tests)", False: " (not killed by the tests)"}
+    groups = {v: [r for r in results if r["verdict"] == v] for v in VERDICTS}
+    print(f"{len(results)} mutants in {time.perf_counter() - start:.0f} s: "
+          + ", ".join(f"{len(rs)} {v}" for v, rs in groups.items()))  # fmt: skip
+    for r in groups["equivalent"]:
+        print(f"  equivalent {r['path']}:{r['line']} {r['id']}")
+    for r in groups["survived"]:
         drives = " DRIVES DIFFERENTLY" if r["drives_differently"] else ""
-        print(f"  survivor {r['path']}:{r['line']} {r['id']}{tested[r['killed_by_tests']]}{drives}")
-        print(f"    {reason}")
-    failed = False
-    if unexplained:
-        print(f"{len(unexplained)} survivor(s) not in {HARMLESS.relative_to(ROOT)}: a hole?")
-        failed = True
-    if driving:
-        print(f"{len(driving)} survivor(s) drive differently from the code: the proofs miss"
-              " a behaviour they show (reported, and listed in the README)")  # fmt: skip
-    return 1 if failed else 0
-
+        print(f"  survivor {r['path']}:{r['line']} {r['id']}{drives}")
+        print(f"    {known.get(r['id'], 'NOT LISTED: a new hole')}")
+    new = [r for r in groups["survived"] if r["id"] not in known]
+    if new:
+        print(f"{len(new)} survivor(s) not in {OPEN.relative_to(ROOT)}: a new hole")
+    return 1 if new else 0
 
 if __name__ == "__main__":
     sys.exit(main())

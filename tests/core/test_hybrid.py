@@ -75,3 +75,27 @@ def test_hybrid_never_emergency_brakes_in_nominal_conditions(name) -> None:
             continue
         tr = simulate("hybrid", sc, CONFIGS[name])
         assert not tr.collided and not np.any(tr.emergency & (tr.ego_speed > 0)), sc.name
+
+
+@pytest.mark.parametrize("config_file", ["defaults", "paper.toml"])
+@pytest.mark.parametrize(
+    "gap, speed, accel, lead",
+    [(30.0, 0.0, 0.0, 0.0), (30.0, 12.0, -1.0, 10.0), (5.0, 0.0, -2.0, 3.0),
+     (80.0, 31.0, 1.5, 0.0)],
+)  # fmt: skip
+def test_state_bounds_are_tight(
+    config_file: str, gap: float, speed: float, accel: float, lead: float
+) -> None:
+    """The bounds are the measurements moved by exactly the declared errors, clipped only
+    where physics clips them (speeds at 0, the actuator to [-b, a_m]): a looser bound
+    (say a speed bound of at least 0.1 m/s at standstill) is still safe, so no proof
+    catches it, but it changes every decision near the boundary and costs efficiency."""
+    path = REPO_ROOT / "examples" / config_file
+    config = Config() if config_file == "defaults" else load_config(path)
+    p = hybrid.DecisionParams.from_config(config)
+    u, v = p.uncertainty, p.vmax
+    b = hybrid.state_bounds(p, Measured(gap, speed, accel, lead))
+    assert b.gap == gap - u.gap_error
+    assert b.speed == max(speed + u.speed_error, 0.0)
+    assert b.accel == min(max(accel + u.accel_error, -v.brake), v.max_accel)
+    assert b.lead_speed == max(lead - u.lead_speed_error, 0.0)

@@ -252,7 +252,7 @@ def test_mutant_vmax_formula_makes_prove_fail(monkeypatch):
 def test_rounding_margin_is_needed_and_has_slack(monkeypatch, margin, status):
     """Issue 7, 8: without a rounding margin (or with one far below the float error) 6c
     finds a state where the float test passes and the exact one fails; the shipped 1 nm
-    (and 0.3 nm) is proved, the slack tools/mutants_harmless.toml relies on."""
+    (and 0.3 nm) is proved (tools/mutants_open.toml lists the margin's mutants)."""
     monkeypatch.setattr(vmax, "ROUNDING_MARGIN", margin)
     assert _by_number(run_all(Config(), only="6c"))["6c"].status == status
 
