@@ -60,7 +60,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, cast
 
@@ -144,6 +144,20 @@ class SafeLayer:
         """Record a request [m/s^2] sent to the actuator."""
         if self.pending:
             self.pending = (request, *self.pending[:-1])
+
+
+@dataclass(frozen=True)
+class Decided:
+    """What a period's decision adds to its record (:meth:`Monitor._send_output`)."""
+
+    gap: float = math.nan
+    """[m]: the decision's gap bound."""
+    age: float = 0.0
+    """[s]: the lead frame's age beyond the latency (``glue.age_excess``)."""
+    proposal: Proposal | None = None
+    """The advanced controller's proposal, None when it was not asked."""
+    held: bool = False
+    """The fallback held the last normal request (the request was capped by it)."""
 
 
 @dataclass(frozen=True)
@@ -612,7 +626,7 @@ class Monitor:
         faults |= self._input_faults(rejected, now, periods)
         if self._lead is None or self._ego_frame is None:
             output = self._fault_output(frozenset(faults), rejected)
-            self._send_output(output, tick, start, None, violations=violations)
+            self._send_output(output, tick, start, None, violations)
             self._last_normal, self._hold = None, None
             self._send_acc_status()
             return
@@ -679,9 +693,8 @@ class Monitor:
             rejected_frames=rejected,
         )
         sent = self._send_output(
-            output, tick, start, self._new_lead,
-            decided=True, gap=float(d.bounds.gap), age=age, violations=violations,
-            proposal=proposal, held=held,
+            output, tick, start, self._new_lead, violations,
+            Decided(gap=float(d.bounds.gap), age=age, proposal=proposal, held=held),
         )  # fmt: skip
         self._last_normal = None if fallback else sent
         if held:
@@ -884,35 +897,23 @@ class Monitor:
         tick: Tick,
         start: float,
         lead: Frame | None,
-        *,
-        decided: bool = False,
-        gap: float = math.nan,
-        age: float = 0.0,
-        violations: list[Violation] | tuple[Violation, ...] = (),
-        proposal: Proposal | None = None,
-        held: bool = False,
+        violations: Sequence[Violation] = (),
+        decided: Decided | None = None,
     ) -> float:
-        """Send SpeedCommand, then MonitorStatus; record the request; the request sent."""
+        """Send SpeedCommand, then MonitorStatus; remember and record the request sent;
+        return it [m/s^2].  ``decided``: the decision's details, None in a period without
+        one (no inputs yet, an internal error)."""
         command = output.speed_command()
         sent_accel = float(command["AccelRequest"])
-        # The memory of pending requests and the lag model hold what was actually sent.
-        if decided:
-            self._safe.pending = (sent_accel, *self._safe.pending[1:])
-        else:
-            self._safe.remember(sent_accel)
-        self._ego.requests.add(tick.time, sent_accel)
+        self._remember_sent(sent_accel, tick.time, decided is not None)
         self._send("SpeedCommand", command)
         send_time = time.perf_counter() - start
         sent_at = time.time()
-        faults = output.faults
-        if tick.wall and send_time > self.options.send_budget:
-            faults = faults | {"FaultLatency"}
-            self._count("send_late")
-            log.warning(event("send_late", period=tick.index, send_s=send_time,
-                              budget_s=self.options.send_budget))  # fmt: skip
-        status = dataclasses.replace(output, faults=faults)
-        self._send("MonitorStatus", status.monitor_status())
+        faults = self._late_send(output.faults, tick, send_time)
+        self._send("MonitorStatus", dataclasses.replace(output, faults=faults).monitor_status())
         self._log_faults(tick.index, faults)
+        d = decided if decided is not None else Decided()
+        proposal = d.proposal
         record = PeriodRecord(
             index=tick.index,
             time=tick.time,
@@ -922,31 +923,56 @@ class Monitor:
             v_max=output.v_max,
             v_safe=output.v_safe,
             v_advanced=output.v_advanced,
-            gap=gap,
-            age=age,
+            gap=d.gap,
+            age=d.age,
             faults=faults,
             violations=tuple(violations),
             advanced=proposal.status if proposal is not None else None,
             mpc_time=proposal.solve_time if proposal is not None else None,
             advanced_time=proposal.elapsed if proposal is not None else None,
-            held=held,
+            held=d.held,
             send_time=send_time,
             latency=sent_at - lead.arrival if lead is not None else None,
         )
+        self._keep_record(record)
+        return sent_accel
+
+    def _remember_sent(self, accel: float, at: float, decided: bool) -> None:
+        """The memory of pending requests and the lag model hold what was actually sent
+        (``accel`` [m/s^2] at ``at`` [s]): a decision has already pushed its own request,
+        which the sent one replaces; a period without one pushes it."""
+        if decided:
+            self._safe.pending = (accel, *self._safe.pending[1:])
+        else:
+            self._safe.remember(accel)
+        self._ego.requests.add(at, accel)
+
+    def _late_send(self, faults: frozenset[str], tick: Tick, send_time: float) -> frozenset[str]:
+        """``faults`` with FaultLatency when the wall clock's SpeedCommand left later than
+        ``send_budget`` after the period's start (``send_time`` [s]); counted and logged."""
+        if not (tick.wall and send_time > self.options.send_budget):
+            return faults
+        self._count("send_late")
+        log.warning(event("send_late", period=tick.index, send_s=send_time,
+                          budget_s=self.options.send_budget))  # fmt: skip
+        return faults | {"FaultLatency"}
+
+    def _keep_record(self, record: PeriodRecord) -> None:
+        """Keep the period's record and count it (and log it at DEBUG)."""
         with self._lock:
             self._records.append(record)
             self._stats.periods += 1
-            if output.mode == "EMERGENCY":
+            if record.mode == "EMERGENCY":
                 self._stats.emergency_periods += 1
         if log.isEnabledFor(logging.DEBUG):  # the line costs more than the decision
             log.debug(
                 event(
-                    "period", k=tick.index, mode=output.mode, target=record.target_speed,
-                    accel=record.accel_request, v_max=output.v_max, v_safe=output.v_safe,
-                    gap=gap, age=age, faults=",".join(sorted(faults)) or "-",
+                    "period", k=record.index, mode=record.mode, target=record.target_speed,
+                    accel=record.accel_request, v_max=record.v_max, v_safe=record.v_safe,
+                    gap=record.gap, age=record.age,
+                    faults=",".join(sorted(record.faults)) or "-",
                 )
             )  # fmt: skip
-        return sent_accel
 
     def _send(self, name: str, signals: Mapping[str, float | int | str]) -> None:
         with self._send_lock:

@@ -69,9 +69,10 @@ def test_the_cli_writes_the_commands_and_a_report(tmp_path) -> None:
     again = tmp_path / "replay"  # `safeacc replay LOG` is the same, with the plot
     assert main(["replay", str(path), "--out", str(again)]) == 0
     assert json.loads((again / "report.json").read_text()) == report
-    assert (again / "commands.asc").read_bytes().count(b"\n") == (
-        (out / "commands.asc").read_bytes().count(b"\n")
-    )
+    # bit for bit after the ASC header's date line (the log's own channel, not the
+    # internal bus's random name, whose digits once leaked into the channel column)
+    first, second = ((d / "commands.asc").read_bytes().split(b"\n", 1)[1] for d in (out, again))
+    assert first == second
     assert (again / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -49,6 +49,7 @@ import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields, replace
+from enum import IntEnum
 from typing import Any
 
 import numpy as np
@@ -70,9 +71,9 @@ LEAD_CHUNK = 64
 """Periods of each scenario's lead sampled at a time (memory O(batch * LEAD_CHUNK))."""
 
 NO_MODE = -1
+"""Mode code of a record row without a command (the final row)."""
 PROBE_TOLERANCE = 1e-9
 """[s]: a sample at ``probe_time - PROBE_TOLERANCE`` or later is the probed one."""
-"""Mode code of a record row without a command (the final row)."""
 
 RECORD_COLUMNS = (
     "t", "gap", "ego_speed", "ego_accel", "lead_speed", "target_speed",
@@ -334,6 +335,75 @@ def _parallel(
     return BatchResult.concat(parts)
 
 
+class Count(IntEnum):
+    """The columns of the per-scenario period counters (``_Run.counts``): one per mode of
+    :data:`safeacc.sim.metrics.MODES` (in its order), then the emergency periods, those
+    while moving, and the advanced controller's failures."""
+
+    MPC = 0
+    SAFE = 1
+    VMAX = 2
+    EMERGENCY = 3
+    EMERGENCY_MOVING = 4
+    SOLVER_FAILURES = 5
+
+
+_MODE_COLUMNS = slice(Count.MPC, Count.VMAX + 1)
+
+
+@dataclass
+class _Running:
+    """Per live scenario, the running sums of the metrics (trapezoidal integrals over the
+    samples, as :mod:`safeacc.sim.metrics`), the previous sample and the extremes.  Every
+    field is an array with one entry per live scenario, compacted together (:meth:`keep`)."""
+
+    speed: np.ndarray
+    """[m]: integral of the ego speed."""
+    gap: np.ndarray
+    """[m s]: integral of the gap."""
+    inv_gap: np.ndarray
+    """[s/m]: integral of 1 / gap."""
+    lead: np.ndarray
+    """[m]: integral of the lead speed."""
+    accel: np.ndarray
+    """[m/s]: integral of the ego acceleration."""
+    accel2: np.ndarray
+    """[m^2/s^3]: integral of its square."""
+    prev_t: np.ndarray
+    """[s]: the previous sample's time (the duration so far, the first sample is at 0)."""
+    prev_gap: np.ndarray
+    """[m]."""
+    prev_speed: np.ndarray
+    """[m/s]."""
+    prev_accel: np.ndarray
+    """[m/s^2]."""
+    prev_lead: np.ndarray
+    """[m/s]."""
+    min_gap: np.ndarray
+    """[m]."""
+    min_ttc: np.ndarray
+    """[s]."""
+    probe_at: np.ndarray
+    """[s]: the probe's time less PROBE_TOLERANCE; inf once probed."""
+    over: np.ndarray
+    """[m/s]: the largest speed above v_max at a command (-inf before the first)."""
+
+    @classmethod
+    def start(cls, n: int, probes: np.ndarray) -> _Running:
+        """Nothing integrated yet, for ``n`` scenarios probed at ``probes`` [s]."""
+        zeros = {f.name: np.zeros(n) for f in fields(cls)}
+        return cls(**zeros | {
+            "min_gap": np.full(n, math.inf),
+            "min_ttc": np.full(n, math.inf),
+            "probe_at": probes - PROBE_TOLERANCE,
+            "over": np.full(n, -math.inf),
+        })  # fmt: skip
+
+    def keep(self, rows: np.ndarray) -> _Running:
+        """Only ``rows``, in that order."""
+        return _Running(**{f.name: getattr(self, f.name)[rows] for f in fields(self)})
+
+
 class _Run:
     """One batch in one process: the loop of :func:`safeacc.simulate` on arrays."""
 
@@ -369,18 +439,8 @@ class _Run:
         self.actuation = BatchActuation(worlds, dt, np.array(first, dtype=float))
         self._lead_chunk = np.zeros((n, 0, 3))
         self._lead_start = 0
-        # Running metrics (trapezoidal integrals over the samples, as safeacc.sim.metrics).
-        self.acc = {
-            name: np.zeros(n)
-            for name in ("speed", "gap", "inv_gap", "lead", "accel", "accel2", "prev_t",
-                         "prev_gap", "prev_speed", "prev_accel", "prev_lead")
-        }  # fmt: skip
-        self.acc["min_gap"] = np.full(n, math.inf)
-        self.acc["min_ttc"] = np.full(n, math.inf)
-        self.acc["probe_at"] = probes - PROBE_TOLERANCE
-        self.acc["over"] = np.full(n, -math.inf)
-        self.counts = np.zeros((n, 6), dtype=np.int64)  # mpc, safe, vmax, emergency,
-        # emergency while moving, solver failures
+        self.acc = _Running.start(n, probes)
+        self.counts = np.zeros((n, len(Count)), dtype=np.int64)  # columns: Count
         self.samples = np.zeros(n, dtype=np.int64)
         # Outputs, per batch index.
         self.out_collided = np.zeros(n, dtype=bool)
@@ -390,7 +450,7 @@ class _Run:
                     "max_speed_over_vmax", "duration", "emergency_share", "final_ego_speed",
                     "final_lead_speed", "min_ttc")}  # fmt: skip
         self.out |= {name: np.full(n, math.nan) for name in PROBED}
-        self.out_counts = np.zeros((n, 6), dtype=np.int64)
+        self.out_counts = np.zeros((n, len(Count)), dtype=np.int64)
         self.out_length = np.zeros(n, dtype=np.int64)
         self.rec: dict[str, np.ndarray] | None = None
         if record:
@@ -533,34 +593,34 @@ class _Run:
         t = np.broadcast_to(np.asarray(t, dtype=float), rows.shape)
         inv = np.divide(1.0, gap, out=np.zeros_like(gap), where=gap > 0.0)
         first = self.samples[rows] == 0
-        h = np.where(first, 0.0, t - acc["prev_t"][rows])
-        prev_inv = np.divide(
-            1.0, acc["prev_gap"][rows], out=np.zeros_like(gap), where=acc["prev_gap"][rows] > 0.0
-        )
-        for name, now, prev in (
-            ("speed", speed, acc["prev_speed"][rows]),
-            ("gap", gap, acc["prev_gap"][rows]),
-            ("inv_gap", inv, prev_inv),
-            ("lead", lead_speed, acc["prev_lead"][rows]),
-            ("accel", accel, acc["prev_accel"][rows]),
-            ("accel2", accel * accel, acc["prev_accel"][rows] ** 2),
+        h = np.where(first, 0.0, t - acc.prev_t[rows])
+        prev_gap = acc.prev_gap[rows]
+        prev_inv = np.divide(1.0, prev_gap, out=np.zeros_like(gap), where=prev_gap > 0.0)
+        prev_accel = acc.prev_accel[rows]
+        for total, now, prev in (
+            (acc.speed, speed, acc.prev_speed[rows]),
+            (acc.gap, gap, prev_gap),
+            (acc.inv_gap, inv, prev_inv),
+            (acc.lead, lead_speed, acc.prev_lead[rows]),
+            (acc.accel, accel, prev_accel),
+            (acc.accel2, accel * accel, prev_accel**2),
         ):
-            acc[name][rows] += 0.5 * h * (now + prev)
-        acc["prev_t"][rows] = t
-        acc["prev_gap"][rows] = gap
-        acc["prev_speed"][rows] = speed
-        acc["prev_accel"][rows] = accel
-        acc["prev_lead"][rows] = lead_speed
-        acc["min_gap"][rows] = np.minimum(acc["min_gap"][rows], gap)
+            total[rows] += 0.5 * h * (now + prev)
+        acc.prev_t[rows] = t
+        acc.prev_gap[rows] = gap
+        acc.prev_speed[rows] = speed
+        acc.prev_accel[rows] = accel
+        acc.prev_lead[rows] = lead_speed
+        acc.min_gap[rows] = np.minimum(acc.min_gap[rows], gap)
         closing = speed - lead_speed
         ttc = np.divide(gap, closing, out=np.full_like(gap, math.inf), where=closing > 0.0)
-        acc["min_ttc"][rows] = np.minimum(acc["min_ttc"][rows], ttc)
-        probed = t >= acc["probe_at"][rows]
+        acc.min_ttc[rows] = np.minimum(acc.min_ttc[rows], ttc)
+        probed = t >= acc.probe_at[rows]
         if probed.any():  # the first such sample: the probe is then cleared
             at = self.live[rows[probed]]
             for name, value in zip(PROBED, (gap, speed, accel), strict=True):
                 self.out[name][at] = value[probed]
-            acc["probe_at"][rows[probed]] = math.inf
+            acc.probe_at[rows[probed]] = math.inf
         if self.rec is not None:
             at = (self.live[rows], self.samples[rows])
             for name, value in (("t", t), ("gap", gap), ("ego_speed", speed),
@@ -573,12 +633,12 @@ class _Run:
         counts = self.counts
         for c in range(len(MODES)):
             counts[:, c] += mode == c
-        counts[:, 3] += cmd["emergency"]
-        counts[:, 4] += cmd["emergency"] & (self.speed > 0.0)
-        counts[:, 5] += ~cmd["solver_ok"]
+        counts[:, Count.EMERGENCY] += cmd["emergency"]
+        counts[:, Count.EMERGENCY_MOVING] += cmd["emergency"] & (self.speed > 0.0)
+        counts[:, Count.SOLVER_FAILURES] += ~cmd["solver_ok"]
         over = self.speed - cmd["v_max"]
         finite = np.isfinite(cmd["v_max"])
-        self.acc["over"] = np.where(finite, np.maximum(self.acc["over"], over), self.acc["over"])
+        self.acc.over = np.where(finite, np.maximum(self.acc.over, over), self.acc.over)
         if self.rec is not None:
             at = (self.live, np.full(self.live.size, k))
             for name in RECORD_COLUMNS[5:]:
@@ -588,41 +648,40 @@ class _Run:
         """Write the results of ``rows`` (live indices) and drop them from the batch."""
         i = self.live[rows]
         acc = self.acc
-        duration = acc["prev_t"][rows]  # the first sample is at t = 0
+        duration = acc.prev_t[rows]  # the first sample is at t = 0
         self.out_collided[i] = collided
         self.out_time[i] = np.where(collided, np.broadcast_to(t, rows.shape), math.nan)
         positive = duration > 0.0
         safe_d = np.where(positive, duration, 1.0)
         o = self.out
         o["duration"][i] = duration
-        o["min_gap"][i] = acc["min_gap"][rows]
-        o["final_gap"][i] = acc["prev_gap"][rows]
-        o["final_ego_speed"][i] = acc["prev_speed"][rows]
-        o["final_lead_speed"][i] = acc["prev_lead"][rows]
-        o["min_ttc"][i] = acc["min_ttc"][rows]
-        o["mean_speed"][i] = np.where(
-            positive, acc["speed"][rows] / safe_d, acc["prev_speed"][rows]
-        )
-        o["mean_gap"][i] = np.where(positive, acc["gap"][rows] / safe_d, acc["prev_gap"][rows])
-        lead = acc["lead"][rows]
+        o["min_gap"][i] = acc.min_gap[rows]
+        o["final_gap"][i] = acc.prev_gap[rows]
+        o["final_ego_speed"][i] = acc.prev_speed[rows]
+        o["final_lead_speed"][i] = acc.prev_lead[rows]
+        o["min_ttc"][i] = acc.min_ttc[rows]
+        o["mean_speed"][i] = np.where(positive, acc.speed[rows] / safe_d, acc.prev_speed[rows])
+        o["mean_gap"][i] = np.where(positive, acc.gap[rows] / safe_d, acc.prev_gap[rows])
+        lead = acc.lead[rows]
         o["performance"][i] = np.where(
-            lead > 0.0, acc["speed"][rows] / np.where(lead > 0.0, lead, 1.0), math.nan
+            lead > 0.0, acc.speed[rows] / np.where(lead > 0.0, lead, 1.0), math.nan
         )
         o["occupancy"][i] = np.where(
-            positive & ~collided & (acc["min_gap"][rows] > 0.0),
-            acc["inv_gap"][rows] / safe_d,
+            positive & ~collided & (acc.min_gap[rows] > 0.0),
+            acc.inv_gap[rows] / safe_d,
             math.nan,
         )
-        a1, a2 = acc["accel"][rows], acc["accel2"][rows]
+        a1, a2 = acc.accel[rows], acc.accel2[rows]
         o["accel_variance"][i] = np.where(
             positive, np.maximum(a2 - a1 * a1 / safe_d, 0.0) / safe_d, 0.0
         )
-        over = acc["over"][rows]
+        over = acc.over[rows]
         o["max_speed_over_vmax"][i] = np.where(np.isfinite(over), over, math.nan)
         counts = self.counts[rows]
         self.out_counts[i] = counts
-        periods = counts[:, :3].sum(axis=1)
-        o["emergency_share"][i] = np.where(periods > 0, counts[:, 4] / np.maximum(periods, 1), 0.0)
+        periods = counts[:, _MODE_COLUMNS].sum(axis=1)
+        moving = counts[:, Count.EMERGENCY_MOVING]
+        o["emergency_share"][i] = np.where(periods > 0, moving / np.maximum(periods, 1), 0.0)
         self.out_length[i] = self.samples[rows]
         keep = np.ones(self.live.size, dtype=bool)
         keep[rows] = False
@@ -633,15 +692,15 @@ class _Run:
         for name in ("gap0", "tau", "position", "speed", "actuator", "counts", "samples"):
             setattr(self, name, getattr(self, name)[rows])
         self.ctrl.keep(rows)
-        self.acc = {name: a[rows] for name, a in self.acc.items()}
+        self.acc = self.acc.keep(rows)
         self._lead_chunk = self._lead_chunk[rows]
         self.sensors.keep(rows)
         self.actuation.keep(rows)
 
     def result(self) -> BatchResult:
         counts = self.out_counts
-        periods = counts[:, :3].sum(axis=1)
-        share = counts[:, :3] / np.maximum(periods, 1)[:, None]
+        periods = counts[:, _MODE_COLUMNS].sum(axis=1)
+        share = counts[:, _MODE_COLUMNS] / np.maximum(periods, 1)[:, None]
         o = self.out
         return BatchResult(
             controller=self.controller,
@@ -659,10 +718,10 @@ class _Run:
             accel_variance=o["accel_variance"],
             max_speed_over_vmax=o["max_speed_over_vmax"],
             periods=periods,
-            emergency_periods=counts[:, 3],
+            emergency_periods=counts[:, Count.EMERGENCY],
             emergency_share=o["emergency_share"],
             mode_share=share,
-            solver_failures=counts[:, 5],
+            solver_failures=counts[:, Count.SOLVER_FAILURES],
             duration=o["duration"],
             probe_gap=o["probe_gap"],
             probe_ego_speed=o["probe_ego_speed"],
