@@ -35,14 +35,6 @@ MAY_IMPORT: dict[str, set[str]] = {
 }
 """Per subpackage, the other subpackages its modules may import.  ``safeacc`` itself (the
 lazy public names) and ``safeacc.data`` (standard library only) may be imported by any."""
-KNOWN_WRONG_WAY = {
-    # issue 14 (the acc helper) put [acc] into Config; the lead decides where it lives
-    ("safeacc.core.config", "safeacc.acc.config"),
-    # issue 15: `python -m safeacc.monitor`, the fast entry point, reuses the command's
-    # parser instead of the whole `safeacc` one
-    ("safeacc.monitor.__main__", "safeacc.cli.monitor"),
-}
-"""Arrows against the layering tolerated until their fix lands."""
 ANYONE = {"", "data"}
 """The subpackage part of ``safeacc`` and ``safeacc.data``: importable from anywhere."""
 def module_name(path: Path) -> str:
@@ -100,8 +92,18 @@ def graph() -> dict[str, set[str]]:
 
 
 def subpackage(module: str) -> str:
+    """The layer of ``module``: its subpackage; an entry point (a package's ``__main__``,
+    run as ``python -m``, never imported: ``python -m safeacc.monitor`` starts the monitor
+    without the other commands) is the command line's wherever it lives."""
     parts = module.split(".")
+    if parts[-1] == "__main__":
+        return "cli"
     return parts[1] if len(parts) > 1 else ""
+
+
+def test_nothing_imports_an_entry_point() -> None:
+    wrong = [(m, t) for m, targets in graph().items() for t in targets if t.endswith("__main__")]
+    assert not wrong, wrong
 
 
 def test_every_module_is_found() -> None:
@@ -126,8 +128,7 @@ def test_the_arrows_go_one_way() -> None:
             continue  # safeacc/__init__, safeacc.data, a subpackage not in MAY_IMPORT
         for target in targets:
             theirs = subpackage(target)
-            known = (module, target) in KNOWN_WRONG_WAY
-            if theirs != mine and theirs not in ANYONE and theirs not in allowed and not known:
+            if theirs != mine and theirs not in ANYONE and theirs not in allowed:
                 wrong.append(f"{module} -> {target}")
     assert not wrong, "imports against the layering:\n" + "\n".join(sorted(wrong))
 
@@ -195,9 +196,3 @@ def test_inside_a_subpackage_names_come_from_their_module() -> None:
                 ]
     assert not wrong, "\n".join(wrong)
 
-
-def test_a_known_wrong_way_arrow_is_still_there() -> None:
-    """A fixed arrow leaves KNOWN_WRONG_WAY (so the exception cannot outlive the fix)."""
-    edges = graph()
-    for module, target in KNOWN_WRONG_WAY:
-        assert target in edges[module]

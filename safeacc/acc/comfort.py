@@ -7,7 +7,7 @@ every period): the largest deceleration and the largest 2-s average deceleration
 periods above the jerk limit at their speed (``acc.jerk_*``), the Switch's mode
 changes per minute, the share of periods in each mode, the EMERGENCY periods while
 moving (holding the brake at a standstill does not count) and the requests below the
-comfort deceleration at the speed of the period (:meth:`safeacc.acc.config.ACCConfig.comfort`:
+comfort deceleration at the speed of the period (:meth:`safeacc.core.acc_config.ACCConfig.comfort`:
 -3.5 m/s^2 above 20 m/s).
 """
 

@@ -51,11 +51,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from safeacc.acc.config import ACCConfig
 from safeacc.acc.machine import ACTIVE, STANDSTILL_SPEED, Conditions, DriverInput, Memory, State
 from safeacc.control.interface import Observation
 from safeacc.control.mpc import MPCResult
 from safeacc.core import switch, vmax
+from safeacc.core.acc_config import ACCConfig
 from safeacc.core.config import Config
 from safeacc.core.hybrid import Decision, DecisionParams, engage_check, state_bounds
 from safeacc.core.model import discretise, lag_motion

@@ -40,7 +40,7 @@ import dataclasses
 from dataclasses import dataclass
 from enum import IntEnum
 
-from safeacc.acc.config import ACCConfig
+from safeacc.core.acc_config import ACCConfig
 
 
 class State(IntEnum):

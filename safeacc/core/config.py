@@ -52,7 +52,7 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     grade_min = 0.0         # the road's grade range, rise over run (+ uphill): a downhill of
     grade_max = 0.0         # x adds up to g x to the acceleration (realistic_brakes: +-0.06)
 
-    [acc]                   # the driver-facing ACC: safeacc.acc.config lists its keys
+    [acc]                   # the driver-facing ACC: safeacc.core.acc_config lists its keys
 
 :func:`validate` refuses a configuration that makes no sense (a zero or negative rate,
 non-increasing levels, NaN, a horizon below 1, an emergency braking rate above what
@@ -72,7 +72,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from safeacc.acc.config import ACCConfig, problems
+from safeacc.core.acc_config import ACCConfig, problems
 
 VMAX_MODELS = ("sampled", "ideal")
 READINGS = ("absolute", "closing", "relative")

@@ -6,8 +6,8 @@ import dataclasses
 
 import pytest
 
-from safeacc.acc.config import ACCConfig
 from safeacc.acc.machine import Conditions, DriverInput, Memory, State, initial, step
+from safeacc.core.acc_config import ACCConfig
 
 ACC = ACCConfig()
 PERIOD = 0.1

@@ -40,8 +40,9 @@ normal ACC operation (the jerk limits are checked on the runs, not enforced:
 :func:`safeacc.acc.layer.shape` says why); the proved layer (the Switch, v_max, the
 emergency rule) keeps its full authority beyond them.
 
-The section is validated by :func:`problems`, which the core configuration's
-``validate`` calls (so this module imports nothing from :mod:`safeacc.core`).
+The section is plain data beside the others of :mod:`safeacc.core.config`, which
+imports it; it is validated by :func:`problems`, which the configuration's ``validate``
+calls (so this module imports nothing else of :mod:`safeacc.core`).
 """
 
 from __future__ import annotations

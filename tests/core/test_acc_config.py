@@ -1,10 +1,10 @@
-"""The [acc] section: defaults, TOML loading, refusals naming the key (safeacc.acc.config)."""
+"""The [acc] section: defaults, TOML loading, refusals naming the key (safeacc.core.acc_config)."""
 
 from __future__ import annotations
 
 import pytest
 
-from safeacc.acc.config import ACCConfig
+from safeacc.core.acc_config import ACCConfig
 from safeacc.core.config import Config, ConfigError, config_from_dict, load_config
 from tests.conftest import REPO_ROOT
 
