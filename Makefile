@@ -32,12 +32,14 @@ train: $(STAMP)
 learn-study: $(STAMP)
 	$(BIN)/safeacc learn-study --out results/learn $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
 
-## The tests: proofs for the default and every example configuration, lint, types (mypy:
+## The tests: proofs for the default and every example configuration, lint and format
+## (ruff), types (mypy:
 ## its settings in pyproject.toml), fast tests.
 test: $(STAMP)
 	$(BIN)/safeacc prove
 	for f in $(EXAMPLES); do $(BIN)/safeacc prove --config $$f || exit 1; done
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -m "not slow and not vcan" -q -n $(JOBS)
 
@@ -79,6 +81,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
 clean:

@@ -125,10 +125,18 @@ def _echo_baseline(interface: str, channel: str, periods: int) -> tuple[list, li
         for k in range(periods):
             gap = 20.0 + (k % 100) * 0.1
             frames = [
-                codec.encode("LeadObject", {"Valid": 1, "Distance": gap, "RelativeSpeed": -1.0,
-                                            "SampleTime": stamp(time.time())}),
-                codec.encode("EgoState", {"Speed": 15.0, "Accel": 0.0,
-                                          "SampleTime": stamp(time.time())}),
+                codec.encode(
+                    "LeadObject",
+                    {
+                        "Valid": 1,
+                        "Distance": gap,
+                        "RelativeSpeed": -1.0,
+                        "SampleTime": stamp(time.time()),
+                    },
+                ),
+                codec.encode(
+                    "EgoState", {"Speed": 15.0, "Accel": 0.0, "SampleTime": stamp(time.time())}
+                ),
             ]
             sent_at = time.monotonic()
             for frame in frames:
@@ -340,8 +348,11 @@ def flood(rate: float, seconds: float) -> dict[str, object]:
             peer.send(tx.encode("LeadObject", {"Valid": 1, "Distance": 49.0,
                                                "RelativeSpeed": 0.0, "SampleTime": stamp(now)},
                                 sampled=now))  # fmt: skip
-            peer.send(tx.encode("EgoState", {"Speed": 20.0, "Accel": 0.0,
-                                             "SampleTime": stamp(now)}, sampled=now))
+            peer.send(
+                tx.encode(
+                    "EgoState", {"Speed": 20.0, "Accel": 0.0, "SampleTime": stamp(now)}, sampled=now
+                )
+            )
             stop.wait(0.1)
 
     arrivals: list[float] = []
@@ -376,10 +387,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--channel", default=None, help="default: a fresh virtual channel / vcan0")
     p.add_argument("--periods", type=int, default=6000)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--start", type=int, default=None, metavar="N",
-                   help="measure spawn -> first command of N fresh processes instead")
-    p.add_argument("--flood", type=float, default=None, metavar="RATE",
-                   help="measure the command intervals under RATE frames/s of other ids")
+    p.add_argument(
+        "--start",
+        type=int,
+        default=None,
+        metavar="N",
+        help="measure spawn -> first command of N fresh processes instead",
+    )
+    p.add_argument(
+        "--flood",
+        type=float,
+        default=None,
+        metavar="RATE",
+        help="measure the command intervals under RATE frames/s of other ids",
+    )
     p.add_argument("--seconds", type=float, default=30.0, help="--flood: how long [s]")
     args = p.parse_args(argv)
     if args.start is not None:

@@ -289,9 +289,7 @@ class Codec:
         with self._lock:
             counter = self._next_tx.get(frame_id, 0)
             self._next_tx[frame_id] = (counter + 1) % COUNTER_MODULO
-        data = bytearray(
-            spec.message.encode({CRC_SIGNAL: 0, COUNTER_SIGNAL: counter, **values})
-        )
+        data = bytearray(spec.message.encode({CRC_SIGNAL: 0, COUNTER_SIGNAL: counter, **values}))
         freshness = 0
         if spec.stamped and sampled is not None:
             freshness = epoch_of(float(values[SAMPLE_TIME_SIGNAL]), sampled)
@@ -465,9 +463,7 @@ class Codec:
         return self._spec(message_name).mac_for
 
 
-def check_sequence(
-    name: str, frame_id: int, max_delta: int, last: int | None, counter: int
-) -> int:
+def check_sequence(name: str, frame_id: int, max_delta: int, last: int | None, counter: int) -> int:
     """The alive counter's advance from ``last`` (1 when there is no reference): raises
     FrameError ``COUNTER_REPEATED`` (advance 0) or ``COUNTER_SKIPPED`` (above
     ``max_delta``).  Changes nothing."""

@@ -205,7 +205,7 @@ class _Process:
             self.failed = (
                 f"the worker process exited during start-up (exit code {self.proc.exitcode}); "
                 "a script that starts a Monitor must do so under "
-                "`if __name__ == \"__main__\":` (multiprocessing re-imports the main module)"
+                '`if __name__ == "__main__":` (multiprocessing re-imports the main module)'
             )
         return self.ready
 
@@ -351,7 +351,7 @@ class AdvancedWorker:
             return Proposal(None, "restarting", None, repr(exc))
 
     def _hung(self, now: float) -> Proposal | None:
-        """"restarting" (and the restart) when the observation in flight has kept the
+        """ "restarting" (and the restart) when the observation in flight has kept the
         worker busy for ``restart_after``, "busy" while it keeps it busy, else None."""
         flight = self._inflight
         if flight is None:

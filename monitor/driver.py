@@ -192,9 +192,7 @@ class DriverLink:
             return None
         res = layer.shape(p, result, self._speed)
         bnd, v_max = layer.vmax_of(p, m, age)
-        _, v_safe = safe_controller.safe_step(
-            p.decision.ladder, level, bnd.gap, bnd.lead_speed
-        )
+        _, v_safe = safe_controller.safe_step(p.decision.ladder, level, bnd.gap, bnd.lead_speed)
         return layer.hysteresis(p, res, self._mode, min(float(v_safe), v_max), v_max)
 
     def select(

@@ -430,8 +430,9 @@ class Flood(Fault):
 
     def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
         junk = [
-            can.Message(arbitration_id=self.base_id + i % 0x100, is_extended_id=False, dlc=8,
-                        data=bytes(8))
+            can.Message(
+                arbitration_id=self.base_id + i % 0x100, is_extended_id=False, dlc=8, data=bytes(8)
+            )
             for i in range(self.count)
         ]
         return junk + frames

@@ -50,9 +50,7 @@ def input_ids() -> dict[int, str]:
 
 def can_filters() -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` that pass exactly the input ids (standard frames)."""
-    return [
-        {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(input_ids())
-    ]
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(input_ids())]
 
 
 @dataclass(frozen=True)

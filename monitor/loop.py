@@ -90,8 +90,15 @@ from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, 
 log = logging.getLogger("monitor")
 
 WITHHOLD = frozenset(
-    {"FaultLeadStale", "FaultEgoStale", "FaultLead", "FaultModel", "FaultLag", "FaultBrake",
-     "FaultSender"}
+    {
+        "FaultLeadStale",
+        "FaultEgoStale",
+        "FaultLead",
+        "FaultModel",
+        "FaultLag",
+        "FaultBrake",
+        "FaultSender",
+    }
 )
 """Fault bits under which the advanced controller's proposal is not asked for."""
 PERMANENT = frozenset({"FaultLag", "FaultBrake"})
@@ -419,7 +426,9 @@ class Monitor:
         thread.join(self._period_s)
         brake = self.config.safe.emergency_brake
         final: dict[str, float | str] = {
-            "Mode": "EMERGENCY", "TargetSpeed": 0.0, "AccelRequest": -brake
+            "Mode": "EMERGENCY",
+            "TargetSpeed": 0.0,
+            "AccelRequest": -brake,
         }
         with self._send_lock:
             self._closed = True  # the loop thread, if still running, sends nothing more
@@ -735,8 +744,10 @@ class Monitor:
         cam = self._camera
         if not self.options.second_lead:
             return None
-        if cam is None or abs(t_l - cam[1]) > self._period_s + 1e-9 or now - cam[1] > (
-            self.options.stale_periods * self._period_s + 1e-9
+        if (
+            cam is None
+            or abs(t_l - cam[1]) > self._period_s + 1e-9
+            or now - cam[1] > (self.options.stale_periods * self._period_s + 1e-9)
         ):
             self._count("second_missing_periods")
             return None
@@ -801,9 +812,7 @@ class Monitor:
         offset = glue.offset_bounds(t_l, t_e, self._glue)
         slack = self._glue.resolution + 2.0 * self._glue.clock_error
         rate = self._ego.accel_rate(min(t_l, t_e) - slack, max(t_l, t_e) + slack)
-        m = glue.align(
-            gap, rel, speed, accel, offset, self._glue, margins=margins, accel_rate=rate
-        )
+        m = glue.align(gap, rel, speed, accel, offset, self._glue, margins=margins, accel_rate=rate)
         mpc_obs = Observation(gap, speed, accel, lead_speed, self._lead_accel)
         return (float(m.gap), float(m.ego_speed), float(m.ego_accel), float(m.lead_speed)), (
             mpc_obs
@@ -1000,5 +1009,3 @@ class Monitor:
         for bit in sorted(self._faults - faults):
             log.info(event("fault_cleared", period=period, fault=bit))
         self._faults = faults
-
-

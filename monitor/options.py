@@ -149,11 +149,15 @@ class MonitorOptions:
 
     def second_errors(self, config: Config) -> tuple[float, float]:
         """[m], [m/s]: the second source's Distance and RelativeSpeed error bounds."""
-        gap = config.uncertainty.gap_error if self.second_gap_error is None else (
-            self.second_gap_error
+        gap = (
+            config.uncertainty.gap_error
+            if self.second_gap_error is None
+            else (self.second_gap_error)
         )
-        rel = self.rel_error(config) if self.second_relative_speed_error is None else (
-            self.second_relative_speed_error
+        rel = (
+            self.rel_error(config)
+            if self.second_relative_speed_error is None
+            else (self.second_relative_speed_error)
         )
         return gap, rel
 
@@ -187,8 +191,8 @@ class MonitorOptions:
 
     def path(self, config: Config) -> float:
         """[s]: the fixed part of the latency after the tick (module docstring)."""
-        return self.send_budget + self.actuation_delay + (
-            self.timeout(config) - config.control.period
+        return (
+            self.send_budget + self.actuation_delay + (self.timeout(config) - config.control.period)
         )
 
     def allowance(self, config: Config) -> float:
@@ -344,7 +348,9 @@ def options_from_dict(data: Mapping[str, Any], config: Config) -> MonitorOptions
             )
         default = known[key].default
         floating = isinstance(default, float) or key in (
-            "command_timeout", "relative_speed_error", "second_gap_error",
+            "command_timeout",
+            "relative_speed_error",
+            "second_gap_error",
             "second_relative_speed_error",
         )
         if floating and isinstance(value, int) and not isinstance(value, bool):

@@ -662,9 +662,7 @@ class GapObserver:
         lead_lo, lead_hi = v_lo + rel - self._e_r, v_hi + rel + self._e_r
         cap: float | None = None
         if lead_hi < 0.0:
-            out.append(
-                Violation("lead_speed_negative", f"lead speed at most {lead_hi:.3f} m/s")
-            )
+            out.append(Violation("lead_speed_negative", f"lead speed at most {lead_hi:.3f} m/s"))
             cap = 0.0
         if prev_t is not None and self._lead_hi is not None:
             limit = self._lead_hi + self._a_l * (t - prev_t)

@@ -214,8 +214,8 @@ OBLIGATIONS = (
     Obligation("5j", "reach: split at the next sample, next envelope = tail", reach_split),
     Obligation("5d", "one period keeps Inv and a positive gap", one_period),
     Obligation("5m", "engage anywhere: the check admits -b, worst in flight", engage_sound),
-    Obligation("5e", "the paper's start (gap 10 m, at rest) passes the engage check",
-               initial_condition),
+    Obligation(
+        "5e", "the paper's start (gap 10 m, at rest) passes the engage check", initial_condition
+    ),
     Obligation("5n", "recovery: braking at -b never shrinks Inv's margin", recovery),
 )
-

@@ -173,9 +173,7 @@ def timing_sound(config: Config) -> Query:
     now, t_l, t_e, s_l, s_e, applied, until = reals("now T_l T_e s_l s_e applied until")
     ce, send, act, timeout = reals("clock_error send_budget actuation_delay command_timeout")
     period = q(exact(config.control.period))
-    g = dataclasses.replace(
-        _params(config), clock_error=ce, path=send + act + (timeout - period)
-    )
+    g = dataclasses.replace(_params(config), clock_error=ce, path=send + act + (timeout - period))
     lo, hi = offset_bounds(t_l, t_e, g, ops)
     age = age_excess(now, t_l, g, ops)
     latency, res = real(g.latency), real(g.resolution)

@@ -179,9 +179,7 @@ def switches(config: Config, world: World | None = None) -> Query:
     state satisfying J (5b's premises carry it)."""
     lp = Loop(config, world)
     ops = fresh_ops()
-    v0, a0, a_top, ubar, a, a_next, u, w_hat, e = reals(
-        "v0 a0 a_top u_bar a a_next u w_hat E"
-    )
+    v0, a0, a_top, ubar, a, a_next, u, w_hat, e = reals("v0 a0 a_top u_bar a a_next u w_hat E")
     tau, tau_ok = lp.lag()
     b = lp.b
     segments = [(a_top, lp.world_vp.period)]

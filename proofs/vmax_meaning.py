@@ -97,8 +97,10 @@ def reach_monotone(config: Config) -> Query:
     w, w2, h, h2, u, u2 = reals("w w2 w_hat w_hat2 u u2")
     n = p.vmax.pending_count
     durations = {fraction(t) for _, t in vmax.envelope(real(0), [real(0)] * n, p.vmax, ops)}
-    claims = [real(vmax.reach_from(w, h, [], p.vmax, ops))
-              <= real(vmax.reach_from(w2, h2, [], p.vmax, ops))]
+    claims = [
+        real(vmax.reach_from(w, h, [], p.vmax, ops))
+        <= real(vmax.reach_from(w2, h2, [], p.vmax, ops))
+    ]
     for t in sorted(durations):
         d1, e1 = vmax.segment_reach(h, u, real(t), p.vmax, ops)
         d2, e2 = vmax.segment_reach(h2, u2, real(t), p.vmax, ops)

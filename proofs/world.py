@@ -215,9 +215,7 @@ class Loop:
             t += d
         return head, tail
 
-    def integral(
-        self, segments: Segments, w_hat: Z, ops: Z3Ops
-    ) -> tuple[z3.ArithRef, z3.ArithRef]:
+    def integral(self, segments: Segments, w_hat: Z, ops: Z3Ops) -> tuple[z3.ArithRef, z3.ArithRef]:
         """(integral of (b + u_bar) / b_e w_hat over ``segments``, w_hat at their end) from
         the bound's value ``w_hat`` at their start, w_hat' = max(u_bar + push, 0) (the
         proof's own accumulation, independent of :func:`safeacc.core.vmax.reach_from`)."""
@@ -273,9 +271,7 @@ class Loop:
         ]
 
 
-def shifted(
-    lp: Loop, u: Z, pending: list[Z], ops: Z3Ops
-) -> tuple[Segments, Segments, Segments]:
+def shifted(lp: Loop, u: Z, pending: list[Z], ops: Z3Ops) -> tuple[Segments, Segments, Segments]:
     """(envelope(u, p), its tail after the first period, next period's envelope(-b, p'))
     with p' = (u, p_1, ..., p_{n-1}) the pending requests one period later."""
     segments = lp.envelope(u, pending, ops)

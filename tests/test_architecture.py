@@ -30,13 +30,25 @@ MAY_IMPORT: dict[str, set[str]] = {
     "can_bridge": {"core"},
     "proofs": {"core", "control", "sim", "monitor", "can_bridge", "acc"},  # their glue too
     "monitor": {"core", "control", "sim", "can_bridge", "acc"},  # it runs the ACC
-    "cli": {"core", "control", "sim", "falsify", "paper", "proofs", "monitor", "can_bridge",
-            "acc", "learn"},
+    "cli": {
+        "core",
+        "control",
+        "sim",
+        "falsify",
+        "paper",
+        "proofs",
+        "monitor",
+        "can_bridge",
+        "acc",
+        "learn",
+    },
 }
 """Per subpackage, the other subpackages its modules may import.  ``safeacc`` itself (the
 lazy public names) and ``safeacc.data`` (standard library only) may be imported by any."""
 ANYONE = {"", "data"}
 """The subpackage part of ``safeacc`` and ``safeacc.data``: importable from anywhere."""
+
+
 def module_name(path: Path) -> str:
     parts = ["safeacc", *path.relative_to(ROOT).with_suffix("").parts]
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
@@ -107,8 +119,14 @@ def test_nothing_imports_an_entry_point() -> None:
 
 
 def test_every_module_is_found() -> None:
-    for name in ("safeacc.core.vmax", "safeacc.proofs.registry", "safeacc.monitor.loop",
-                 "safeacc.can_bridge.codec", "safeacc.sim.batch.simulation", "safeacc.cli.main"):
+    for name in (
+        "safeacc.core.vmax",
+        "safeacc.proofs.registry",
+        "safeacc.monitor.loop",
+        "safeacc.can_bridge.codec",
+        "safeacc.sim.batch.simulation",
+        "safeacc.cli.main",
+    ):
         assert name in MODULES  # fmt: skip
     assert "safeacc.core.config" in graph()["safeacc.core.hybrid"]
 
@@ -195,4 +213,3 @@ def test_inside_a_subpackage_names_come_from_their_module() -> None:
                     if f"{package}.{a.name}" not in MODULES
                 ]
     assert not wrong, "\n".join(wrong)
-

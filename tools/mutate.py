@@ -68,7 +68,12 @@ TARGETS = {
 MODULE_CONSTANTS = {"ROUNDING_MARGIN"}
 """Module-level float constants the proved functions use, mutated like literals."""
 SKIP_FUNCTIONS = {
-    "from_config", "initial_pending", "pending_requests", "__post_init__", "decimal", "at_least",
+    "from_config",
+    "initial_pending",
+    "pending_requests",
+    "__post_init__",
+    "decimal",
+    "at_least",
 }
 """Configuration plumbing, not proved logic (its validation is tested elsewhere)."""
 READING_FUNCTIONS = {
@@ -472,6 +477,7 @@ def main(argv: list[str] | None = None) -> int:
     if new:
         print(f"{len(new)} survivor(s) not in {OPEN.relative_to(ROOT)}: a new hole")
     return 1 if new else 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

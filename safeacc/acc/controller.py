@@ -164,9 +164,7 @@ class ACCController:
         inp = self.driver.input(t)
         target = obs.gap <= self.sensor_range
         cond = layer.conditions(p, _measured(obs), target, fault=False)
-        self.memory = mem = machine.step(
-            self.memory, inp, cond, p.acc, p.period, p.max_speed
-        )
+        self.memory = mem = machine.step(self.memory, inp, cond, p.acc, p.period, p.max_speed)
         pending = self.safe.pending
         res = self._proposal(obs, target, inp)
         d = self.safe.decide(obs, res)

@@ -117,9 +117,7 @@ class LayerParams:
             gain=config.control.tracking_gain,
             mpc_gap_target=config.mpc.gap_target,
             max_speed=config.mpc.max_speed,
-            speed_gain=float(
-                discretise(config.vehicle.actuator_lag, config.control.period).B[1]
-            ),
+            speed_gain=float(discretise(config.vehicle.actuator_lag, config.control.period).B[1]),
             comfort_rate=(accel_low + brake_low) / config.uncertainty.actuator_lag_min,
             max_accel=config.vehicle.max_accel,
             max_brake=config.vehicle.max_brake,

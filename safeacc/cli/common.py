@@ -249,8 +249,10 @@ def bus_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--interface", help="python-can interface, e.g. socketcan, virtual")
     g.add_argument("--channel", help="channel, e.g. vcan0")
     g.add_argument("--bitrate", type=int, default=None, help="[bit/s]")
-    add_config_flag(p, "TOML configuration (a file or a shipped example's name), with an "
-                    "optional [monitor] table")
+    add_config_flag(
+        p,
+        "TOML configuration (a file or a shipped example's name), with an optional [monitor] table",
+    )
     p.add_argument(
         "--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
         help="DEBUG logs one line per period",

@@ -17,9 +17,7 @@ if TYPE_CHECKING:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_flag(p)
-    p.add_argument(
-        "--json", type=output_file, metavar="OUT", help="also write the results as JSON"
-    )
+    p.add_argument("--json", type=output_file, metavar="OUT", help="also write the results as JSON")
     p.add_argument("--timeout", type=float, default=60.0, help="z3 time limit per obligation [s]")
     p.add_argument("--only", help="run only the obligations whose number starts with this")
     p.add_argument(
@@ -80,4 +78,3 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     p = sub.add_parser("prove", help="prove the Safe Controller, the Switch and the closed loop")
     add_arguments(p)
     p.set_defaults(handler=run)
-

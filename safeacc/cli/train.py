@@ -40,8 +40,12 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--weights", type=Path, help="weights file (default: the shipped policy)")
     s.add_argument("--config", type=Path, help=CONFIG_HELP)
     s.add_argument("--cycles", type=Path, help=f"drive cycles (default {DEFAULT_CYCLES})")
-    s.add_argument("--families", type=int, default=None,
-                   help="falsification-family scenarios per world (default: the study's)")
+    s.add_argument(
+        "--families",
+        type=int,
+        default=None,
+        help="falsification-family scenarios per world (default: the study's)",
+    )
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--out", type=Path, default=Path("results/learn"))
     s.set_defaults(handler=cmd_study)

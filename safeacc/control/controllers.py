@@ -152,9 +152,7 @@ def usable(res: MPCResult | None) -> bool:
     """True when the advanced controller's proposal may enter the decision: it reports
     success and both numbers are finite.  A NaN or infinite proposal flagged as a success
     is a failed proposal (counted as a solver failure in the command), never an error."""
-    return (
-        res is not None and res.ok and math.isfinite(res.v_mpc) and math.isfinite(res.u0)
-    )
+    return res is not None and res.ok and math.isfinite(res.v_mpc) and math.isfinite(res.u0)
 
 
 def _solver_diagnostics(res: MPCResult) -> dict[str, object]:

@@ -182,13 +182,9 @@ def problems(acc: ACCConfig, max_speed: float, emergency_brake: float) -> list[t
             ("acc.time_gap_default", f"must be an index 0..{len(gaps) - 1}, got {default!r}")
         )
     if acc.set_speed_min < ISO_MIN_SET_SPEED:
-        found.append(
-            ("acc.set_speed_min", f"{acc.set_speed_min} m/s is below ISO 15622's 7 m/s")
-        )
+        found.append(("acc.set_speed_min", f"{acc.set_speed_min} m/s is below ISO 15622's 7 m/s"))
     if acc.set_speed_min >= max_speed:
-        found.append(
-            ("acc.set_speed_min", f"must be below mpc.max_speed ({max_speed} m/s)")
-        )
+        found.append(("acc.set_speed_min", f"must be below mpc.max_speed ({max_speed} m/s)"))
     if acc.hold_brake > emergency_brake:
         found.append(
             ("acc.hold_brake", f"must not exceed safe.emergency_brake ({emergency_brake} m/s^2)")

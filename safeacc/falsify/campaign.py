@@ -155,8 +155,9 @@ def _check(controllers: Sequence[str], n: int, families: Sequence[str]) -> None:
 
 
 def _bar(total: int, desc: str, progress: bool) -> tqdm[Any]:
-    return tqdm(total=total, desc=desc, unit="run", smoothing=0.05,
-                disable=None if progress else True)  # None: quiet when not a terminal
+    return tqdm(
+        total=total, desc=desc, unit="run", smoothing=0.05, disable=None if progress else True
+    )  # None: quiet when not a terminal
 
 
 SINGLE_CHUNK = 1000

@@ -103,9 +103,7 @@ def cases(
             raise ValueError(f"sets must be some of {', '.join(SETS)}, got {name!r}")
     _, held = leads.split_cycles(cycles)
     ccr = leads.ccr_scenarios()
-    whole = [
-        scenarios.from_profile(list(c.time_s), list(c.speed_mps), name=c.name) for c in held
-    ]
+    whole = [scenarios.from_profile(list(c.time_s), list(c.speed_mps), name=c.name) for c in held]
     names = tuple(families.FAMILIES) if held else families.PARAMETRIC
     ctx = Context(config, held)
     specs = [families.sample(leads.TEST_SEED, i, ctx, names) for i in range(n_families)]
@@ -352,9 +350,7 @@ def write(result: Mapping[str, Any], out: Path) -> None:
     plot(result["summary"], out / "study.png")
 
 
-def compare(
-    shipped: Mapping[str, Any], retrained: Mapping[str, Any]
-) -> list[str]:
+def compare(shipped: Mapping[str, Any], retrained: Mapping[str, Any]) -> list[str]:
     """Where ``retrained``'s summary is beyond :data:`TOLERANCE` of ``shipped``'s (one
     line each; empty when it reproduces)."""
     bad: list[str] = []

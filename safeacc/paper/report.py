@@ -216,7 +216,9 @@ def emergency_table(records: Sequence[Record]) -> list[str]:
                 for c in ("safe", "hybrid"):
                     r = _find(records, c, a, t, rate)
                     cells.append("-" if r is None else f"{r['metrics']['emergency_share']:.1%}")
-            lines.append(f"| {a:g} | {t:g} | {a * 2 * math.pi / t:.2f} | " + " | ".join(cells) + " |")
+            lines.append(
+                f"| {a:g} | {t:g} | {a * 2 * math.pi / t:.2f} | " + " | ".join(cells) + " |"
+            )
     return lines
 
 
@@ -698,16 +700,12 @@ def summary_lines(
             for r in hits
         )
         fails.append(f"{NAMES[c]} collides in {len(hits)} of the grid's scenarios ({where})")
-    fails += [
-        f"{NAMES[c]} collides on {k} drive cycle(s)" for c, k in cycle_hits.items() if k
-    ]
+    fails += [f"{NAMES[c]} collides on {k} drive cycle(s)" for c, k in cycle_hits.items() if k]
     if reading in found:
         failed = [cl.key for cl, o in zip(claims.CLAIMS, found[reading], strict=True)
                   if o.holds is False]  # fmt: skip
         if failed:
-            fails.append(
-                f"claims that fail: {', '.join(f'`{k}`' for k in failed)}"
-            )
+            fails.append(f"claims that fail: {', '.join(f'`{k}`' for k in failed)}")
     lines = ["## Summary", "", ran, *holds]
     lines.append("- **Fails**: " + ("; ".join(fails) if fails else "nothing") + ".")
     return lines
@@ -773,8 +771,7 @@ def paper_sections(records: Sequence[Record], config: Config) -> list[str]:
         *_section(
             "Time percentages (Table `time-percentage`, section 3.2)",
             [
-                "Paper's caption: \u201cPercentage of time in use for the Safe Controller, "
-                "the MPC",
+                "Paper's caption: \u201cPercentage of time in use for the Safe Controller, the MPC",
                 "Controller and the maximal safe speed v_max for nominal scenarios.\u201d "
                 "Share of the",
                 "Hybrid's control periods in which the Switch applied v_mpc, v_safe or v_max "

@@ -70,6 +70,7 @@ class Trace(Protocol):
     collided: bool
     collision_time: float | None
 
+
 MODES = ("mpc", "safe", "vmax")
 
 

@@ -66,10 +66,20 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
     },
     # The ACC's driver messages (issue 14, safeacc.monitor.driver).
     "DriverInput": {
-        **{name: ("-", 0, 1, 1) for name in (
-            "MainSwitch", "SetButton", "ResumeButton", "CancelButton", "SpeedUpButton",
-            "SpeedDownButton", "GapButton", "BrakePressed", "GasPressed",
-        )},
+        **{
+            name: ("-", 0, 1, 1)
+            for name in (
+                "MainSwitch",
+                "SetButton",
+                "ResumeButton",
+                "CancelButton",
+                "SpeedUpButton",
+                "SpeedDownButton",
+                "GapButton",
+                "BrakePressed",
+                "GasPressed",
+            )
+        },
         "DriverAccel": ("m/s^2", -20, 20, 0.01),
         "SampleTime": ("ms", 0, 65535, 1),
     },
@@ -114,13 +124,27 @@ SAMPLES: dict[str, dict[str, float | int | str]] = {
         "RejectedFrames": 3,
     },
     "DriverInput": {
-        "MainSwitch": 1, "SetButton": 0, "ResumeButton": 1, "CancelButton": 0,
-        "SpeedUpButton": 0, "SpeedDownButton": 1, "GapButton": 0, "BrakePressed": 0,
-        "GasPressed": 1, "DriverAccel": -3.21, "SampleTime": 4321,
+        "MainSwitch": 1,
+        "SetButton": 0,
+        "ResumeButton": 1,
+        "CancelButton": 0,
+        "SpeedUpButton": 0,
+        "SpeedDownButton": 1,
+        "GapButton": 0,
+        "BrakePressed": 0,
+        "GasPressed": 1,
+        "DriverAccel": -3.21,
+        "SampleTime": 4321,
     },
     "AccStatus": {
-        "State": "FOLLOW", "SetSpeed": 27.5, "TimeGap": 1.8, "TargetDetected": 1,
-        "TakeOverRequest": 0, "FCW": 1, "TimeGapSetting": 2, "DriverDemand": 0,
+        "State": "FOLLOW",
+        "SetSpeed": 27.5,
+        "TimeGap": 1.8,
+        "TargetDetected": 1,
+        "TakeOverRequest": 0,
+        "FCW": 1,
+        "TimeGapSetting": 2,
+        "DriverDemand": 0,
         "GapTarget": 54.32,
     },
 }

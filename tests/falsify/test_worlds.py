@@ -71,9 +71,9 @@ def test_a_spec_rebuilds_its_world_and_run_from_its_json() -> None:
     first = run_job(Job("hybrid", REALISTIC, spec))
     assert run_job(Job("hybrid", REALISTIC, spec)) == first  # deterministic
     w = worlds.world(spec, REALISTIC)
-    assert simulate("hybrid", spec.scenario(), REALISTIC, w).metrics()["min_gap"] == first[
-        "min_gap"
-    ]
+    assert (
+        simulate("hybrid", spec.scenario(), REALISTIC, w).metrics()["min_gap"] == first["min_gap"]
+    )
     # the model's own world: no world entries, no world
     plain = sample(3, 5, Context(REALISTIC), PARAMETRIC)
     assert worlds.world(plain, REALISTIC) is None

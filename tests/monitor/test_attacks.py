@@ -120,6 +120,7 @@ def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> Non
     decision tracks v_max (-10.32 m/s^2 in the first period, then -2.92), never at the
     emergency rate, and follows.  30 m behind is outside it: the emergency rate there has
     its cause, and the car does not collide."""
+
     def start(gap: float) -> Run:
         scenario = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=5.0,
                                 initial_gap=gap, initial_ego_speed=25.0)  # fmt: skip

@@ -199,9 +199,11 @@ def test_transitions_on_the_bus_each_period() -> None:
             want = 22.0 if t >= 1.4 else 21.0 if t >= 1.0 else 20.0
             assert s["SetSpeed"] == pytest.approx(want, abs=0.3)  # set at the measured speed
         gaps = CONFIG.acc.time_gaps
-        assert s["TimeGap"] == pytest.approx(
-            gaps[(CONFIG.acc.time_gap_default + (t >= 3.0)) % len(gaps)]
-        ) or expected == State.OFF
+        assert (
+            s["TimeGap"]
+            == pytest.approx(gaps[(CONFIG.acc.time_gap_default + (t >= 3.0)) % len(gaps)])
+            or expected == State.OFF
+        )
     assert not r.trace.collided
 
 

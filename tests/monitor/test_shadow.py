@@ -113,8 +113,7 @@ def test_the_fast_entry_point_does_not_load_the_other_commands(tmp_path, capsys)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=REPO_ROOT).stdout  # fmt: skip
     assert out.strip() == (
-        "['safeacc.cli.choices', 'safeacc.cli.common', 'safeacc.cli.monitor', "
-        "'safeacc.cli.replay']"
+        "['safeacc.cli.choices', 'safeacc.cli.common', 'safeacc.cli.monitor', 'safeacc.cli.replay']"
     )
     assert fast_entry(["--shadow", str(tmp_path / "none.asc")]) == 2
     assert "no such log" in capsys.readouterr().err

@@ -137,7 +137,7 @@ def test_unknown_option_is_refused() -> None:
 def test_load_reads_the_monitor_table(tmp_path) -> None:
     path = tmp_path / "m.toml"
     path.write_text(
-        '[control]\nperiod = 0.2\n\n[uncertainty]\nlatency = 0.25\n\n'
+        "[control]\nperiod = 0.2\n\n[uncertainty]\nlatency = 0.25\n\n"
         '[monitor]\nadvanced = "can"\nstale_periods = 4\ncommand_timeout = 0.3\n'
     )
     config, opt = load(path)
@@ -245,6 +245,7 @@ def frames_of(trace: Trace, errors: BusErrors | None = None) -> Frames:
     cols: dict[str, list[float]] = {k: [] for k in ("distance", "rel", "speed", "accel")}
     n = trace.t.size - 1
     for k in range(n):
+
         def err(bound: float, sign: float) -> float:
             if e.kind == "bias":
                 return sign * bound
@@ -257,8 +258,11 @@ def frames_of(trace: Trace, errors: BusErrors | None = None) -> Frames:
         speed = max(float(trace.ego_speed[k]) + err(e.speed, -1.0), 0.0)
         accel = float(trace.ego_accel[k]) + err(e.accel, -1.0)
         at = stamp(k * DT)
-        lead = rx.decode(tx.encode("LeadObject", {"Valid": 1, "Distance": gap,
-                                                  "RelativeSpeed": rel, "SampleTime": at}))
+        lead = rx.decode(
+            tx.encode(
+                "LeadObject", {"Valid": 1, "Distance": gap, "RelativeSpeed": rel, "SampleTime": at}
+            )
+        )
         ego = rx.decode(tx.encode("EgoState", {"Speed": speed, "Accel": accel,
                                                "SampleTime": at}))  # fmt: skip
         cols["distance"].append(float(lead["Distance"]))
@@ -381,7 +385,7 @@ def test_a_frozen_radar_is_caught_and_the_lead_taken_as_unmeasured(clean_traces)
         assert v.frozen and v.lead_cap == 0.0 and "FaultLead" in v.faults
         used = held[0] - v.gap_margin
         # the first frozen Distance less the most the ego can have travelled since
-        assert used <= held[0] - (frames.t[k] - frames.t[k0]) * min(frames.speed[k0:k + 1])
+        assert used <= held[0] - (frames.t[k] - frames.t[k0]) * min(frames.speed[k0 : k + 1])
 
 
 def test_an_isolated_shrink_is_a_cut_in_repeated_ones_a_fault(clean_traces) -> None:
@@ -552,8 +556,11 @@ def test_status_saturates_and_carries_the_fault_bits() -> None:
     assert status["VMax"] == 102.3 and status["VAdvanced"] == 102.3  # the DBC maximum
     assert status["RejectedFrames"] == 255
     assert {b for b in FAULT_BITS if status[b]} == faults
-    assert set(FAULT_BITS) == {s.name for s in database().get_message_by_name(
-        "MonitorStatus").signals if s.name.startswith("Fault")} | {"TakeOverRequest"}
+    assert set(FAULT_BITS) == {
+        s.name
+        for s in database().get_message_by_name("MonitorStatus").signals
+        if s.name.startswith("Fault")
+    } | {"TakeOverRequest"}
 
 
 def test_every_grid_value_decodes_at_or_below_the_request() -> None:

@@ -309,7 +309,9 @@ class RealTimeRun:
 
 
 def _real_time_run(
-    tmp_path: Path, *bus_sim_args: str, monitor_args: tuple[str, ...] = (),
+    tmp_path: Path,
+    *bus_sim_args: str,
+    monitor_args: tuple[str, ...] = (),
     scenario: tuple[str, ...] = tuple(SCENARIO),
 ) -> RealTimeRun:
     """Monitor and bus-sim as two processes on vcan0, recorded; the monitor is stopped with

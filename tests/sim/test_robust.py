@@ -43,9 +43,7 @@ def leads(draw: st.DrawFn) -> scenarios.Scenario:
         return scenarios.with_instant_stop(base, when)
     grid = np.arange(0.0, base.duration + 15.0, 0.25)
     rate = draw(st.floats(3.0, 30.0))
-    braked = [
-        max(base.lead(min(t, when))[1] - rate * max(t - when, 0.0), 0.0) for t in grid
-    ]
+    braked = [max(base.lead(min(t, when))[1] - rate * max(t - when, 0.0), 0.0) for t in grid]
     return scenarios.from_profile(grid, braked, initial_gap=base.initial_gap, name="hard brake")
 
 
