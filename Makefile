@@ -33,8 +33,7 @@ learn-study: $(STAMP)
 	$(BIN)/safeacc learn-study --out results/learn $(if $(wildcard $(CYCLES)),--cycles $(CYCLES))
 
 ## The tests: proofs for the default and every example configuration, lint and format
-## (ruff), types (mypy:
-## its settings in pyproject.toml), fast tests.
+## (ruff), types (mypy: its settings in pyproject.toml), fast tests.
 test: $(STAMP)
 	$(BIN)/safeacc prove
 	for f in $(EXAMPLES); do $(BIN)/safeacc prove --config $$f || exit 1; done
