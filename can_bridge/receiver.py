@@ -14,6 +14,8 @@ so no junk, stray or replayed frame can make the genuine stream look stale.  In 
    1..MaxDeltaCounter (``COUNTER_REPEATED``, ``COUNTER_SKIPPED``).  When no frame of the
    id has been accepted for ``resync`` seconds (a sender that restarted, or a stream
    that was lost) any counter is taken: time, never a refused frame, resynchronises;
+   so is the first frame after frames the monitor's own queue dropped (``after_drop``:
+   the jump is the queue's, the frames it dropped are counted there as ``QUEUE_FULL``);
 4. ``NOT_FRESH``: a SampleTime instant not later than that of the last accepted frame of
    the message (even after a resync: the freshness value never repeats);
 5. under the SecOC profile (an :class:`safeacc.can_bridge.secoc.Authenticator`), a MAC
@@ -99,9 +101,11 @@ class Receiver:
         """The messages that must carry a MAC (empty without the SecOC profile)."""
         return self._auth.messages if self._auth is not None else frozenset()
 
-    def accept(self, msg: can.Message, now: float) -> Accepted:
+    def accept(self, msg: can.Message, now: float, after_drop: bool = False) -> Accepted:
         """Accept ``msg`` at the receiver's clock ``now`` [s], or raise FrameError (and
-        change nothing)."""
+        change nothing).  ``after_drop``: the caller dropped frames of this id just before
+        ``msg``, so its counter is taken like a resynchronisation's (freshness, CRC and
+        MAC are checked as ever)."""
         checked = self._codec.check(msg, now)
         name = checked.name
         target = self._codec.mac_for(name)
@@ -121,7 +125,7 @@ class Receiver:
                 arbitration_id=msg.arbitration_id,
             )
         state = self._state.get(name)
-        alive = state is not None and now - state.at <= self.resync
+        alive = state is not None and now - state.at <= self.resync and not after_drop
         try:
             assert checked.counter is not None
             delta = check_sequence(

@@ -33,7 +33,8 @@ every period), ``delay-lead`` [=0.02 s: the LeadObject carries the state of that
 and says so in SampleTime], ``queue-lead`` [=0.276 s: the LeadObject is stamped that much
 earlier, a frame that waited in a queue], ``ego-accel`` [=-12 m/s^2: EgoState.Accel],
 ``ego-overbrake`` (Accel -15 m/s^2), ``advanced-60`` (an AdvancedCommand of 60 m/s each
-period).
+period), ``stall`` [=20: the sender sends nothing in the window, then catches up that
+many periods' frames a period].
 
 Solver kinds: ``mpc-slow`` [=0.45 s before answering], ``mpc-hang`` [=8 s],
 ``mpc-gil`` [=0.45 s (about) in C code that holds the GIL, then the answer], ``mpc-fail`` (a failed
@@ -261,6 +262,33 @@ class Replay(Fault):
 
 
 @dataclass
+class Stall(Fault):
+    """The sender stalls in periods ``first..last``: nothing is sent, its frames wait in
+    its queue with the stamps of their samples; then it catches up, sending ``rate``
+    periods' worth of queued frames a period (oldest first, this period's last) until
+    the queue is empty: a sensor ECU after a hiccup, or bus-sim's own plant when an
+    import at the first stop stalled it 8 s in the emulated guest.  Every message."""
+
+    rate: int = 20
+    backlog: deque[list[can.Message]] = field(default_factory=deque, repr=False)
+
+    def reset(self) -> None:
+        self.backlog = deque()
+
+    def apply(self, period: int, frames: list[can.Message], at: float = 0.0) -> list[can.Message]:
+        self.at = at
+        if period < self.first or not (period <= self.last or self.backlog):
+            return frames
+        self.backlog.append(frames)
+        if period <= self.last:
+            return []
+        out: list[can.Message] = []
+        for _ in range(min(self.rate, len(self.backlog))):
+            out += self.backlog.popleft()
+        return out
+
+
+@dataclass
 class Stray(Fault):
     """One extra, CRC-valid copy of the LeadObject per period with its alive counter
     ``ahead`` steps ahead (a second sender, a gateway's echo)."""
@@ -468,6 +496,7 @@ _KINDS: dict[str, tuple[float | None, Callable[[int, float, float | None], Fault
                                                  delta=v or 0.0)),
     "replay-lead": (16, lambda a, b, v: Replay(a, b, int(v or 16))),
     "stray-lead": (None, lambda a, b, v: Stray(a, b)),
+    "stall": (20, lambda a, b, v: Stall(a, b, int(v or 20))),
     "delay-lead": (0.02, lambda a, b, v: Delay(a, b, v or 0.0)),
     "queue-lead": (0.276, lambda a, b, v: Queued(a, b, v or 0.0)),
     "ego-accel": (-12.0, lambda a, b, v: SetSignal(a, b, "EgoState", "Accel", value=v)),

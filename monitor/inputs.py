@@ -5,11 +5,13 @@ cheap under a flood: a frame that is not a classic 11-bit data frame (``MALFORME
 whose id the DBC does not know (``UNKNOWN_ID``) is counted and dropped; a frame of a DBC
 message the monitor does not consume is counted (``ignored``); a frame of an input id
 (:data:`INPUTS`, with their SecOC MAC messages) is queued, at most :data:`KEEP` per id
-(more in one period is a flood on the id itself: the oldest is dropped and counted,
-``QUEUE_FULL``).  The control loop takes the queues at the start of each period
-(:meth:`InputStore.take`), so it reads a bounded number of frames per period, and judges
-them there, where "now" is known (:class:`safeacc.can_bridge.receiver.Receiver`: CRC,
-counter, freshness, MAC).  Nothing here ever raises into the Notifier thread.
+(more in one period is a flood on the id itself, or a sender catching up after a stall:
+the oldest is dropped and counted, ``QUEUE_FULL``, and the first frame kept after a drop
+is marked :attr:`Received.after_drop`, so that the receiver does not read the counter
+jump the store itself made as a second sender).  The control loop takes the queues at
+the start of each period (:meth:`InputStore.take`), so it reads a bounded number of
+frames per period, and judges them there, where "now" is known
+(:class:`safeacc.can_bridge.receiver.Receiver`: CRC, counter, freshness, MAC).  Nothing here ever raises into the Notifier thread.
 
 The bus itself is told to pass only the input ids (:func:`can_filters`, python-can's
 ``can_filters``: the kernel drops every other id on SocketCAN), so a flood on other ids
@@ -18,6 +20,7 @@ costs the monitor nothing but the kernel's filter.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -72,6 +75,9 @@ class Received:
     name: str
     msg: can.Message
     arrival: float
+    after_drop: bool = False
+    """The store dropped older frames of this id just before this one (``QUEUE_FULL``):
+    its alive counter may jump by any amount."""
 
 
 @dataclass(frozen=True)
@@ -102,6 +108,7 @@ class InputStore(can.Listener):
         # MAC messages first, so that a frame's MAC is known when the frame is judged
         self._take_order = sorted(self._inputs, key=lambda i: (self._inputs[i] in INPUTS, i))
         self._queues: dict[int, deque[Received]] = {i: deque() for i in self._inputs}
+        self._dropped: set[int] = set()  # ids with a QUEUE_FULL drop since the last take
         self._rejected: Counter[Reason] = Counter()
         self._ignored = 0
         self._frames_seen = 0
@@ -122,6 +129,7 @@ class InputStore(can.Listener):
                     if len(queue) >= KEEP:
                         queue.popleft()
                         self._rejected[Reason.QUEUE_FULL] += 1
+                        self._dropped.add(frame_id)
                     queue.append(Received(name, msg, _arrival(msg)))
                 elif not plain:
                     self._rejected[Reason.MALFORMED] += 1
@@ -135,12 +143,17 @@ class InputStore(can.Listener):
 
     def take(self) -> list[Received]:
         """The queued frames (at most :data:`KEEP` per input id), oldest first by arrival
-        within each id, MAC messages first; the queues are emptied."""
+        within each id, MAC messages first; the queues are emptied.  The oldest frame of
+        an id whose older frames were dropped is marked ``after_drop``."""
         with self._cond:
             taken: list[Received] = []
             for frame_id in self._take_order:
-                taken.extend(self._queues[frame_id])
-                self._queues[frame_id].clear()
+                queue = self._queues[frame_id]
+                if queue and frame_id in self._dropped:
+                    queue[0] = dataclasses.replace(queue[0], after_drop=True)
+                taken.extend(queue)
+                queue.clear()
+            self._dropped.clear()
             return taken
 
     def refuse(self, reason: Reason) -> None:

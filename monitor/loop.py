@@ -532,7 +532,7 @@ class Monitor:
         accepted: dict[str, list[tuple[Frame, float | None]]] = {n: [] for n in INPUTS}
         for r in frames:
             try:
-                a = self._receiver.accept(r.msg, now)
+                a = self._receiver.accept(r.msg, now, r.after_drop)
             except FrameError as exc:
                 self._store.refuse(exc.reason)
                 faults.add("FaultRejected")

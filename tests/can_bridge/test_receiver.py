@@ -316,3 +316,24 @@ def test_replaying_the_last_16_frames_continues_the_counter_but_not_the_time() -
     for j, frame in enumerate(frames[16:32]):  # replayed: every counter in sequence
         assert reason(rx, frame, (32 + j) / 10 + 0.01).reason in refused
     assert reason(rx, frames[16], 3.21).reason is Reason.NOT_FRESH
+
+
+def test_after_a_drop_of_its_own_any_counter_is_taken_but_not_a_stale_frame() -> None:
+    """The monitor's queue dropped frames of the id (``after_drop``): the next one may have
+    any counter (the jump is the queue's); freshness still holds, and without the flag
+    the same jump is refused and marked as a second sender's."""
+    rx = receiver()
+    rx.accept(raw(1.0, counter=3), 1.0)
+    with pytest.raises(FrameError) as info:
+        rx.accept(raw(1.1, counter=12), 1.1)
+    assert info.value.reason is Reason.COUNTER_SKIPPED and info.value.foreign
+    assert rx.accept(raw(1.1, counter=12), 1.1, after_drop=True).lost == 0
+    assert rx.reference("LeadObject")[0] == 12
+    old = reason_after_drop(rx, raw(1.05, counter=7), 1.2)
+    assert old.reason is Reason.NOT_FRESH and not old.foreign
+
+
+def reason_after_drop(rx: Receiver, msg: can.Message, now: float) -> FrameError:
+    with pytest.raises(FrameError) as info:
+        rx.accept(msg, now, after_drop=True)
+    return info.value

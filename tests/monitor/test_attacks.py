@@ -209,3 +209,21 @@ def test_a_drift_below_the_thresholds_needs_the_second_source() -> None:
                                                    for v in x.violations)]  # fmt: skip
     assert flagged and flagged[0] == 318
     assert all("FaultLead" in x.faults for x in two.records if x.index in flagged)
+
+
+def test_a_sender_that_stalls_and_catches_up_is_not_a_second_sender() -> None:
+    """The sensors send nothing for 5 s, then catch up at 20 periods' frames a period (a
+    sensor ECU after a hiccup; bus-sim's plant did it in the vcan guest).  The monitor keeps
+    at most KEEP frames of an id a period and drops the oldest (QUEUE_FULL): the counter
+    jump those drops leave is its own doing, not a second sender (old: COUNTER_SKIPPED,
+    read as foreign, FaultSender for `recovery`).  The stale inputs brake the car safely
+    and the frames are used again as soon as the queue is drained."""
+    first, last = 150, 200
+    r = run(SUDDEN_BRAKE, [F.parse(f"stall=20:{first}:{last}")])
+    check_invariants(r)
+    assert r.stats.rejected == {"QUEUE_FULL": 16}  # 4 of each id in 2 periods
+    assert r.stats.foreign_frames == {} and r.stats.sender_faults == 0
+    assert all("FaultSender" not in x.faults for x in r.records)
+    assert any("FaultLeadStale" in x.faults for x in r.records[first:last])
+    caught_up = last + 3  # 51 periods queued, 20 a period: drained by last + 3
+    assert all("FaultLeadStale" not in x.faults for x in r.records[caught_up:])

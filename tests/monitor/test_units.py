@@ -634,6 +634,11 @@ def test_input_store_reads_a_bounded_number_of_frames_per_period() -> None:
     assert [r.msg for r in taken if r.name == "EgoState"] == frames[5:]
     assert [r.name for r in taken].count("LeadObject") == 1
     assert store.snapshot().rejected == {Reason.QUEUE_FULL: 5}
+    # the first EgoState kept after the drop says so (its counter may jump), no other
+    assert [r.after_drop for r in taken] == [r.name == "EgoState" and r.msg is frames[5]
+                                             for r in taken]  # fmt: skip
+    store.on_message_received(frames[0])
+    assert [r.after_drop for r in store.take()] == [False]  # a new period, nothing dropped
 
 
 def test_input_store_passes_only_input_ids_to_the_bus_filters() -> None:
