@@ -11,7 +11,8 @@ is marked :attr:`Received.after_drop`, so that the receiver does not read the co
 jump the store itself made as a second sender).  The control loop takes the queues at
 the start of each period (:meth:`InputStore.take`), so it reads a bounded number of
 frames per period, and judges them there, where "now" is known
-(:class:`safeacc.can_bridge.receiver.Receiver`: CRC, counter, freshness, MAC).  Nothing here ever raises into the Notifier thread.
+(:class:`safeacc.can_bridge.receiver.Receiver`: CRC, counter, freshness, MAC).  Nothing
+here ever raises into the Notifier thread.
 
 The bus itself is told to pass only the input ids (:func:`can_filters`, python-can's
 ``can_filters``: the kernel drops every other id on SocketCAN), so a flood on other ids

@@ -20,7 +20,7 @@ MAY_IMPORT: dict[str, set[str]] = {
     "core": set(),
     "control": {"core"},
     "sim": {"core", "control"},
-    "falsify": {"core", "control", "sim"},
+    "falsify": {"core", "control", "sim", "acc"},  # the ACC with a scripted driver
     "paper": {"core", "control", "sim"},
     "learn": {"core", "control", "sim", "falsify", "paper"},  # the environment, training, study
     # the ISO 15622 layer over the proved Switch; its study (acc.study) replays on the bus

@@ -12,6 +12,8 @@ CONTROLLERS = (
     "learned", "learned-hybrid",
 )  # fmt: skip
 """``safeacc.sim.simulation.CONTROLLERS``."""
+FALSIFIED = (*CONTROLLERS, "acc")
+"""``safeacc.falsify.campaign.CONTROLLERS``: the ACC with a scripted driver too."""
 FAMILIES = ("sinusoid", "piecewise", "stop_and_go", "cruise_brake", "cut_in", "drive_cycle")
 """``safeacc.falsify.families.FAMILIES``."""
 BACKENDS = ("batch", "single")

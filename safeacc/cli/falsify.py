@@ -21,7 +21,7 @@ MARGIN_SCENARIOS = 10
 def _controllers(names: list[str] | None) -> list[str]:
     chosen = names or ["hybrid"]
     if "all" in chosen:
-        return list(choices.CONTROLLERS)
+        return list(choices.FALSIFIED)
     return list(dict.fromkeys(chosen))  # drop repeats, keep the order
 
 
@@ -153,8 +153,9 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     p.add_argument(
         "--controller",
         action="append",
-        choices=(*choices.CONTROLLERS, "all"),
-        help="controller to falsify (repeatable; 'all' for every one; default hybrid)",
+        choices=(*choices.FALSIFIED, "all"),
+        help="controller to falsify (repeatable; 'all' for every one; default hybrid; acc: "
+        "the ACC with a scripted driver per scenario, safeacc.falsify.drivers)",
     )
     p.add_argument(
         "--n",

@@ -44,19 +44,24 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from safeacc.acc.controller import ACCController
 from safeacc.core import hybrid
 from safeacc.core.config import Config
 from safeacc.falsify import batch as falsify_batch
+from safeacc.falsify import drivers
 from safeacc.falsify.batch import BATCH_CHUNK, Records, SampledSpecs
 from safeacc.falsify.checkpoint import Checkpoint, campaign_key
 from safeacc.falsify.families import Context, ScenarioSpec, decode, parameters, sample
 from safeacc.falsify.worlds import world
 from safeacc.sim.executors import Executor
+from safeacc.sim.simulation import CONTROLLERS as SIMULATED
 from safeacc.sim.simulation import Trace, simulate
 
 OBJECTIVES = ("min_gap", "min_ttc")
 TTC_CAP = 1000.0
 """[s]: time-to-collision of a run that never closes in."""
+CONTROLLERS = (*SIMULATED, drivers.CONTROLLER)
+"""The controllers a campaign falsifies: the simulator's and the ACC with a driver."""
 OUTSIDE_PENALTY = 1.0e4
 """Search objective of a run that started a cut-in outside the invariant."""
 SIGMA0 = 0.3
@@ -94,8 +99,15 @@ def outside_invariant(trace: Trace, spec: ScenarioSpec) -> bool:
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Simulate one job; its record (small, JSON-able, deterministic)."""
-    trace = simulate(job.controller, job.spec.scenario(), job.config, world(job.spec, job.config))
+    """Simulate one job; its record (small, JSON-able, deterministic).  The ACC
+    (:data:`safeacc.falsify.drivers.CONTROLLER`) drives with the scenario's own scripted
+    driver."""
+    scenario = job.spec.scenario()
+    ctrl: str | ACCController = job.controller
+    if job.controller == drivers.CONTROLLER:
+        script = drivers.driver(job.spec.seed, job.spec.index, scenario.duration)
+        ctrl = ACCController(job.config, script)
+    trace = simulate(ctrl, scenario, job.config, world(job.spec, job.config))
     m = trace.metrics()
     impact = float(trace.ego_speed[-1] - trace.lead_speed[-1]) if trace.collided else 0.0
     return {

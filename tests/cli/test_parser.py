@@ -41,6 +41,7 @@ def test_the_choices_are_the_modules_names() -> None:
     from safeacc.sim.batch import controllers
 
     assert tuple(simulation.CONTROLLERS) == choices.CONTROLLERS
+    assert campaign.CONTROLLERS == choices.FALSIFIED
     assert tuple(families.FAMILIES) == choices.FAMILIES
     assert choices.BACKENDS == batch.BACKENDS
     assert choices.BATCHABLE == controllers.CONTROLLERS
