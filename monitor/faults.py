@@ -277,7 +277,7 @@ class Stall(Fault):
 
     def apply(self, period: int, frames: list[can.Message], at: float = 0.0) -> list[can.Message]:
         self.at = at
-        if period < self.first or not (period <= self.last or self.backlog):
+        if period < self.first or (period > self.last and not self.backlog):
             return frames
         self.backlog.append(frames)
         if period <= self.last:

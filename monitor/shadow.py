@@ -148,7 +148,7 @@ def shadow(
                 if t0 is None:
                     t0, on = msg.timestamp, msg.channel
                 while msg.timestamp > t0 + k * period + 1e-9:  # the periods before it
-                    _tick(clock, feed, sent, (t0 + k * period, k), record, sends, on)
+                    _tick(clock, feed, sent, t0 + k * period, k, record, sends, on)
                     k, ticked = k + 1, sent
                 if record is not None and msg.arbitration_id not in outputs:
                     record.on_message_received(msg)  # (not a recorded monitor's commands)
@@ -158,7 +158,7 @@ def shadow(
             if t0 is None:
                 raise ShadowError(f"{path}: the log holds no frame")
             if sent > ticked:  # input frames after the last period run: their period
-                _tick(clock, feed, sent, (t0 + k * period, k), record, sends, on)
+                _tick(clock, feed, sent, t0 + k * period, k, record, sends, on)
     records = monitor.records
     modes = Counter(r.mode for r in records)
     faults = Counter(b for r in records for b in r.faults)
@@ -172,15 +172,15 @@ def _tick(
     clock: LockstepClock,
     feed: can.BusABC,
     sent: int,
-    period: tuple[float, int],
+    at: float,
+    k: int,
     record: can.Listener | None,
     frames: int,
     channel: Channel | None,
 ) -> None:
-    """Release ``period`` (its instant ``at`` [s], its number ``k``) and take the monitor's
-    ``frames`` frames of it (SpeedCommand, MonitorStatus and, with the ACC, AccStatus),
-    recorded on ``channel`` (the log's; the internal bus's name is random)."""
-    at, k = period
+    """Release period ``k`` at ``at`` [s] and take the monitor's ``frames`` frames of it
+    (SpeedCommand, MonitorStatus and, with the ACC, AccStatus), recorded on ``channel``
+    (the log's; the internal bus's name is random)."""
     if not math.isfinite(at):
         raise ShadowError("the log's timestamps are not finite")
     clock.tick(sent, at)

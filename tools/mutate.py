@@ -138,11 +138,11 @@ for cfg in (Config(), load_config("examples/paper.toml")):
             out.append([*row, modes, gap])
 cfg = Config()
 ctx = families.Context(cfg, (), worlds.params(cfg))
-for index in range(SAMPLE):
+for index in range(16):
     spec = families.sample(0, index, ctx)
     traced(simulate("hybrid", spec.scenario(), cfg, worlds.world(spec, cfg)))
 print(json.dumps({"summary": out, "digest": digest.hexdigest()}))
-""".replace("SAMPLE", "16")
+"""
 """How the car drives, for the behaviour judge of the prover's survivors: the Hybrid and
 the Safe Controller on three leads (a sinusoid, one with an instant stop, a sudden
 brake), on the defaults in the declared world and on the paper's idealisation, plus the

@@ -23,6 +23,8 @@ CONTROLLER = "acc"
 MAX_ACTIONS = 12
 KINDS = ("set", "resume", "cancel", "speed_up", "speed_down", "gap_button", "gas", "brake")
 """The actions drawn after the engagement (:class:`safeacc.acc.controller.Action`)."""
+PEDALS = {"gas": (0.0, 3.0), "brake": (-8.0, 0.0)}
+"""[m/s^2]: the range of the driver's demand while a pedal is held."""
 MAIN_OFF_AFTER = 20.0
 """[s]: a driver who switches the system off does so at a uniform instant after this."""
 
@@ -36,10 +38,9 @@ def driver(seed: int | None, index: int | None, duration: float) -> Script:
     for _ in range(int(rng.integers(0, MAX_ACTIONS + 1))):
         t = float(rng.uniform(1.0, late))
         kind = KINDS[int(rng.integers(len(KINDS)))]
-        if kind == "gas":
-            actions.append(Action(t, kind, float(rng.uniform(0.2, 6.0)), float(rng.uniform(0, 3))))
-        elif kind == "brake":
-            actions.append(Action(t, kind, float(rng.uniform(0.2, 6.0)), float(rng.uniform(-8, 0))))
+        if kind in PEDALS:
+            held, (lo, hi) = float(rng.uniform(0.2, 6.0)), PEDALS[kind]
+            actions.append(Action(t, kind, held, float(rng.uniform(lo, hi))))
         else:
             actions.append(Action(t, kind))
     if rng.random() < 0.5 and duration > MAIN_OFF_AFTER:
