@@ -34,6 +34,11 @@ class Reason(StrEnum):
     AUTH_FAILED = "AUTH_FAILED"
     """SecOC profile: no MAC frame for the frame, or its MAC does not verify
     (:mod:`safeacc.can_bridge.secoc`)."""
+    UNCONFIRMED = "UNCONFIRMED"
+    """After a counter discontinuity (a drop in the monitor's queue, or the stream silent
+    for the resynchronisation time): the frame starts or continues a counter sequence not
+    yet confirmed in :data:`safeacc.can_bridge.receiver.SYNC_PERIODS` periods; its values
+    are not used (:mod:`safeacc.can_bridge.receiver`)."""
     QUEUE_FULL = "QUEUE_FULL"
     """More frames of one input id in a period than the receive queue keeps: the oldest
     was dropped unread (a flood on the id itself)."""

@@ -3,21 +3,18 @@ accepted frames.
 
 :meth:`Receiver.accept` takes one frame and the receiver's clock "now" (the tick instant
 on the frames' time base) and either returns it accepted or raises :class:`FrameError`;
-it never changes its state for a refused frame, whatever its counter, stamp or payload,
-so no junk, stray or replayed frame can make the genuine stream look stale.  In order:
+it never changes its state for a refused frame, whatever its counter, stamp or payload
+(but for the pending sequence of an ``UNCONFIRMED`` one, below), so no junk, stray or
+replayed frame can make the genuine stream look stale.  In order:
 
 1. :meth:`Codec.check`: frame kind, id, length, the E2E CRC (over the freshness epoch
    too, so a frame replayed a whole wrap of SampleTime later fails it), finite values
    inside the DBC ranges;
 2. ``FROM_FUTURE``: a SampleTime later than ``now + clock_error``;
 3. the alive counter against the last *accepted* frame of the id: an advance of
-   1..MaxDeltaCounter (``COUNTER_REPEATED``, ``COUNTER_SKIPPED``).  When no frame of the
-   id has been accepted for ``resync`` seconds (a sender that restarted, or a stream
-   that was lost) any counter is taken: time, never a refused frame, resynchronises;
-   so is the first frame after frames the monitor's own queue dropped (``after_drop``:
-   the jump is the queue's, the frames it dropped are counted there as ``QUEUE_FULL``);
+   1..MaxDeltaCounter (``COUNTER_REPEATED``, ``COUNTER_SKIPPED``);
 4. ``NOT_FRESH``: a SampleTime instant not later than that of the last accepted frame of
-   the message (even after a resync: the freshness value never repeats);
+   the message (even after a resynchronisation: the freshness value never repeats);
 5. under the SecOC profile (an :class:`safeacc.can_bridge.secoc.Authenticator`), a MAC
    frame of this period that verifies (``AUTH_FAILED``); MAC frames themselves are
    taken by :meth:`Receiver.accept` too and kept until their frame comes (at most
@@ -27,6 +24,25 @@ Then, and only then, the counter, the freshness reference and the time of accept
 move.  A frame refused at step 3, 4 or 5 that is not a bit-identical repeat of the last
 accepted one, while the stream is alive (within ``resync`` of its last accepted frame),
 is marked ``foreign`` on the error: a second sender on the id (the caller counts it).
+
+**Resynchronisation** (AUTOSAR E2E's SyncCounter: a new sequence is confirmed before it
+is trusted).  After a counter discontinuity (no frame of the id accepted for ``resync``
+seconds: a sender that restarted, a stream that was lost; or frames of the id dropped by
+the monitor's own queue just before this one, ``after_drop``: a sender catching up after
+a stall, or a flood on the id) no frame is trusted by itself.  The frames that pass
+steps 1, 2, 4 and 5 form a *pending sequence*; step 3 becomes: a frame that continues it
+(the next counter, a later sample instant, no drop before it) extends it, any other
+starts a new one; either way it is refused ``UNCONFIRMED`` (its values are not used)
+until the sequence has come at :data:`SYNC_PERIODS` distinct receive instants (the
+monitor's periods, one check per period as E2E's state machine).  The frame that
+completes it is accepted, and the counter reference moves there.  A burst cannot confirm
+itself (its frames share one period), and a drop restarts the sequence, so a flood that
+overflows the queue every period never resynchronises the receiver, whatever its
+counters.  While a pending sequence is alive (a frame within ``resync``), a frame that
+starts another (not after a drop) is ``foreign``: two interleaved sequences are two
+senders.  A refused frame (any reason but ``UNCONFIRMED``) changes the pending sequence
+no more than the rest.  The first frame of an id ever seen is accepted with any counter
+unless it came after a drop: there is no stream yet to be discontinuous from.
 """
 
 from __future__ import annotations
@@ -36,13 +52,16 @@ from dataclasses import dataclass
 
 import can
 
-from .codec import Codec, check_sequence
+from .codec import COUNTER_MODULO, Codec, check_sequence
 from .errors import FrameError, Reason
 from .secoc import Authenticator
 from .timebase import SAMPLE_TIME_SIGNAL
 
 MACS_KEPT = 16
 """MAC frames kept per authenticated message until their frame comes."""
+SYNC_PERIODS = 2
+"""Distinct receive instants (periods) at which a new counter sequence must come, with
+consecutive counters, before its frame is accepted (module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -66,14 +85,25 @@ class _State:
     data: bytes
 
 
+@dataclass(frozen=True)
+class _Pending:
+    """A counter sequence after a discontinuity, not yet confirmed: its newest frame."""
+
+    counter: int
+    at: float  # [s] receiver clock when its newest frame came
+    instant: float | None  # [s] that frame's sample instant
+    data: bytes
+    periods: int  # distinct receive instants at which the sequence came
+
+
 class Receiver:
     """Per-message acceptance state of the monitor's inputs (module docstring).
 
     Args:
         codec: the codec whose database and checks are used (its own counter state is not).
         clock_error: [s] how far ahead of the receiver's clock a sender's may be.
-        resync: [s] after this long without an accepted frame of an id, any counter is
-            taken again.
+        resync: [s] after this long without an accepted frame of an id, a new counter
+            sequence is confirmed and taken (module docstring).
         authenticator: the SecOC profile's, or None (E2E only).
 
     Not thread-safe: one thread (the monitor's loop) calls it.
@@ -92,6 +122,7 @@ class Receiver:
         self._auth = authenticator
         self._state: dict[str, _State] = {}
         self._fresh: dict[str, float] = {}
+        self._pending: dict[str, _Pending] = {}
         self._macs: dict[str, deque[bytes]] = {}
         self.lost: dict[str, int] = {}
         """Frames reported lost by accepted counter advances above 1, by message."""
@@ -103,9 +134,9 @@ class Receiver:
 
     def accept(self, msg: can.Message, now: float, after_drop: bool = False) -> Accepted:
         """Accept ``msg`` at the receiver's clock ``now`` [s], or raise FrameError (and
-        change nothing).  ``after_drop``: the caller dropped frames of this id just before
-        ``msg``, so its counter is taken like a resynchronisation's (freshness, CRC and
-        MAC are checked as ever)."""
+        change nothing but, for ``UNCONFIRMED``, the pending sequence).  ``after_drop``:
+        the caller dropped frames of this id just before ``msg``, a counter discontinuity
+        (module docstring)."""
         checked = self._codec.check(msg, now)
         name = checked.name
         target = self._codec.mac_for(name)
@@ -124,24 +155,38 @@ class Receiver:
                 signal=SAMPLE_TIME_SIGNAL,
                 arbitration_id=msg.arbitration_id,
             )
+        assert checked.counter is not None
         state = self._state.get(name)
-        alive = state is not None and now - state.at <= self.resync and not after_drop
+        pending = self._pending.get(name)
+        syncing = after_drop or pending is not None
+        syncing |= state is not None and now - state.at > self.resync
+        # the live stream the frame is judged against (foreign: a second sender's)
+        last: _State | _Pending | None = pending if syncing else state
+        live = last is not None and now - last.at <= self.resync and not after_drop
         try:
-            assert checked.counter is not None
-            delta = check_sequence(
-                name,
-                msg.arbitration_id,
-                self._codec.max_delta(name),
-                state.counter if alive and state is not None else None,
-                checked.counter,
-            )
-            last = self._fresh.get(name)
-            if at is not None and last is not None and at <= last:
+            delta = 1
+            if syncing and live and pending is not None and checked.data == pending.data:
+                raise FrameError(
+                    Reason.COUNTER_REPEATED,
+                    name,
+                    f"alive counter {checked.counter} repeated (the pending sequence's)",
+                    arbitration_id=msg.arbitration_id,
+                )
+            if not syncing:
+                delta = check_sequence(
+                    name,
+                    msg.arbitration_id,
+                    self._codec.max_delta(name),
+                    state.counter if state is not None else None,
+                    checked.counter,
+                )
+            fresh = self._fresh.get(name)
+            if at is not None and fresh is not None and at <= fresh:
                 raise FrameError(
                     Reason.NOT_FRESH,
                     name,
                     f"SampleTime {checked.signals[SAMPLE_TIME_SIGNAL]} ms "
-                    f"({at - last:+.4f} s from the last accepted frame) is not newer "
+                    f"({at - fresh:+.4f} s from the last accepted frame) is not newer "
                     "(replayed, repeated or reordered)",
                     signal=SAMPLE_TIME_SIGNAL,
                     arbitration_id=msg.arbitration_id,
@@ -155,15 +200,38 @@ class Receiver:
                     list(kept),
                 )  # fmt: skip
         except FrameError as exc:
-            exc.foreign = alive and state is not None and checked.data != state.data
+            exc.foreign = live and last is not None and checked.data != last.data
             raise
+        if syncing:
+            continues = (
+                live
+                and pending is not None
+                and (checked.counter - pending.counter) % COUNTER_MODULO == 1
+                and (at is None or pending.instant is None or at > pending.instant)
+            )
+            periods = 1
+            if continues:
+                assert pending is not None
+                periods = pending.periods + (1 if now > pending.at else 0)
+            if periods < SYNC_PERIODS:
+                self._pending[name] = _Pending(checked.counter, now, at, checked.data, periods)
+                unconfirmed = FrameError(
+                    Reason.UNCONFIRMED,
+                    name,
+                    f"alive counter {checked.counter} after a discontinuity: its sequence "
+                    f"has come in {periods} of the {SYNC_PERIODS} periods that confirm it",
+                    arbitration_id=msg.arbitration_id,
+                )
+                unconfirmed.foreign = live and not continues
+                raise unconfirmed
+            del self._pending[name]
         # accepted: now, and only now, the state moves
         if mac is not None:
             self._macs[name].remove(mac)
         self._state[name] = _State(checked.counter, now, checked.data)
         if at is not None:
             self._fresh[name] = at
-        lost = delta - 1 if alive else 0
+        lost = delta - 1
         if lost:
             self.lost[name] = self.lost.get(name, 0) + lost
         return Accepted(name, checked.signals, at, lost)
@@ -175,3 +243,9 @@ class Receiver:
         if state is None:
             return None
         return state.counter, state.at, self._fresh.get(name)
+
+    def pending(self, name: str) -> tuple[int, float, int] | None:
+        """(newest counter, receiver time of its frame [s], periods it has come in) of the
+        pending sequence of ``name`` (module docstring), or None when there is none."""
+        p = self._pending.get(name)
+        return None if p is None else (p.counter, p.at, p.periods)

@@ -17,24 +17,27 @@ Two families, both in periods (or solver calls) ``first..last`` (inclusive):
 ``drop-lead:300:330``, ``gap-drift=0.12:370``, ``mpc-hang=8:100:100``.
 
 Frame kinds (VALUE and its default in brackets): ``drop-lead``, ``drop-ego``,
-``drop-lead-every`` [=2: only every 2nd LeadObject is sent], ``corrupt-crc`` (LeadObject),
-``repeat-counter`` (LeadObject sent twice), ``lead-out-of-range`` (Distance 300 m),
-``unknown-flood`` [=20 frames of unknown ids per period], ``junk-next`` (before each
-LeadObject a CRC-valid one with Distance 300 m and the genuine counter), ``masquerade``
-[=0.05 m: a second LeadObject sender on the genuine counter sequence, its gap shrinking
-that much per period], ``replay-old`` [=65.536 s: the LeadObjects of that long ago
-instead of the genuine ones, bit for bit], ``ego-frozen`` (EgoState Speed and Accel keep
-their values of period FIRST), ``gap-offset`` [=5 m, added to
-Distance], ``gap-drift`` [=0.12 m more each period], ``gap-frozen`` (Distance and
-RelativeSpeed keep their values of period FIRST), ``rel-bias`` [=-0.6 m/s added to
-RelativeSpeed], ``replay-lead`` [=16: the last 16 LeadObjects before FIRST, replayed in a
-loop, bit for bit], ``stray-lead`` (a copy of the LeadObject with its counter 8 ahead,
-every period), ``delay-lead`` [=0.02 s: the LeadObject carries the state of that long ago,
-and says so in SampleTime], ``queue-lead`` [=0.276 s: the LeadObject is stamped that much
-earlier, a frame that waited in a queue], ``ego-accel`` [=-12 m/s^2: EgoState.Accel],
-``ego-overbrake`` (Accel -15 m/s^2), ``advanced-60`` (an AdvancedCommand of 60 m/s each
-period), ``stall`` [=20: the sender sends nothing in the window, then catches up that
-many periods' frames a period].
+``drop-lead-every`` [=2: only every 2nd LeadObject is sent], ``corrupt-crc``
+(LeadObject), ``repeat-counter`` (LeadObject sent twice), ``lead-out-of-range``
+(Distance 300 m), ``unknown-flood`` [=20 frames of unknown ids per period],
+``junk-next`` (before each LeadObject a CRC-valid one with Distance 300 m and the
+genuine counter), ``masquerade`` [=0.05 m: a second LeadObject sender on the genuine
+counter sequence, its gap shrinking that much per period], ``flood-lead`` [=20: after
+each LeadObject that many frames of a second sender with its own counter sequence, fresh
+stamps and the masquerade's fake gap, enough to push the genuine frame out of the
+monitor's queue], ``replay-old`` [=65.536 s: the LeadObjects of that long ago instead of
+the genuine ones, bit for bit], ``ego-frozen`` (EgoState Speed and Accel keep their
+values of period FIRST), ``gap-offset`` [=5 m, added to Distance], ``gap-drift`` [=0.12
+m more each period], ``gap-frozen`` (Distance and RelativeSpeed keep their values of
+period FIRST), ``rel-bias`` [=-0.6 m/s added to RelativeSpeed], ``replay-lead`` [=16:
+the last 16 LeadObjects before FIRST, replayed in a loop, bit for bit], ``stray-lead``
+(a copy of the LeadObject with its counter 8 ahead, every period), ``delay-lead`` [=0.02
+s: the LeadObject carries the state of that long ago, and says so in SampleTime],
+``queue-lead`` [=0.276 s: the LeadObject is stamped that much earlier, a frame that
+waited in a queue], ``ego-accel`` [=-12 m/s^2: EgoState.Accel], ``ego-overbrake`` (Accel
+-15 m/s^2), ``advanced-60`` (an AdvancedCommand of 60 m/s each period), ``stall`` [=20:
+the sender sends nothing in the window, then catches up that many periods' frames a
+period].
 
 Solver kinds: ``mpc-slow`` [=0.45 s before answering], ``mpc-hang`` [=8 s],
 ``mpc-gil`` [=0.45 s (about) in C code that holds the GIL, then the answer], ``mpc-fail`` (a failed
@@ -349,6 +352,45 @@ class Masquerade(Fault):
 
 
 @dataclass
+class FloodLead(Fault):
+    """A flood on the LeadObject id itself: after each genuine LeadObject, ``count``
+    CRC-valid frames of a second sender with its own counter sequence (from 8 ahead of
+    the genuine counter of period ``first``, +1 a frame), stamped 1 ms apart up to the
+    genuine SampleTime (fresh while ``count`` is below the period in ms), carrying the
+    masquerade's fake gap: the genuine gap of period ``first`` shrinking by ``shrink``
+    [m] a period.  With ``count`` at least the monitor's queue (16 a period) the genuine
+    frame is dropped unread every period."""
+
+    count: int = 20
+    shrink: float = 0.05
+    period_s: float = 0.1
+    start: float | None = field(default=None, repr=False)
+    counter: int = field(default=0, repr=False)
+
+    def reset(self) -> None:
+        self.start = None
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        out = []
+        for f in frames:
+            out.append(f)
+            if _frame_name(f) != "LeadObject":
+                continue
+            genuine = values(f)
+            if self.start is None:
+                self.start = genuine["Distance"]
+                self.counter = (int(genuine["Counter"]) + 8) % 16
+            gap = max(self.start - self.shrink * (period - self.first), 1.0)
+            for j in range(self.count):
+                sample = _shift_stamp(genuine["SampleTime"], (self.count - 1 - j) / 1000.0)
+                out.append(rewrite(f, self.at, Distance=gap, Valid=1, Counter=self.counter,
+                                   RelativeSpeed=-self.shrink / self.period_s,
+                                   SampleTime=sample))  # fmt: skip
+                self.counter = (self.counter + 1) % 16
+        return out
+
+
+@dataclass
 class ReplayOld(Fault):
     """From ``first`` on, the LeadObjects sent ``seconds`` earlier are sent again, bit for
     bit, instead of the genuine ones (a recorded stretch replayed: with 65.536 s their
@@ -488,6 +530,7 @@ _KINDS: dict[str, tuple[float | None, Callable[[int, float, float | None], Fault
     "junk-next": (None, lambda a, b, v: JunkNext(a, b)),
     "masquerade": (0.05, lambda a, b, v: Masquerade(a, b, v or 0.0)),
     "replay-old": (65.536, lambda a, b, v: ReplayOld(a, b, v or 65.536)),
+    "flood-lead": (20, lambda a, b, v: FloodLead(a, b, int(v or 20))),
     "ego-frozen": (None, lambda a, b, v: FrozenEgo(a, b)),
     "gap-offset": (5.0, lambda a, b, v: SetSignal(a, b, delta=v or 0.0)),
     "gap-drift": (0.12, lambda a, b, v: SetSignal(a, b, drift=v or 0.0)),
@@ -546,7 +589,7 @@ def parse(spec: str, period: float = 0.1) -> Fault:
     if value is not None and default is None:
         raise ValueError(f"fault {spec!r}: {kind} takes no VALUE")
     fault = build(first, last, default if value is None else value)
-    if isinstance(fault, Delay | Masquerade | ReplayOld):
+    if isinstance(fault, Delay | Masquerade | FloodLead | ReplayOld):
         fault.period_s = period
     return fault
 

@@ -7,8 +7,9 @@ message the monitor does not consume is counted (``ignored``); a frame of an inp
 (:data:`INPUTS`, with their SecOC MAC messages) is queued, at most :data:`KEEP` per id
 (more in one period is a flood on the id itself, or a sender catching up after a stall:
 the oldest is dropped and counted, ``QUEUE_FULL``, and the first frame kept after a drop
-is marked :attr:`Received.after_drop`, so that the receiver does not read the counter
-jump the store itself made as a second sender).  The control loop takes the queues at
+is marked :attr:`Received.after_drop`: the receiver reads the counter jump the store
+itself made as a discontinuity, not as a second sender, and trusts no frame after it
+until the sequence is confirmed in a later period).  The control loop takes the queues at
 the start of each period (:meth:`InputStore.take`), so it reads a bounded number of
 frames per period, and judges them there, where "now" is known
 (:class:`safeacc.can_bridge.receiver.Receiver`: CRC, counter, freshness, MAC).  Nothing
@@ -78,7 +79,7 @@ class Received:
     arrival: float
     after_drop: bool = False
     """The store dropped older frames of this id just before this one (``QUEUE_FULL``):
-    its alive counter may jump by any amount."""
+    a counter discontinuity, after which the receiver confirms the sequence again."""
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,9 @@ tick instant "now" on the frames' time base:
 1. **Inputs.**  Every frame of an input id queued since the last period (at most 16 per
    id, :mod:`safeacc.monitor.inputs`) goes through the receiver
    (:class:`safeacc.can_bridge.receiver.Receiver`: CRC over the freshness epoch, ranges,
-   from the future, alive counter within the DBC's MaxDeltaCounter, SampleTime newer than
-   the last accepted, the MAC under SecOC); a refused frame is counted and changes
+   from the future, alive counter within the DBC's MaxDeltaCounter or, after a
+   discontinuity, a new sequence confirmed in ``SYNC_PERIODS`` periods, SampleTime newer
+   than the last accepted, the MAC under SecOC); a refused frame is counted and changes
    nothing, and one of a second sender counts towards FaultSender, under which the id's
    frames are not used.  The accepted LeadObjects and EgoStates are fed, in order, to the
    plausibility observers (:mod:`safeacc.monitor.plausibility`).  The newest of each is

@@ -1,5 +1,6 @@
-"""The monitor's receiver (can_bridge.receiver): state moves only on accepted frames; the
-freshness epoch under the CRC; two senders on one id; the SecOC profile (issue 15)."""
+"""The monitor's receiver (can_bridge.receiver): state moves only on accepted frames; a
+new counter sequence confirmed before it is trusted; the freshness epoch under the CRC;
+two senders on one id; the SecOC profile (issue 15)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 
 from safeacc.can_bridge import Codec, FrameError, Reason, database, stamp
 from safeacc.can_bridge.codec import crc
-from safeacc.can_bridge.receiver import Receiver
+from safeacc.can_bridge.receiver import SYNC_PERIODS, Receiver
 from safeacc.can_bridge.secoc import Authenticator, KeyFileError, load_key
 from safeacc.can_bridge.timebase import epoch
 
@@ -82,6 +83,7 @@ def bad_frames(tx: Codec, t: float, last_counter: int) -> dict[Reason, can.Messa
     Reason.NOT_FINITE,  # no float signal in the DBC: no frame can carry a NaN
     Reason.AUTH_FAILED,  # the SecOC profile: test_secoc_refusals_change_nothing
     Reason.QUEUE_FULL,  # the monitor's queue, before the receiver (tests/monitor)
+    Reason.UNCONFIRMED,  # only after a discontinuity: test_..._pending_sequence_...
 )])  # fmt: skip
 def test_a_rejected_frame_changes_nothing(why: Reason) -> None:
     """For every reason: the refused frame (the genuine next counter, or a repeated or
@@ -146,8 +148,9 @@ def test_no_junk_frame_that_is_refused_changes_what_the_genuine_stream_gets(scri
 
 
 def test_only_time_resynchronises_the_counter() -> None:
-    """A sender that restarted (a new counter sequence) is taken once its old stream has
-    been silent for ``resync``; refused frames before that never resynchronise."""
+    """A sender that restarted (a new counter sequence) is confirmed once its old stream
+    has been silent for ``resync``, over SYNC_PERIODS periods; refused frames before that
+    never resynchronise."""
     tx, rx = Codec(), receiver()
     for k in range(11):  # counters 0..10
         rx.accept(lead(tx, 9.0 + 0.1 * k), 9.0 + 0.1 * k + 0.01)
@@ -156,9 +159,18 @@ def test_only_time_resynchronises_the_counter() -> None:
         t = 10.1 + 0.1 * j
         assert reason(rx, lead(restarted, t), t + 0.01).reason is Reason.COUNTER_SKIPPED
         assert rx.reference("LeadObject")[:2] == (10, 10.01)  # type: ignore[index]
-    late = lead(restarted, 10.4)  # counter 3 of the new sequence, 0.39 s after: resync
-    assert rx.accept(late, 10.41).signals["Counter"] == 3
-    assert rx.reference("LeadObject")[0] == 3  # type: ignore[index]
+    assert rx.pending("LeadObject") is None
+    for j in range(SYNC_PERIODS - 1):  # counter 3 on, from 0.39 s after: pending
+        t = 10.4 + 0.1 * j
+        exc = reason(rx, lead(restarted, t), t + 0.01)
+        assert exc.reason is Reason.UNCONFIRMED and not exc.foreign
+        assert rx.reference("LeadObject")[:2] == (10, 10.01)  # type: ignore[index]
+        assert rx.pending("LeadObject") == (3 + j, t + 0.01, 1 + j)
+    t = 10.4 + 0.1 * (SYNC_PERIODS - 1)
+    confirmed = 3 + SYNC_PERIODS - 1
+    assert rx.accept(lead(restarted, t), t + 0.01).signals["Counter"] == confirmed
+    assert rx.reference("LeadObject")[0] == confirmed  # type: ignore[index]
+    assert rx.pending("LeadObject") is None
 
 
 # ---------------------------------------------------------------------- freshness, no wrap
@@ -175,7 +187,11 @@ def test_a_stretch_replayed_a_whole_wrap_later_fails_the_crc() -> None:
     reasons: dict[Reason, int] = {}
     for k, old in enumerate(recorded):
         t = 5.0 + 65.536 + 0.1 * k
-        rx.accept(lead(tx, t), t + 0.01)  # the genuine frame of that period ...
+        genuine = lead(tx, t)  # the genuine frame of that period (after 50 s of silence,
+        if k < SYNC_PERIODS - 1:  # its sequence confirmed first) ...
+            assert reason(rx, genuine, t + 0.01).reason is Reason.UNCONFIRMED
+        else:
+            rx.accept(genuine, t + 0.01)
         exc = reason(rx, old, t + 0.02)  # ... and the replayed one, same stamp
         reasons[exc.reason] = reasons.get(exc.reason, 0) + 1
     assert sum(reasons.values()) == 160
@@ -302,8 +318,11 @@ def test_freshness_refuses_replayed_and_future_frames_and_survives_silence() -> 
     exc = reason(rx, future, 10.1)  # 100 ms ahead of the clock
     assert exc.reason is Reason.FROM_FUTURE and exc.signal == "SampleTime"
     assert rx.accept(raw(10.1004, 1), 10.1).instant == pytest.approx(10.1)  # within the error
-    # 40 s of silence, longer than half the wrap: still in order, any counter again
-    assert rx.accept(raw(50.2, 9), 50.21).instant == pytest.approx(50.2)
+    # 40 s of silence, longer than half the wrap: still in order, a new sequence again
+    for k in range(SYNC_PERIODS - 1):
+        assert reason(rx, raw(50.2 + 0.1 * k, 9 + k), 50.21 + 0.1 * k).reason is Reason.UNCONFIRMED
+    t = 50.2 + 0.1 * (SYNC_PERIODS - 1)
+    assert rx.accept(raw(t, 9 + SYNC_PERIODS - 1), t + 0.01).instant == pytest.approx(t)
 
 
 def test_replaying_the_last_16_frames_continues_the_counter_but_not_the_time() -> None:
@@ -318,22 +337,141 @@ def test_replaying_the_last_16_frames_continues_the_counter_but_not_the_time() -
     assert reason(rx, frames[16], 3.21).reason is Reason.NOT_FRESH
 
 
-def test_after_a_drop_of_its_own_any_counter_is_taken_but_not_a_stale_frame() -> None:
-    """The monitor's queue dropped frames of the id (``after_drop``): the next one may have
-    any counter (the jump is the queue's); freshness still holds, and without the flag
-    the same jump is refused and marked as a second sender's."""
+# ---------------------------------------------------------------------- after a drop
+
+
+def drop_then_genuine(rx: Receiver, tx: Codec, t0: float, periods: int) -> list[Reason | str]:
+    """The genuine LeadObject of ``periods`` periods from ``t0``, the first after a drop in
+    the monitor's queue: each outcome, the reason or "accepted"."""
+    out: list[Reason | str] = []
+    for k in range(periods):
+        t = t0 + k * PERIOD
+        try:
+            rx.accept(lead(tx, t), t + 0.01, after_drop=k == 0)
+        except FrameError as exc:
+            assert not exc.foreign
+            out.append(exc.reason)
+        else:
+            out.append("accepted")
+    return out
+
+
+def test_after_a_drop_no_frame_is_trusted_until_its_sequence_is_confirmed() -> None:
+    """The monitor's queue dropped frames of the id (``after_drop``): the next frame, with
+    any counter, is not accepted by itself (UNCONFIRMED, its values unused, not a second
+    sender: the jump may be the queue's); the genuine sequence is accepted again at its
+    SYNC_PERIODS-th period; without the flag the same jump is refused as a second sender's."""
+    tx, rx = Codec(), receiver()
+    for k in range(5):
+        rx.accept(lead(tx, 1.0 + k * PERIOD), 1.0 + k * PERIOD + 0.01)
+    before = rx.reference("LeadObject")
+    assert before is not None
+    forged = raw(1.5, (before[0] + 9) % 16, Distance=90.0)  # a flood's frame, 9 ahead
+    exc = reason(rx, forged, 1.51)
+    assert exc.reason is Reason.COUNTER_SKIPPED and exc.foreign
+    exc = reason_after_drop(rx, forged, 1.51)
+    assert exc.reason is Reason.UNCONFIRMED and not exc.foreign
+    assert rx.reference("LeadObject") == before  # its values, counter, stamp: unused
+    stale = reason_after_drop(rx, raw(1.35, (before[0] + 3) % 16), 1.51)
+    assert stale.reason is Reason.NOT_FRESH and not stale.foreign
+    tx.encode("LeadObject", {**LEAD, "SampleTime": stamp(1.5)}, sampled=1.5)  # dropped
+    outcomes = drop_then_genuine(rx, tx, 1.6, SYNC_PERIODS + 1)
+    assert outcomes == [Reason.UNCONFIRMED] * (SYNC_PERIODS - 1) + ["accepted"] * 2
+    assert rx.reference("LeadObject")[0] == (before[0] + 1 + SYNC_PERIODS + 1) % 16  # type: ignore[index]
+
+
+def test_a_burst_or_a_flood_never_confirms_itself() -> None:
+    """Frames of one period extend the pending sequence but count as one period (a sender
+    catching up after a stall is confirmed over the next periods); a drop restarts it, so
+    a flood with its own counter sequence that overflows the queue every period is never
+    accepted, however many of its frames continue one another."""
     rx = receiver()
-    rx.accept(raw(1.0, counter=3), 1.0)
-    with pytest.raises(FrameError) as info:
-        rx.accept(raw(1.1, counter=12), 1.1)
-    assert info.value.reason is Reason.COUNTER_SKIPPED and info.value.foreign
-    assert rx.accept(raw(1.1, counter=12), 1.1, after_drop=True).lost == 0
-    assert rx.reference("LeadObject")[0] == 12
-    old = reason_after_drop(rx, raw(1.05, counter=7), 1.2)
-    assert old.reason is Reason.NOT_FRESH and not old.foreign
+    rx.accept(raw(2.0, 0), 2.01)
+    counter = 5
+    for k in range(1, 30):  # the flood: 16 kept a period, the first after a drop
+        now = 2.0 + k * PERIOD + 0.01
+        for j in range(16):
+            t = 2.0 + k * PERIOD - (15 - j) / 1000.0
+            exc = rx_refused(rx, raw(t, counter, Distance=90.0), now, after_drop=j == 0)
+            assert exc.reason is Reason.UNCONFIRMED and not exc.foreign
+            counter = (counter + 1) % 16
+        assert rx.pending("LeadObject") == ((counter - 1) % 16, now, 1)
+    assert rx.reference("LeadObject")[0] == 0  # type: ignore[index]
+    # the flood ends: its last period is the first of the periods that confirm it
+    for k in range(30, 28 + SYNC_PERIODS):
+        t = 2.0 + k * PERIOD
+        assert reason(rx, raw(t, counter), t + 0.01).reason is Reason.UNCONFIRMED
+        counter = (counter + 1) % 16
+    t = 2.0 + (28 + SYNC_PERIODS) * PERIOD
+    assert rx.accept(raw(t, counter), t + 0.01).signals["Counter"] == counter
+
+
+def test_two_interleaved_sequences_after_a_drop_are_two_senders() -> None:
+    """A flood that carries its own sequence while the genuine frames still reach the
+    receiver: each break of the pending sequence is a second sender's (FaultSender for
+    the monitor), not a resynchronisation, and neither sequence is ever accepted."""
+    tx, rx = Codec(), receiver()
+    rx.accept(lead(tx, 3.0), 3.01)
+    counter, foreign = 9, 0
+    for k in range(1, 10):
+        now = 3.0 + k * PERIOD + 0.01
+        frames = [raw(3.0 + k * PERIOD - 0.002, counter, Distance=90.0), lead(tx, 3.0 + k * PERIOD)]
+        counter = (counter + 1) % 16
+        for j, msg in enumerate(frames):
+            exc = rx_refused(rx, msg, now, after_drop=j == 0)
+            assert exc.reason is Reason.UNCONFIRMED
+            foreign += exc.foreign
+    assert foreign == 9  # every genuine frame breaks the forged one's sequence
+    assert rx.reference("LeadObject")[:2] == (0, 3.01)  # type: ignore[index]
+
+
+@pytest.mark.parametrize("why", [
+    Reason.CRC_MISMATCH, Reason.OUT_OF_RANGE, Reason.WRONG_LENGTH, Reason.MALFORMED,
+    Reason.UNKNOWN_ID, Reason.COUNTER_REPEATED, Reason.NOT_FRESH, Reason.FROM_FUTURE,
+])  # fmt: skip
+def test_a_rejected_frame_leaves_the_pending_sequence_alone(why: Reason) -> None:
+    """While a sequence is pending (after a drop), a refused frame (every reason but
+    UNCONFIRMED; a repeat is a bit-identical copy of the pending frame, a frame not fresh
+    one older than the last accepted) moves neither the reference nor the pending
+    sequence: the genuine sequence is confirmed in the same period as a twin's."""
+    tx, rx, twin = Codec(), receiver(), receiver()
+    previous = None
+    for k in range(12):
+        t = 40.0 + k * PERIOD
+        genuine = lead(tx, t)
+        now = t + 0.03
+        pending = rx.pending("LeadObject")
+        if pending is not None:
+            assert previous is not None
+            fresh = rx.reference("LeadObject")[2]  # type: ignore[index]
+            bad = {
+                **bad_frames(tx, t, pending[0]),
+                Reason.COUNTER_REPEATED: previous,
+                Reason.NOT_FRESH: raw(t, (pending[0] + 1) % 16, sample_time=stamp(fresh)),
+            }[why]
+            before = rx.reference("LeadObject"), pending
+            assert reason(rx, bad, now).reason is why
+            assert (rx.reference("LeadObject"), rx.pending("LeadObject")) == before
+        outcomes = []
+        for r in (rx, twin):
+            try:
+                outcomes.append(r.accept(genuine, now, after_drop=k == 5))
+            except FrameError as exc:
+                outcomes.append(exc.reason)  # type: ignore[arg-type]
+        assert outcomes[0] == outcomes[1]
+        assert rx.reference("LeadObject") == twin.reference("LeadObject")
+        assert rx.pending("LeadObject") == twin.pending("LeadObject")
+        if k in range(5, 4 + SYNC_PERIODS):
+            assert outcomes[0] is Reason.UNCONFIRMED
+        previous = genuine
+    assert rx.pending("LeadObject") is None
 
 
 def reason_after_drop(rx: Receiver, msg: can.Message, now: float) -> FrameError:
+    return rx_refused(rx, msg, now, after_drop=True)
+
+
+def rx_refused(rx: Receiver, msg: can.Message, now: float, after_drop: bool) -> FrameError:
     with pytest.raises(FrameError) as info:
-        rx.accept(msg, now, after_drop=True)
+        rx.accept(msg, now, after_drop=after_drop)
     return info.value

@@ -1,5 +1,6 @@
 """Issue 15's faults on the virtual bus: junk that once poisoned the receiver, a second
-sender, a replay after the freshness wrapped, a frozen EgoState, a flood of other ids.
+sender, a replay after the freshness wrapped, a frozen EgoState, a flood of other ids, a
+flood on the LeadObject id itself.
 
 Each runs in lock-step (bus-sim and the plant as ground truth, the real Monitor, the
 schedule on virtual time) and ends without a collision, with every SpeedCommand at or
@@ -10,8 +11,10 @@ from __future__ import annotations
 
 import math
 
+import can
 import pytest
 
+from safeacc.can_bridge import database
 from safeacc.monitor import MonitorOptions
 from safeacc.monitor import faults as F
 from safeacc.sim.scenarios import sudden_brake
@@ -20,6 +23,7 @@ from tests.monitor.test_loop import CONFIG, SUDDEN_BRAKE, Run, check_invariants,
 
 RECOVERY = MonitorOptions().recovery
 PERIOD = CONFIG.control.period
+LEAD_ID = database().get_message_by_name("LeadObject").frame_id
 
 
 @pytest.fixture(scope="module")
@@ -216,14 +220,67 @@ def test_a_sender_that_stalls_and_catches_up_is_not_a_second_sender() -> None:
     sensor ECU after a hiccup; bus-sim's plant did it in the vcan guest).  The monitor keeps
     at most KEEP frames of an id a period and drops the oldest (QUEUE_FULL): the counter
     jump those drops leave is its own doing, not a second sender (old: COUNTER_SKIPPED,
-    read as foreign, FaultSender for `recovery`).  The stale inputs brake the car safely
-    and the frames are used again as soon as the queue is drained."""
+    read as foreign, FaultSender for `recovery`).  The frames after a drop wait for their
+    sequence to be confirmed in a later period (UNCONFIRMED: the 16 of each id in each of
+    the two catch-up periods that dropped; the third confirms it); the stale inputs brake
+    the car safely and the frames are used again as soon as the queue is drained."""
     first, last = 150, 200
     r = run(SUDDEN_BRAKE, [F.parse(f"stall=20:{first}:{last}")])
     check_invariants(r)
-    assert r.stats.rejected == {"QUEUE_FULL": 16}  # 4 of each id in 2 periods
+    assert r.stats.rejected == {"QUEUE_FULL": 16, "UNCONFIRMED": 64}  # 2 ids, 2 periods
     assert r.stats.foreign_frames == {} and r.stats.sender_faults == 0
     assert all("FaultSender" not in x.faults for x in r.records)
     assert any("FaultLeadStale" in x.faults for x in r.records[first:last])
     caught_up = last + 3  # 51 periods queued, 20 a period: drained by last + 3
+    assert "FaultLeadStale" in r.records[caught_up - 1].faults
     assert all("FaultLeadStale" not in x.faults for x in r.records[caught_up:])
+
+
+FLOOD = ONSET - 20
+
+
+def test_a_flood_on_the_lead_id_never_reaches_the_decision() -> None:
+    """A flood on the LeadObject id itself: after each genuine frame, 20 CRC-valid, fresh
+    ones of a second sender with its own counter sequence (8 ahead of the genuine one)
+    and the masquerade's fake gap, larger than the true one while the real lead brakes
+    hard.  The queue keeps the newest 16 a period: the genuine frame is never read.  Old:
+    the first frame kept after the drop resynchronised the counter, the others continued
+    it, the fake gap was decided on (TargetSpeed up to 13.5 m/s above sqrt(2 b d) for the
+    true gap d) and the car collided.  Now the drop restarts the confirmation every period:
+    every flood frame is refused UNCONFIRMED, FaultRejected from the onset, the lead goes
+    stale and the car brakes within the true gap's bound."""
+    r = run(SUDDEN_BRAKE, [F.parse(f"flood-lead=20:{FLOOD}")])
+    check_invariants(r)
+    never_above_the_true_gap(r)
+    periods = len(r.records) - FLOOD
+    assert r.stats.rejected == {"QUEUE_FULL": 5 * periods, "UNCONFIRMED": 16 * periods}
+    assert r.stats.foreign_frames == {}  # the genuine frames never reach the receiver
+    assert all("FaultRejected" in x.faults and x.mode != "MPC" for x in r.records[FLOOD:])
+    stale = MonitorOptions().stale_periods
+    assert all("FaultLeadStale" in x.faults for x in r.records[FLOOD + stale :])
+    assert r.bus.records[-1].status["RejectedFrames"] == 255  # saturated
+
+
+class GenuineLast(F.Fault):
+    """The genuine LeadObject after the flood's frames (it arbitrates late): it survives
+    the monitor's queue."""
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        genuine = [f for f in frames if f.arbitration_id == LEAD_ID][:1]
+        return [f for f in frames if f not in genuine] + genuine
+
+
+def test_a_flood_with_the_genuine_frames_among_it_is_a_second_sender() -> None:
+    """The same flood with each genuine frame after it: two interleaved counter sequences
+    after every drop; each genuine frame breaks the flood's pending sequence, a second
+    sender's, never a resynchronisation: FaultSender from the onset, no forged value
+    used, the car brakes."""
+    r = run(SUDDEN_BRAKE, [F.parse(f"flood-lead=20:{FLOOD}"), GenuineLast(FLOOD)])
+    check_invariants(r)
+    never_above_the_true_gap(r)
+    periods = len(r.records) - FLOOD
+    assert r.stats.rejected == {"QUEUE_FULL": 5 * periods, "UNCONFIRMED": 16 * periods}
+    assert r.stats.foreign_frames == {"LeadObject": periods} and r.stats.sender_faults == 1
+    assert all("FaultSender" in x.faults for x in r.records[FLOOD + 1 :])
+    stale = MonitorOptions().stale_periods
+    assert all("FaultLeadStale" in x.faults for x in r.records[FLOOD + stale :])

@@ -25,6 +25,7 @@ import can
 import pytest
 
 from safeacc.can_bridge import Codec, stamp
+from safeacc.can_bridge.receiver import SYNC_PERIODS
 from safeacc.control.controllers import MPCController
 from safeacc.control.interface import Observation
 from safeacc.core.config import Config, ConfigError
@@ -217,8 +218,9 @@ def test_dropped_frames_lead_to_emergency_and_recover() -> None:
     check_invariants(r)
     stale_then_recovers(r, {"FaultLeadStale", "FaultEgoStale"})
     # the counters jumped by 31 (15 mod 16, beyond MaxDeltaCounter), after 3 s without a
-    # frame: longer than the receiver's resync time, so the first new frame is taken
-    assert r.stats.rejected == {}
+    # frame: longer than the receiver's resync time, so the first new frames start a new
+    # sequence, taken once it is confirmed (SYNC_PERIODS - 1 of each id UNCONFIRMED)
+    assert r.stats.rejected == {"UNCONFIRMED": 2 * (SYNC_PERIODS - 1)}
     # the gap bound while blind: the last gap moved forward by the age (7a): the most
     # the ego can cover at a_m from the speed bound
     last = r.records[FIRST - 1]
@@ -263,7 +265,9 @@ def test_rejected_frames(kind: str, reason: str, stale: bool, nominal: Run) -> N
     periods = LAST - FIRST + 1
     per_period = 1
     assert r.stats.rejected[reason] == periods * per_period
-    assert set(r.stats.rejected) <= {reason, "COUNTER_SKIPPED"}
+    # no LeadObject taken for longer than the resync time: a new sequence, confirmed
+    assert r.stats.rejected.get("UNCONFIRMED", 0) == (SYNC_PERIODS - 1 if stale else 0)
+    assert set(r.stats.rejected) <= {reason, "COUNTER_SKIPPED", "UNCONFIRMED"}
     assert r.stats.rejected_total == sum(r.stats.rejected.values())
     for x, seen in zip(r.records, r.bus.records, strict=True):
         if FIRST <= x.index <= LAST:

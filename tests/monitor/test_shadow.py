@@ -50,7 +50,7 @@ def test_a_recorded_drive_replays_to_the_same_commands(tmp_path, suffix: str) ->
     assert replay.periods == len(live.records)
     report = replay.report()
     assert report["modes"] == dict(live.modes())
-    assert report["rejected"] == {"COUNTER_SKIPPED": 11, "CRC_MISMATCH": 3}
+    assert report["rejected"] == {"COUNTER_SKIPPED": 11, "CRC_MISMATCH": 3, "UNCONFIRMED": 1}
     # every period: LeadObject, EgoState (+ 11 strays) in; SpeedCommand, MonitorStatus out
     assert report["input_frames"] == 2 * replay.periods + 11
     assert report["other_frames"] == 2 * replay.periods
@@ -186,7 +186,7 @@ def test_the_shipped_example_log_replays_to_its_own_commands() -> None:
         assert (rec["Mode"], rec["TargetSpeed"], rec["AccelRequest"]) == (
             got.mode, got.target_speed, got.accel_request,
         )  # fmt: skip
-    assert replay.stats.rejected == {"COUNTER_SKIPPED": 11, "CRC_MISMATCH": 3}
+    assert replay.stats.rejected == {"COUNTER_SKIPPED": 11, "CRC_MISMATCH": 3, "UNCONFIRMED": 1}
 
 
 if __name__ == "__main__":
