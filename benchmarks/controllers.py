@@ -88,8 +88,8 @@ import osqp
 
 import safeacc
 from safeacc.control.controllers import HybridController, SafeController
-from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPC, MPCResult, QPData
+from safeacc.control.interface import MPCResult, Observation
+from safeacc.control.mpc import MPC, QPData
 from safeacc.control.qp_solvers import OSQPSolver, full_hessian, run_osqp
 from safeacc.core.config import Config
 from safeacc.paper.evaluate import CONTROLLER_NAMES, Run, build_jobs, run_all

@@ -17,6 +17,9 @@ Public API:
   on accepted frames); :mod:`safeacc.can_bridge.secoc` - the optional SecOC profile.
 * :func:`open_bus` - ``can.Bus`` with python-can's configuration; :class:`BusError`.
 
+Names are imported on first use (PEP 562), so ``safeacc.can_bridge.timebase`` (the
+monitor's glue, which the proofs import) loads without python-can and cantools.
+
 Example::
 
     tx, rx = Codec(), Codec()
@@ -24,21 +27,53 @@ Example::
     rx.decode(frame)  # {'Counter': 0, 'Speed': 20.0, 'Accel': -0.5}
 """
 
-from .bus import BusError, open_bus
-from .codec import COUNTER_MODULO, FRAME_LENGTH, Codec, Value
-from .dbc import (
-    COUNTER_SIGNAL,
-    CRC_SIGNAL,
-    DATA_ID_ATTRIBUTE,
-    DBC_PATH,
-    MAX_DELTA_ATTRIBUTE,
-    data_id,
-    database,
-    max_delta_counter,
-    signal,
-)
-from .errors import FrameError, Reason
-from .timebase import SAMPLE_TIME_SIGNAL, epoch, instant, newer, stamp
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .bus import BusError, open_bus
+    from .codec import COUNTER_MODULO, FRAME_LENGTH, Codec, Value
+    from .dbc import (
+        COUNTER_SIGNAL,
+        CRC_SIGNAL,
+        DATA_ID_ATTRIBUTE,
+        DBC_PATH,
+        MAX_DELTA_ATTRIBUTE,
+        data_id,
+        database,
+        max_delta_counter,
+        signal,
+    )
+    from .errors import FrameError, Reason
+    from .timebase import SAMPLE_TIME_SIGNAL, epoch, instant, newer, stamp
+
+_EXPORTS = {
+    "BusError": "bus",
+    "open_bus": "bus",
+    "COUNTER_MODULO": "codec",
+    "FRAME_LENGTH": "codec",
+    "Codec": "codec",
+    "Value": "codec",
+    "COUNTER_SIGNAL": "dbc",
+    "CRC_SIGNAL": "dbc",
+    "DATA_ID_ATTRIBUTE": "dbc",
+    "DBC_PATH": "dbc",
+    "MAX_DELTA_ATTRIBUTE": "dbc",
+    "data_id": "dbc",
+    "database": "dbc",
+    "max_delta_counter": "dbc",
+    "signal": "dbc",
+    "FrameError": "errors",
+    "Reason": "errors",
+    "SAMPLE_TIME_SIGNAL": "timebase",
+    "epoch": "timebase",
+    "instant": "timebase",
+    "newer": "timebase",
+    "stamp": "timebase",
+}
+"""Public name -> the module of this package that defines it."""
 
 __all__ = [
     "COUNTER_MODULO",
@@ -64,3 +99,13 @@ __all__ = [
     "signal",
     "stamp",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'safeacc.can_bridge' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

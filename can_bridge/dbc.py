@@ -1,13 +1,20 @@
-"""The shipped DBC ``safeacc.dbc``: where it is and how it is loaded (once)."""
+"""The shipped DBC ``safeacc.dbc``: where it is and how it is loaded (once).
+
+cantools (which imports python-can) is imported when the DBC is first parsed
+(:func:`database`), not with this module: :mod:`safeacc.monitor.options` reads the DBC
+only when options are validated, and the proofs import the options without any frame to
+encode or decode.
+"""
 
 from __future__ import annotations
 
 import functools
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cantools
-from cantools.database.can import Database, Message, Signal
+if TYPE_CHECKING:
+    from cantools.database.can import Database, Message, Signal
 
 DBC_FILE = "safeacc.dbc"
 DBC_PATH: Path = Path(__file__).with_name(DBC_FILE)
@@ -37,6 +44,8 @@ def database() -> Database:
         cantools.database.UnsupportedDatabaseFormatError: the packaged file is corrupt
             (a packaging bug, never expected at run time).
     """
+    import cantools  # here, not at the top (module docstring)
+
     text = resources.files(__package__).joinpath(DBC_FILE).read_text(encoding="utf-8")
     return cantools.database.load_string(text, database_format="dbc", strict=True)
 

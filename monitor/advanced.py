@@ -40,17 +40,17 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import multiprocessing
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any, Protocol, cast
 
 from safeacc.monitor.logfmt import event
 
 if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+
     from safeacc.control.interface import Observation
     from safeacc.core.config import Config
 
@@ -63,7 +63,7 @@ process never imports the MPC: its first command does not wait for it)."""
 
 class Plan(Protocol):
     """What ``decide`` takes from a proposal: ``MPCResult``'s ``ok``, ``v_mpc`` [m/s] and
-    ``u0`` [m/s^2] (``safeacc.control.mpc.MPCResult`` is one)."""
+    ``u0`` [m/s^2] (``safeacc.control.interface.MPCResult`` is one)."""
 
     @property
     def ok(self) -> bool: ...
@@ -180,10 +180,22 @@ def _answer(conn: Connection, factory: Factory, first_call: int, virtual: bool) 
         conn.send((seq, result, error, time.perf_counter() - start, cost))
 
 
+def _context() -> Any:
+    """The forkserver context, preloaded with :data:`PRELOAD`.  multiprocessing is imported
+    here, by the thread that starts a worker, not with this module: on the wall clock the
+    monitor's first command does not wait for it."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
+    return ctx
+
+
 class _Process:
     """One worker process and its end of the pipe."""
 
-    def __init__(self, ctx: Any, factory: Factory, first_call: int, virtual: bool) -> None:
+    def __init__(self, factory: Factory, first_call: int, virtual: bool) -> None:
+        ctx = _context()
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(
             target=_serve, args=(child, factory, first_call, virtual), daemon=True
@@ -255,8 +267,6 @@ class AdvancedWorker:
         self._factory = factory
         self._restart_after = restart_after
         self.virtual = virtual
-        self._ctx = multiprocessing.get_context("forkserver")
-        self._ctx.set_forkserver_preload(PRELOAD)
         self._lock = threading.Lock()
         self._worker: _Process | None = None
         self._inflight: _InFlight | None = None
@@ -280,7 +290,7 @@ class AdvancedWorker:
                 self._starting = True
 
             def run() -> None:
-                worker = _Process(self._ctx, self._factory, 0, self.virtual)
+                worker = _Process(self._factory, 0, self.virtual)
                 with self._lock:
                     if self._starting:
                         self._worker, self._starting = worker, False
@@ -289,7 +299,7 @@ class AdvancedWorker:
 
             threading.Thread(target=run, name="safeacc-advanced-start", daemon=True).start()
             return
-        self._worker = _Process(self._ctx, self._factory, 0, self.virtual)
+        self._worker = _Process(self._factory, 0, self.virtual)
         if not self._worker.poll_ready(timeout):
             reason = self._worker.failed or f"not ready within {timeout} s"
             self.stop()
@@ -316,7 +326,7 @@ class AdvancedWorker:
         def run() -> None:
             if old is not None:
                 old.kill()
-            new = _Process(self._ctx, self._factory, calls, self.virtual)
+            new = _Process(self._factory, calls, self.virtual)
             new.poll_ready(START_TIMEOUT)
             with self._lock:
                 if self._restarting:

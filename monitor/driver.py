@@ -43,8 +43,7 @@ from safeacc.acc import layer, machine
 from safeacc.acc.controller import Action, Script
 from safeacc.acc.machine import ACTIVE, DriverInput, State
 from safeacc.can_bridge import Codec, database, open_bus, stamp
-from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import MPCResult, Observation
 from safeacc.core import safe_controller
 from safeacc.core.config import Config
 from safeacc.core.hybrid import Decision

@@ -56,8 +56,7 @@ import can
 from safeacc.can_bridge import Codec, data_id, database
 from safeacc.can_bridge.codec import crc
 from safeacc.can_bridge.timebase import STEPS, epoch_of
-from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import MPCResult, Observation
 
 
 def _frame_name(msg: can.Message) -> str | None:

@@ -68,7 +68,7 @@ import can
 
 from safeacc.can_bridge import Codec, FrameError, Reason
 from safeacc.can_bridge.receiver import Receiver
-from safeacc.control.interface import Observation
+from safeacc.control.interface import MPCResult, Observation
 from safeacc.core import hybrid, uncertainty
 from safeacc.core.config import Config, validate
 from safeacc.core.tracking import track
@@ -82,7 +82,6 @@ from safeacc.monitor.options import MonitorOptions, validate_options
 from safeacc.monitor.outputs import MODES, Output
 
 if TYPE_CHECKING:
-    from safeacc.control.mpc import MPCResult
     from safeacc.monitor.driver import DriverLink
 
 from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, Violation

@@ -67,7 +67,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from safeacc.can_bridge import signal
+from safeacc.can_bridge.dbc import signal
 from safeacc.core.config import Config, ConfigError, config_from_dict, read_toml
 
 if TYPE_CHECKING:
@@ -79,8 +79,12 @@ PROFILES = ("e2e", "secoc")
 SecOC MAC (:mod:`safeacc.can_bridge.secoc`)."""
 COMMAND_JITTER = 0.01
 """[s]: the default command timeout is one control period plus this."""
-SENSOR_RANGE_MAX = float(signal("LeadObject", "Distance").maximum)
-"""[m]: the largest Distance the DBC carries."""
+
+
+def sensor_range_max() -> float:
+    """[m]: the largest Distance the DBC carries (read when options are validated, so
+    importing this module parses no DBC: :mod:`safeacc.can_bridge.dbc`)."""
+    return float(signal("LeadObject", "Distance").maximum)
 
 
 def half_step(message: str, name: str) -> float:
@@ -271,11 +275,11 @@ def validate_options(options: MonitorOptions, config: Config) -> MonitorOptions:
             f"{timeout!r} s is below control.period = {period} s: the vehicle would brake "
             "between two commands",
         )
-    if options.sensor_range > SENSOR_RANGE_MAX:
+    most = sensor_range_max()
+    if options.sensor_range > most:
         raise ConfigError(
             "monitor.sensor_range",
-            f"{options.sensor_range} m is beyond what LeadObject.Distance carries "
-            f"({SENSOR_RANGE_MAX} m)",
+            f"{options.sensor_range} m is beyond what LeadObject.Distance carries ({most} m)",
         )
     if options.allowance(config) < 0.0:
         need = options.clock_error + options.path(config)

@@ -9,18 +9,20 @@ at its bound, the lag at its largest, the latency with u in flight:
 requests u (safety must not depend on it, so the worst one is fair), afterwards the
 Hybrid Controller drives.  It reports what the plant does: a collision, or the smallest
 gap it kept.
+
+The simulator (and numpy with it) is imported when a counterexample is replayed, not
+with this module: proving needs none of it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
-from safeacc.control.controllers import HybridController
-from safeacc.control.interface import Command, Observation
 from safeacc.core.config import Config, ConfigError
-from safeacc.sim import scenarios
-from safeacc.sim.simulation import simulate
-from safeacc.sim.world import World
+
+if TYPE_CHECKING:
+    from safeacc.control.interface import Command, Observation
 
 REPLAY_SECONDS = 15.0
 
@@ -29,6 +31,8 @@ class FirstRequest:
     """The Hybrid Controller, except that its first command requests ``accel`` [m/s^2]."""
 
     def __init__(self, config: Config, accel: float) -> None:
+        from safeacc.control.controllers import HybridController  # (module docstring)
+
         self.hybrid = HybridController(config)
         self.accel = accel
         self.first = True
@@ -47,6 +51,10 @@ class FirstRequest:
 
 def replay_stop(cex: dict[str, float], config: Config) -> str:
     """Describe the simulated outcome of the counterexample state (see module docstring)."""
+    from safeacc.sim import scenarios
+    from safeacc.sim.simulation import simulate
+    from safeacc.sim.world import World
+
     gap, speed, accel = cex["d0"], max(cex["v0"], 0.0), cex["a0"]
     if gap <= 0.0:
         return f"replay skipped: the counterexample's gap {gap:.3f} m is not positive"

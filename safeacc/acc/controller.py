@@ -15,8 +15,7 @@ from dataclasses import dataclass
 from safeacc.acc import layer, machine
 from safeacc.acc.machine import ACTIVE, DriverInput, Memory, State
 from safeacc.control.controllers import MPCController, SafeController
-from safeacc.control.interface import Command, Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import Command, MPCResult, Observation
 from safeacc.core import safe_controller, switch
 from safeacc.core.config import Config, validate
 from safeacc.core.switch import MODE_NAMES

@@ -52,13 +52,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from safeacc.acc.machine import ACTIVE, STANDSTILL_SPEED, Conditions, DriverInput, Memory, State
-from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import MPCResult, Observation
 from safeacc.core import switch, vmax
 from safeacc.core.acc_config import ACCConfig
 from safeacc.core.config import Config
 from safeacc.core.hybrid import Decision, DecisionParams, engage_check, state_bounds
-from safeacc.core.model import discretise, lag_motion
+from safeacc.core.model import lag_motion, speed_gain
 from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
 from safeacc.core.uncertainty import Bounds, Measured
 
@@ -117,7 +116,7 @@ class LayerParams:
             gain=config.control.tracking_gain,
             mpc_gap_target=config.mpc.gap_target,
             max_speed=config.mpc.max_speed,
-            speed_gain=float(discretise(config.vehicle.actuator_lag, config.control.period).B[1]),
+            speed_gain=speed_gain(config.vehicle.actuator_lag, config.control.period),
             comfort_rate=(accel_low + brake_low) / config.uncertainty.actuator_lag_min,
             max_accel=config.vehicle.max_accel,
             max_brake=config.vehicle.max_brake,

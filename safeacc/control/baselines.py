@@ -48,8 +48,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from safeacc.control.controllers import HybridController
-from safeacc.control.interface import Command, Controller, Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import Command, Controller, MPCResult, Observation
 from safeacc.core import hybrid
 from safeacc.core.config import Config, validate
 from safeacc.core.model import discretise

@@ -14,8 +14,8 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-from safeacc.control.interface import Command, Observation
-from safeacc.control.mpc import MPC, MPCResult
+from safeacc.control.interface import Command, MPCResult, Observation
+from safeacc.control.mpc import MPC
 from safeacc.core import hybrid, uncertainty
 from safeacc.core.config import Config, validate
 from safeacc.core.hybrid import Decision, DecisionParams

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 
 @dataclass(frozen=True)
@@ -61,3 +61,26 @@ class Controller(Protocol):
 
     def reset(self) -> None:
         """Forget all state (automaton level, solver warm start) before a new drive."""
+
+
+class MPCResult(NamedTuple):
+    """The outcome of one MPC step (:mod:`safeacc.control.mpc`), the advanced controller's
+    proposal (a named tuple: built every step, it is 3x cheaper to make than a frozen
+    dataclass).  Defined here, not with the MPC, so the ACC layer and the monitor that
+    pass it on (and the proofs of the layer) load no numpy."""
+
+    ok: bool
+    """True when the solver solved the program."""
+    v_mpc: float
+    """Predicted ego speed one period ahead [m/s] under the first input."""
+    u0: float
+    """First acceleration command of the plan [m/s^2]."""
+    status: str
+    """The solver's status text (e.g. "solved", "maximum iterations reached")."""
+    iterations: int
+    """Solver iterations: DAQP's working-set changes, or OSQP's ADMM iterations (both
+    OSQP solvers' when the retry ran)."""
+    solve_time_s: float
+    """The solver's own solve time [s] (both OSQP solvers' when the retry ran)."""
+    retried: bool = False
+    """True when OSQP's fixed-rho retry solver ran in this step (never with DAQP)."""

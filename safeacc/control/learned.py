@@ -36,8 +36,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from safeacc.control.controllers import HybridController
-from safeacc.control.interface import Command, Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import Command, MPCResult, Observation
 from safeacc.core import hybrid
 from safeacc.core.config import Config, validate
 from safeacc.core.hybrid import DecisionParams

@@ -36,37 +36,17 @@ import math
 import time
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from safeacc.control.interface import MPCResult
 from safeacc.control.qp_solvers import DAQPSolver, OSQPSolver, QPSolver, full_hessian
 from safeacc.core.config import Config
 from safeacc.core.model import discretise
 
 if TYPE_CHECKING:
     from scipy import sparse
-
-
-class MPCResult(NamedTuple):
-    """The outcome of one MPC step (a named tuple: built every step, it is 3x cheaper to
-    make than a frozen dataclass)."""
-
-    ok: bool
-    """True when the solver solved the program."""
-    v_mpc: float
-    """Predicted ego speed one period ahead [m/s] under the first input."""
-    u0: float
-    """First acceleration command of the plan [m/s^2]."""
-    status: str
-    """The solver's status text (e.g. "solved", "maximum iterations reached")."""
-    iterations: int
-    """Solver iterations: DAQP's working-set changes, or OSQP's ADMM iterations (both
-    OSQP solvers' when the retry ran)."""
-    solve_time_s: float
-    """The solver's own solve time [s] (both OSQP solvers' when the retry ran)."""
-    retried: bool = False
-    """True when OSQP's fixed-rho retry solver ran in this step (never with DAQP)."""
 
 
 COMPILED_STATUS = "solved"

@@ -66,7 +66,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -473,6 +472,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 
     Raises :class:`FileNotFoundError` when ``path`` does not exist.
     """
+    import tomllib  # here, not at the top: the defaults (the monitor, the proofs) read no file
+
     path = Path(path)
     with path.open("rb") as fh:
         try:

@@ -31,8 +31,10 @@ from __future__ import annotations
 import importlib
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 STANDSTILL = 1e-12
 """[m/s]: speeds at or below this after a step are standstill (rounding residue)."""
@@ -70,17 +72,29 @@ class Discretisation:
 
 
 def discretise(tau: float, period: float) -> Discretisation:
-    """A_d and B_d of eq. 4-5 in closed form (``tau`` and ``period`` in seconds)."""
+    """A_d and B_d of eq. 4-5 in closed form (``tau`` and ``period`` in seconds).
+
+    numpy is imported here, its only use in this module: the ACC layer and its proofs use
+    :func:`speed_gain` and :func:`lag_motion` and load no numpy."""
+    import numpy as np
+
     if not (tau > 0.0 and period > 0.0):
         raise ValueError(f"tau and period must be positive, got tau={tau}, period={period}")
     one_minus_e = -math.expm1(-period / tau)  # 1 - E, accurate for small period / tau
     e = 1.0 - one_minus_e
-    k = tau * (period - tau * one_minus_e)
+    gain = speed_gain(tau, period)
+    k = tau * gain
     a = np.array(
         [[1.0, period, k], [0.0, 1.0, tau * one_minus_e], [0.0, 0.0, e]],
     )
-    b = np.array([period * period / 2.0 - k, period - tau * one_minus_e, one_minus_e])
+    b = np.array([period * period / 2.0 - k, gain, one_minus_e])
     return Discretisation(tau=tau, period=period, A=a, B=b)
+
+
+def speed_gain(tau: float, period: float) -> float:
+    """B_d[1] of eq. 5, Delta - tau (1 - E): the speed [m/s] one period adds per m/s^2 of
+    the input held over it."""
+    return period - tau * -math.expm1(-period / tau)
 
 
 def lag_motion(

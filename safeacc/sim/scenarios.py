@@ -10,6 +10,8 @@
 * :func:`with_instant_stop`: the lead stops dead at a given time (an accident).
 
 The paper starts every run with the ego at rest 10 m behind the lead; so do these.
+numpy is imported by :func:`from_profile`, its only user, so the proofs (which import
+:data:`INITIAL_GAP`) load no numpy.
 """
 
 from __future__ import annotations
@@ -21,10 +23,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from safeacc.sim.files import MIB, InputError, read_text
+
+if TYPE_CHECKING:
+    import numpy as np
 
 INITIAL_GAP = 10.0
 """[m], paper section 3."""
@@ -247,6 +251,8 @@ def from_profile(
     samples; speeds finite and non-negative.  Raises :class:`ScenarioError` naming the
     sample, or, with ``origin`` = (file, line of each sample), the file and line.
     """
+    import numpy as np  # (module docstring)
+
     t = np.asarray(time_s, dtype=float).ravel()
     v = np.asarray(speed_mps, dtype=float).ravel()
 

@@ -9,8 +9,7 @@ import pytest
 
 from safeacc.acc import layer
 from safeacc.acc.machine import DriverInput, Memory, State
-from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import MPCResult, Observation
 from safeacc.core import switch
 from safeacc.core.config import Config
 from safeacc.core.uncertainty import Measured

@@ -18,7 +18,8 @@ import pytest
 import safeacc.control
 from safeacc import Config, HybridController, Observation, simulate
 from safeacc.cli.main import main
-from safeacc.control.mpc import MPC, MPCResult, solver_name
+from safeacc.control.interface import MPCResult
+from safeacc.control.mpc import MPC, solver_name
 from safeacc.sim.scenarios import sinusoid, sudden_brake
 
 pytest.importorskip("numba")

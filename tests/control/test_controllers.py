@@ -17,7 +17,7 @@ from safeacc import (
     Observation,
     SafeController,
 )
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import MPCResult
 from safeacc.core.hybrid import DecisionParams, state_bounds
 from safeacc.core.uncertainty import Measured
 from safeacc.core.vmax import v_max

@@ -16,7 +16,8 @@ from hypothesis import assume, example, given
 from hypothesis import strategies as st
 
 from safeacc import Config, ConfigError, HybridController, MPCController, Observation, simulate
-from safeacc.control.mpc import MPC, MPCResult, QPData
+from safeacc.control.interface import MPCResult
+from safeacc.control.mpc import MPC, QPData
 from safeacc.control.qp_solvers import DAQPSolver, OSQPSolver, full_hessian
 from safeacc.core.config import config_from_dict
 from safeacc.sim.scenarios import sinusoid, sudden_brake

@@ -42,8 +42,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from safeacc.control.controllers import HybridController, MPCController
-from safeacc.control.interface import Observation
-from safeacc.control.mpc import MPCResult
+from safeacc.control.interface import MPCResult, Observation
 from safeacc.core.config import Config
 from safeacc.core.switch import MODE_NAMES
 from safeacc.sim.batch.simulation import BatchResult
