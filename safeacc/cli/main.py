@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
-from importlib import metadata
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from safeacc.cli import bus_sim, evaluate, falsify, monitor, prove, replay, simulate, train
 
@@ -36,16 +35,32 @@ class Parser(argparse.ArgumentParser):
 
 def version() -> str:
     """The installed distribution's version."""
+    from importlib import metadata  # here: its imports cost every other command 30 ms
+
     try:
         return metadata.version("safeacc")
     except metadata.PackageNotFoundError:  # run from a source tree that was never installed
         return "unknown (not installed)"
 
 
+class VersionAction(argparse.Action):
+    """``--version``: argparse's ``version`` action, with :func:`version` looked up only
+    when the flag is given."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:
+        print(f"safeacc {version()}")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``safeacc`` parser with every command of :data:`COMMANDS`."""
     parser = Parser(prog="safeacc", description=DESCRIPTION)
-    parser.add_argument("--version", action="version", version=f"safeacc {version()}")
+    parser.add_argument(
+        "--version", action=VersionAction, help="show program's version number and exit"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
         command.add_subcommand(sub)

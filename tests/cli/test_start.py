@@ -13,9 +13,17 @@ import sys
 import pytest
 
 HEAVY = ("scipy", "osqp", "matplotlib", "numba", "cvxopt", "ray", "safeacc.falsify")
-PROVE_NEEDS_NONE_OF = ("numpy", "can", "cantools", "safeacc.control.mpc", "safeacc.sim.simulation")
+PROVE_NEEDS_NONE_OF = (
+    "numpy",
+    "can",
+    "cantools",
+    "safeacc.control.mpc",
+    "safeacc.sim.simulation",
+    "importlib.metadata",
+)
 """What the obligations do not need: the simulator (a counterexample's replay imports it),
-the MPC, the CAN bus and the DBC (the monitor's glue is proved without a frame)."""
+the MPC, the CAN bus and the DBC (the monitor's glue is proved without a frame), the
+distribution's metadata (``--version`` only)."""
 
 
 def _loaded_after(code: str) -> set[str]:
