@@ -275,11 +275,18 @@ class AdvancedWorker:
         self._starting = False
         self.restarts = 0
 
-    def start(self, wait: bool = True, timeout: float = START_TIMEOUT) -> None:
+    def start(
+        self,
+        wait: bool = True,
+        timeout: float = START_TIMEOUT,
+        after: threading.Event | None = None,
+    ) -> None:
         """Start the first worker; with ``wait`` (always under virtual time) block until
         it is ready, else return at once: the process is started in a background thread
-        (starting the forkserver, which imports the MPC, takes seconds) and
-        :meth:`propose` answers "starting" until it is ready.
+        (starting the forkserver, which imports the MPC, takes seconds), once ``after`` is
+        set if given (the monitor sets it when its first command is out, so that command
+        does not share the processor with the start), and :meth:`propose` answers
+        "starting" until it is ready.
 
         Raises:
             RuntimeError: waited, and the worker did not get ready within ``timeout`` [s]
@@ -290,6 +297,11 @@ class AdvancedWorker:
                 self._starting = True
 
             def run() -> None:
+                if after is not None:
+                    after.wait()
+                    with self._lock:
+                        if not self._starting:
+                            return  # stopped meanwhile
                 worker = _Process(self._factory, 0, self.virtual)
                 with self._lock:
                     if self._starting:

@@ -344,6 +344,7 @@ class Monitor:
         self._send_lock = threading.Lock()
         self._closed = False
         self._stop = threading.Event()
+        self._first_out = threading.Event()  # the first period's commands are sent
         self._thread: threading.Thread | None = None
         self._notifier: can.Notifier | None = None
         self._lead: tuple[Frame, float, LeadVerdict] | None = None
@@ -364,9 +365,10 @@ class Monitor:
 
     def start(self) -> Monitor:
         """Start the Notifier and the loop thread, and the advanced worker in the
-        background (on the wall clock the loop runs the proved layer alone until the worker
-        is ready: FaultMpc, status "starting"; under virtual time the worker is waited
-        for, so lock-step runs do not depend on how fast it starts); returns self.
+        background (on the wall clock its process is started once the first period's
+        commands are out, and the loop runs the proved layer alone until the worker is
+        ready: FaultMpc, status "starting"; under virtual time the worker is waited for,
+        so lock-step runs do not depend on how fast it starts); returns self.
 
         The built-in MPC runs in a worker process (:mod:`safeacc.monitor.advanced`); as with any
         use of :mod:`multiprocessing`, a script that starts a Monitor must do so under
@@ -379,12 +381,13 @@ class Monitor:
         if self._thread is not None:
             raise RuntimeError("monitor already started")
         self._stop.clear()
+        self._first_out.clear()
         self._closed = False
         if self.options.advanced in ("mpc", "learned"):  # the proved layer runs meanwhile
             self._advanced = AdvancedWorker(
                 self._factory, self.options.advanced_restart, virtual=not self._clock.wall
             )
-            self._advanced.start(wait=False)
+            self._advanced.start(wait=False, after=self._first_out)
         log.info(
             event(
                 "start",
@@ -441,6 +444,7 @@ class Monitor:
             self._stats.advanced_restarts = self._advanced.restarts
             self._advanced.stop()
             self._advanced = None
+        self._first_out.set()  # a worker start still waiting for it ends (stopped)
         stats = self.stats
         log.info(
             event(
@@ -513,6 +517,7 @@ class Monitor:
                 output = self._fault_output(faults, self._rejected_seen)
                 self._send_output(output, tick, start, None)
                 self._send_acc_status()
+            self._first_out.set()  # the advanced worker's start may go on (start())
 
     def _send_acc_status(self) -> None:
         """With the ACC, its AccStatus in a period without a decision (no LeadObject or
