@@ -40,6 +40,7 @@ import z3
 from safeacc.acc import layer
 from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
+from safeacc.core.numeric import clip
 from safeacc.proofs.core import Obligation, Query
 from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
 from safeacc.proofs.z3ops import Z3Ops, real
@@ -90,8 +91,13 @@ def driver_kept(config: Config) -> Query:
     req, ok = layer.driver_request(p, bnd, demand, pending, decided, ops)
     b, top = real(p.brake), real(p.max_accel)
     u = z3.If(demand < -b, -b, z3.If(demand > top, top, demand))
-    admissible = vmax.admissible(bnd, u, pending, p.decision.vmax, ops)
+    # The admissibility test of the code's clipped demand, proved equal to the clip u
+    # above: asking z3 to equate the test on two differently built terms of the same
+    # value made its time depend on the order the terms were created (0.6-4.4 s).
+    clipped = clip(demand, -p.brake, p.max_accel, ops)
+    admissible = vmax.admissible(bnd, clipped, pending, p.decision.vmax, ops)
     claim = z3.And(
+        real(clipped) == u,
         ok == admissible,
         z3.Implies(ok, z3.And(real(req) == u, u >= -b, u <= top)),
         z3.Implies(z3.Not(ok), real(req) == decided),
