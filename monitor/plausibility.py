@@ -19,9 +19,11 @@ can act in the interval (a request sent at tick t_j may act from t_j until the n
 request arrives, at the latest ``latency`` after the next tick).  With u <= u_max the
 upper end of a follows u_max with the lag that keeps it highest (the shortest when a <
 u_max, the longest when above), the lower end likewise; the speed integrates the
-envelope (it never goes below 0).  The frame says ``Accel`` within ``ego_accel_error``
-(only "a <= Accel + error" while the car may be standing: Accel then reads 0) and
-``Speed`` within ``ego_speed_error``.  An empty intersection is classified:
+envelope plus the grade's part of v' (up to g |grade_min| more downhill, g grade_max
+less uphill: ``Accel`` is the actuator's a, not v') and never goes below 0.  The frame
+says ``Accel`` within ``ego_accel_error`` (only "a <= Accel + error" while the car may
+be standing: Accel then reads 0) and ``Speed`` within ``ego_speed_error``.  An empty
+intersection is classified:
 
 ``ego_accel`` (FaultModel)
     Accel below what any lag allows (e.g. -12.00 when the requests allow -10.92 at
@@ -106,7 +108,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from safeacc.can_bridge.timebase import RESOLUTION
-from safeacc.core.config import Config
+from safeacc.core.config import Config, downhill_push, uphill_drag
 from safeacc.monitor.options import MonitorOptions
 
 LAG_BANDS = (2.0, 4.0, 8.0)
@@ -249,6 +251,9 @@ class EgoObserver:
         self._b = config.safe.emergency_brake
         self._a_m = config.vehicle.max_accel
         self._big_b = config.vehicle.max_brake
+        # The speed obeys v' = a + gamma with the grade's part gamma in [-drag, push]
+        # (the proofs' world): Accel is the actuator's a, so the speed's rates widen by it.
+        self._push, self._drag = downhill_push(u), uphill_drag(u)
         self.requests = RequestLog(self._b, self._a_m, u.latency)
         self.state: EgoState | None = None
         self.previous: EgoState | None = None
@@ -322,11 +327,13 @@ class EgoObserver:
             for band in self._bands[1:]:
                 band.lo, band.hi, band.consistent = declared.lo, declared.hi, True
         # The speed: integral of the actuator envelope, never below 0.
-        top = max(u_hi, prev.accel_hi, 0.0)
+        top = max(u_hi, prev.accel_hi, 0.0) + self._push
         lag_up = _upper(prev.accel_hi, u_hi, self._lag_lo, self._lag_hi)
         lag_dn = _lower(prev.accel_lo, u_lo, self._lag_lo, self._lag_hi)
-        s_hi = max(prev.speed_hi + _integral(prev.accel_hi, u_hi, dt, lag_up), top * dt, 0.0)
-        s_lo = max(prev.speed_lo + _integral(prev.accel_lo, u_lo, dt, lag_dn), 0.0)
+        rise = _integral(prev.accel_hi, u_hi, dt, lag_up) + self._push * dt
+        fall = _integral(prev.accel_lo, u_lo, dt, lag_dn) - self._drag * dt
+        s_hi = max(prev.speed_hi + rise, top * dt, 0.0)
+        s_lo = max(prev.speed_lo + fall, 0.0)
         if v_lo > s_hi + _EPS or v_hi < s_lo - _EPS:
             out.append(
                 Violation(
@@ -337,7 +344,7 @@ class EgoObserver:
             n_lo, n_hi = min(s_lo, v_lo), max(s_hi, v_hi)
         else:
             n_lo, n_hi = max(s_lo, v_lo), min(s_hi, v_hi)
-        travel = prev.speed_hi * dt + 0.5 * self._a_m * dt * dt
+        travel = prev.speed_hi * dt + 0.5 * (self._a_m + self._push) * dt * dt
         self.previous = prev
         self.state = EgoState(t, n_lo, n_hi, declared.lo, declared.hi, prev.odometer + travel)
         self.faults = {FAULT_OF[v.check] for v in out}
@@ -393,14 +400,16 @@ class EgoObserver:
 
     def speed_at(self, t: float) -> tuple[float, float]:
         """(lower, upper) bound [m/s] on the true ego speed at instant ``t`` [s], from the
-        last state moved by the rates (a_m up, vehicle.max_brake down)."""
+        last state moved by the rates (a_m and the downhill's push up, vehicle.max_brake and
+        the uphill's drag down)."""
         s = self.state
         if s is None:
             return 0.0, math.inf
         dt = t - s.t
+        up, down = self._a_m + self._push, self._big_b + self._drag
         if dt >= 0.0:
-            return max(s.speed_lo - self._big_b * dt, 0.0), s.speed_hi + self._a_m * dt
-        return max(s.speed_lo + self._a_m * dt, 0.0), s.speed_hi - self._big_b * dt
+            return max(s.speed_lo - down * dt, 0.0), s.speed_hi + up * dt
+        return max(s.speed_lo + up * dt, 0.0), s.speed_hi - down * dt
 
     def accel_rate(self, t0: float, t1: float) -> float:
         """[m/s^3]: a bound on |a'| of the actuator state over [t0, t1]: a' = (u - a) / tau
@@ -423,13 +432,13 @@ class EgoObserver:
 
     def accel_range(self, t0: float, t1: float) -> tuple[float, float]:
         """Range [m/s^2] of the ego's acceleration (v') over [t0, t1]: the hull of the
-        actuator state, the requests acting, and 0 (standing still)."""
+        actuator state, the requests acting, and 0 (standing still), widened by the grade."""
         u_lo, u_hi, _ = self.requests.span(t0, t1)
         s = self.state
         lo, hi = min(u_lo, 0.0), max(u_hi, 0.0)
         if s is not None:
             lo, hi = min(lo, s.accel_lo), max(hi, s.accel_hi)
-        return max(lo, -self._big_b), min(hi, self._a_m)
+        return max(lo, -self._big_b) - self._drag, min(hi, self._a_m) + self._push
 
     def travel_max(self, since: EgoState | None, t: float) -> float:
         """Upper bound [m] on the ego's travel from the sample ``since`` to instant ``t``."""
@@ -438,7 +447,7 @@ class EgoObserver:
             return math.inf
         dt = max(t - s.t, 0.0)
         base = since.odometer if since is not None else 0.0
-        return s.odometer - base + s.speed_hi * dt + 0.5 * self._a_m * dt * dt
+        return s.odometer - base + s.speed_hi * dt + 0.5 * (self._a_m + self._push) * dt * dt
 
 
 @dataclass
@@ -474,7 +483,9 @@ class GapObserver:
         self._e_r = options.rel_error(config)
         self._a_l, self._b_l = options.lead_max_accel, options.lead_max_brake
         self._range = options.sensor_range
-        self._a_m, self._big_b = config.vehicle.max_accel, config.vehicle.max_brake
+        # The ego's speed rates, the grade's part included (EgoObserver).
+        self._a_m = config.vehicle.max_accel + downhill_push(u)
+        self._big_b = config.vehicle.max_brake + uphill_drag(u)
         self._res = RESOLUTION  # [s]: two stamps of one sender differ by this at most
         self._ego = ego
         self.correction = 0.0

@@ -426,6 +426,11 @@ def downhill_push(u: UncertaintyConfig) -> float:
     return GRAVITY * max(-u.grade_min, 0.0)
 
 
+def uphill_drag(u: UncertaintyConfig) -> float:
+    """[m/s^2]: the most the road's grade takes from the car's acceleration, g * grade_max."""
+    return GRAVITY * max(u.grade_max, 0.0)
+
+
 def _like(default: Any, item: Any) -> Any:
     """``item`` with TOML integers made floats where the default is a float (or floats)."""
 

@@ -12,14 +12,17 @@ scenarios in the fast suite, all of them with ``-m slow``.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
+from safeacc.core.config import Config
 from safeacc.monitor.bus_sim import bus_world
 from safeacc.paper import evaluate
 from safeacc.sim.scenarios import Scenario, from_csv
+from safeacc.sim.world import World
 from tests.monitor.test_loop import CONFIG, check_invariants, run
 
 
@@ -28,13 +31,19 @@ def cycle_files(folder: Path) -> list[Path]:
     return sorted(folder.glob("*.csv"), key=lambda p: (p.stat().st_size, p.name))
 
 
-def fault_periods(scenario: Scenario, world: str) -> tuple[int, Counter]:
-    """(periods with any fault bit, the checks that fired) of one healthy run."""
+def fault_periods(
+    scenario: Scenario, world: str, config: Config = CONFIG, grade: float | None = None
+) -> tuple[int, Counter]:
+    """(periods with any fault bit, the checks that fired) of one healthy run; ``grade``
+    (rise over run): the road's constant grade instead of the world's."""
     if world == "model":
-        r = run(scenario)
+        w, errors = World(), None
     else:
-        w, errors = bus_world(CONFIG, kind=world)
-        r = run(scenario, world=w, errors=errors)
+        w, errors = bus_world(config, kind=world)
+    if grade is not None:
+        road = dataclasses.replace(w.road, grade_low=grade, grade_high=grade)
+        w = dataclasses.replace(w, road=road)
+    r = run(scenario, world=w, errors=errors, config=config)
     check_invariants(r)
     faulty = sum(1 for x in r.records if x.faults)
     return faulty, Counter(r.stats.violations_by_check)
@@ -57,6 +66,22 @@ def test_no_fault_period_on_the_paper_grid_subset(scenario: Scenario, world: str
 def test_no_fault_period_on_the_whole_paper_grid(world: str) -> None:
     found = {s.name: fault_periods(s, world) for s in GRID}
     assert {name: f for name, f in found.items() if f[0]} == {}
+
+
+GRADED = dataclasses.replace(
+    CONFIG,
+    uncertainty=dataclasses.replace(CONFIG.uncertainty, grade_min=-0.06, grade_max=0.06),
+)
+"""The defaults on roads of up to 6 % either way (``examples/realistic_brakes.toml``'s)."""
+
+
+@pytest.mark.parametrize("grade", [-0.06, 0.06], ids=["downhill", "uphill"])
+@pytest.mark.parametrize("world", ["model", "bias"])
+@pytest.mark.parametrize("scenario", [FAST_GRID[1], FAST_GRID[3]], ids=lambda s: s.name)
+def test_no_fault_period_on_a_declared_grade(scenario: Scenario, world: str, grade: float) -> None:
+    """A grade inside the declared range moves the speed by up to g |grade| beyond what
+    the measured acceleration (the actuator's) explains: not a fault."""
+    assert fault_periods(scenario, world, GRADED, grade) == (0, Counter())
 
 
 def test_no_fault_period_on_two_drive_cycles(drive_cycles) -> None:

@@ -71,21 +71,22 @@ def run(
     world: World | None = None,
     errors: BusErrors | None = None,
     plant: Config | None = None,
+    config: Config = CONFIG,
 ) -> Run:
     """``scenario`` through bus-sim and a lock-step Monitor on a fresh virtual channel.
 
-    ``plant``: the configuration of bus-sim's vehicle if it differs from the monitor's
-    (e.g. a weaker brake).  The advanced controller's worker runs on the run's virtual
-    time, so a slow or hung solve costs its injected duration in periods, whatever the
-    machine's load."""
+    ``config``: the monitor's (and, unless ``plant`` says otherwise, bus-sim's vehicle's)
+    configuration; ``plant``: bus-sim's vehicle's if it differs (e.g. a weaker brake).
+    The advanced controller's worker runs on the run's virtual time, so a slow or hung
+    solve costs its injected duration in periods, whatever the machine's load."""
     ch = channel()
     with can.Bus(interface="virtual", channel=ch) as sim_bus, \
             can.Bus(interface="virtual", channel=ch) as mon_bus:  # fmt: skip
         clock = LockstepClock()
-        monitor = Monitor(mon_bus, CONFIG, options, clock=clock, solver=solver)  # type: ignore[arg-type]
+        monitor = Monitor(mon_bus, config, options, clock=clock, solver=solver)  # type: ignore[arg-type]
         with monitor:
             trace = run_bus_sim(
-                sim_bus, scenario, plant or CONFIG, options, clock=clock, faults=list(faults),
+                sim_bus, scenario, plant or config, options, clock=clock, faults=list(faults),
                 world=world, errors=errors,
             )  # fmt: skip
     return Run(trace, monitor.records, monitor.stats, trace.extra["bus"], monitor)
@@ -112,7 +113,8 @@ def check_invariants(r: Run) -> None:
         assert seen.command["TargetSpeed"] < seen.status["VMax"] + STATUS_STEP
         assert {b for b in FAULT_BITS if seen.status[b]} == set(rec.faults)
         if rec.mode == "FAULT":
-            assert rec.target_speed == 0.0 and rec.accel_request == -BRAKE
+            assert rec.target_speed == 0.0
+            assert rec.accel_request == -r.monitor.config.safe.emergency_brake
 
 
 # ---------------------------------------------------------------------- end to end
