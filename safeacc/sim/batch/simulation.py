@@ -10,15 +10,18 @@ once:
 * the lead: each scenario's lead at the sample instants, :data:`LEAD_CHUNK` periods at a
   time (:func:`safeacc.sim.batch.leads.lead_grid`: numpy for the library's scenario classes,
   ``lead(t)`` calls for any other);
-* the sensors and the latency of :mod:`safeacc.sim.world` (:mod:`safeacc.sim.batch.world`: the
-  same draws from each World's seeds, so the same numbers);
+* the world of :mod:`safeacc.sim.world` (:mod:`safeacc.sim.batch.world`): the sensors, the
+  latency, the true lag (constant, by the actuator's direction, drawn per period or a
+  given sequence) and the road (the grade, constant or switching, and the friction), the
+  same draws from each World's seeds, so the same numbers;
 * the controller: the MPC's programs (:mod:`safeacc.sim.batch.mpc`, same P and A for every
   scenario, solved by :mod:`safeacc.sim.batch.qp`), and the safety decision
   :func:`safeacc.core.hybrid.decide` itself, the function the proofs verify, run on arrays
   through :class:`safeacc.core.numpy_ops.NumpyOps`; every controller keeps its level, pending
   requests, MPC warm start and fallback input per scenario, as in
   :mod:`safeacc.control.controllers`;
-* the plant: :mod:`safeacc.sim.batch.plant`, the exact lag model with standstill;
+* the plant: :mod:`safeacc.sim.batch.plant`, the exact lag model with standstill and the
+  grade, the input limited to the brakes and the tyres;
 * collisions: a collision is any instant with gap <= 0.  Per period the bound gap(t) >=
   lead(t_k) - ego(t_{k+1}) (both cars only move forward) clears almost every scenario
   at once; the few it does not clear are replayed through the period one by one with
@@ -61,7 +64,7 @@ from safeacc.sim.batch import plant as batch_plant
 from safeacc.sim.batch.controllers import CONTROLLERS, BatchController
 from safeacc.sim.batch.leads import lead_grid
 from safeacc.sim.batch.qp import QPStats
-from safeacc.sim.batch.world import BatchActuation, BatchSensors
+from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors
 from safeacc.sim.metrics import MODES
 from safeacc.sim.scenarios import Scenario
 from safeacc.sim.simulation import _first_contact
@@ -427,7 +430,8 @@ class _Run:
         # Per live scenario (compacted as scenarios finish): index into the batch, state.
         self.live = np.arange(n)
         self.gap0 = np.array([s.initial_gap for s in scenarios], dtype=float)
-        self.tau = np.array([w.actuator_lag or v.actuator_lag for w in worlds], dtype=float)
+        self.lags = BatchLags(worlds, v.actuator_lag)
+        self.roads = BatchRoads([w.road for w in worlds], dt, v.max_brake)
         self.position = np.zeros(n)
         self.speed = np.array([s.initial_ego_speed for s in scenarios], dtype=float)
         self.actuator = np.array([s.initial_ego_accel for s in scenarios], dtype=float)
@@ -517,20 +521,23 @@ class _Run:
         self._commanded(k, cmd)
         pieces = self.actuation.period_pieces(k, cmd["accel_request"])
         start = (self.position.copy(), self.speed.copy(), self.actuator.copy())
-        v = self.config.vehicle
+        tau, grade = self.lags.period(k), self.roads.grade(k)
+        max_accel = self.config.vehicle.max_accel
         for u, length in pieces:
+            applied = batch_plant.limit(u, self.roads.brake, max_accel)
             dp, self.speed, self.actuator = batch_plant.advance(
                 self.speed,
                 self.actuator,
-                batch_plant.limit(u, v.max_brake, v.max_accel),
+                applied,
                 length,
-                self.tau,
+                self.lags.piece(tau, self.actuator, applied),
+                grade,
             )
             self.position = self.position + dp
         # Both cars only move forward: gap(t) >= lead(t_k) - ego(t_{k+1}) within the period.
         unclear = np.flatnonzero(self.gap0 + lead[:, 0] - self.position <= 0.0)
         if unclear.size:
-            self._replay(unclear, t, pieces, start)
+            self._replay(unclear, t, pieces, start, tau, grade)
 
     def _replay(
         self,
@@ -538,25 +545,32 @@ class _Run:
         t: float,
         pieces: list[tuple[np.ndarray, np.ndarray]],
         start: tuple[np.ndarray, np.ndarray, np.ndarray],
+        tau: np.ndarray,
+        grade: np.ndarray,
     ) -> None:
-        """The period again for ``rows``, one by one, with the one-by-one collision check."""
+        """The period again for ``rows``, one by one, with the one-by-one collision check
+        (the period's lags ``tau`` [s], :meth:`BatchLags.period`, and ``grade`` [m/s^2])."""
         v = self.config.vehicle
         hit, hit_time, hit_gap, hit_lead = [], [], [], []
         for r in rows:
             scenario = self.scenarios[self.live[r]]
             plant = Plant(
-                tau=float(self.tau[r]),
+                tau=math.nan,  # each piece's, set below
                 max_accel=v.max_accel,
-                max_brake=v.max_brake,
+                max_brake=float(self.roads.brake[r]),  # the brakes' and the tyres' min
                 position=float(start[0][r]),
                 speed=float(start[1][r]),
                 actuator=float(start[2][r]),
+                grade=float(grade[r]),
             )
             offset = 0.0
             for u_all, length_all in pieces:
                 u, length = float(u_all[r]), float(length_all[r])
                 if length <= 0.0:
                     continue
+                plant.tau = self.lags.piece_of(
+                    int(r), float(tau[r]), plant.actuator, plant.limit(u)
+                )
                 contact = _first_contact(plant, scenario, t + offset, u, length)
                 if contact is not None:
                     s, gap_c, speed_c, act_c = contact
@@ -689,8 +703,10 @@ class _Run:
 
     def _keep(self, rows: np.ndarray) -> None:
         self.live = self.live[rows]
-        for name in ("gap0", "tau", "position", "speed", "actuator", "counts", "samples"):
+        for name in ("gap0", "position", "speed", "actuator", "counts", "samples"):
             setattr(self, name, getattr(self, name)[rows])
+        self.lags.keep(rows)
+        self.roads.keep(rows)
         self.ctrl.keep(rows)
         self.acc = self.acc.keep(rows)
         self._lead_chunk = self._lead_chunk[rows]

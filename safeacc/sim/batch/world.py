@@ -10,6 +10,14 @@
   its latency (fixed, or drawn per request from its own generator) and in-order delivery:
   the pieces (input, duration) of each period that :class:`safeacc.sim.world.Actuation`
   computes, as arrays, with the same floating-point operations (exact agreement).
+* :class:`BatchLags`: each scenario's true actuator lag, constant or a
+  :class:`safeacc.sim.world.LagModel` (``direction``: per piece of constant input, by the
+  direction the actuator moves; ``random``: one draw per period from its own generator,
+  :data:`CHUNK` periods at a time; ``sequence``: the given values): the lags
+  :class:`safeacc.sim.world.Lags` gives (exact agreement).
+* :class:`BatchRoads`: each scenario's grade per period, constant or switching at random
+  instants drawn from its own generator (:class:`safeacc.sim.world.Grades`' draws in its
+  order, exact agreement), and the deceleration its brakes and tyres deliver.
 
 Every scenario's random numbers come from its own World's seeds, never from its position
 in the batch, so a scenario's result does not depend on what else is in the batch.
@@ -22,10 +30,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from safeacc.sim.world import CHANNELS, WORST_SIGN, SensorError, World
+from safeacc.sim.world import CHANNELS, WORST_SIGN, LagModel, Road, SensorError, World, grade_accel
 
 CHUNK = 64
-"""Periods of random sensor errors / latencies drawn per scenario at a time."""
+"""Periods of random sensor errors / latencies / lags / grades drawn per scenario at a time."""
 ARRIVAL_FRACTION = 1.0 - 1e-9
 """A request arrives within the period when its delay is below this fraction of the
 period (safeacc.sim.world.Actuation)."""
@@ -207,3 +215,152 @@ class BatchActuation:
         self.request = np.where(inside, np.take_along_axis(self.request, index, 1), 0.0)
         self.count -= arrived
         return [(u, d) for u, d in pieces if np.any(d > 0.0)]
+
+
+class _PerPeriod:
+    """One value per scenario and period: a constant, or for the scenarios with a stream
+    (``take(start, count)``: its values of periods start..start+count-1, asked in order)
+    the stream's, :data:`CHUNK` periods at a time."""
+
+    def __init__(self, constant: np.ndarray, streams: list[_LagStream | _GradeStream | None]):
+        self.constant = constant
+        self.streams = streams
+        self.varying = np.array([s is not None for s in streams], dtype=bool)
+        self._chunk = np.zeros((len(streams), 0))
+        self._start = 0
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
+        self.constant = self.constant[rows]
+        self.streams = [self.streams[i] for i in rows]
+        self.varying = self.varying[rows]
+        self._chunk = self._chunk[rows]
+
+    def at(self, k: int) -> np.ndarray:
+        """Every scenario's value in period ``k`` (all rows at the same period)."""
+        if not self.varying.any():
+            return self.constant
+        if not self._start <= k < self._start + self._chunk.shape[1]:
+            self._start = k
+            self._chunk = np.zeros((len(self.streams), CHUNK))
+            for i, s in enumerate(self.streams):
+                if s is not None:
+                    self._chunk[i] = s.take(k, CHUNK)
+        return np.where(self.varying, self._chunk[:, k - self._start], self.constant)
+
+
+class _LagStream:
+    """One scenario's lag per period: drawn (``random``, :class:`safeacc.sim.world.Lags`' one
+    draw per period, in order) or given (``sequence``, the last value held)."""
+
+    def __init__(self, lag: LagModel) -> None:
+        self.lag = lag
+        self.rng = np.random.default_rng(lag.seed)
+        self.values = np.asarray(lag.values, dtype=float)
+
+    def take(self, start: int, count: int) -> np.ndarray:
+        m = self.lag
+        if m.kind == "random":
+            # Generator.uniform(lo, hi) is lo + (hi - lo) * random(), one double per call.
+            return m.low + (m.high - m.low) * self.rng.random(count)
+        periods = np.arange(start, start + count)
+        return self.values[np.minimum(periods, self.values.size - 1)]
+
+
+class BatchLags:
+    """The true actuator lags of a batch (module docstring); ``model_lag`` [s] is the
+    lag of a World without one (``vehicle.actuator_lag``)."""
+
+    def __init__(self, worlds: Sequence[World], model_lag: float) -> None:
+        lags = [w.lag for w in worlds]
+        self.direction = np.array([m is not None and m.kind == "direction" for m in lags])
+        self.rise = np.array([m.rise if m is not None else math.nan for m in lags], dtype=float)
+        self.fall = np.array([m.fall if m is not None else math.nan for m in lags], dtype=float)
+        constant = np.array([w.actuator_lag or model_lag for w in worlds], dtype=float)
+        streams: list[_LagStream | _GradeStream | None] = [
+            _LagStream(m) if m is not None and m.kind in ("random", "sequence") else None
+            for m in lags
+        ]
+        self._period = _PerPeriod(constant, streams)
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
+        self.direction, self.rise, self.fall = (
+            self.direction[rows],
+            self.rise[rows],
+            self.fall[rows],
+        )
+        self._period.keep(rows)
+
+    def period(self, k: int) -> np.ndarray:
+        """[s]: every scenario's lag in period ``k`` (a direction lag's: nan, see :meth:`piece`)."""
+        return np.where(self.direction, math.nan, self._period.at(k))
+
+    def piece(self, period: np.ndarray, actuator: np.ndarray, applied: np.ndarray) -> np.ndarray:
+        """[s]: the lags of a piece of constant input, the actuator state going from
+        ``actuator`` towards ``applied`` [m/s^2] (the input limited to the vehicle), in a
+        period whose lags are ``period`` (:meth:`period`)."""
+        moving = np.where(applied > actuator, self.rise, self.fall)
+        return np.where(self.direction, moving, period)
+
+    def piece_of(self, row: int, period: float, actuator: float, applied: float) -> float:
+        """:meth:`piece` of the scenario ``row`` alone (the one-by-one collision replay)."""
+        if not self.direction[row]:
+            return period
+        return float(self.rise[row] if applied > actuator else self.fall[row])
+
+
+class _GradeStream:
+    """One scenario's switching grade: :class:`safeacc.sim.world.Grades`' draws in its order
+    (the first grade, the first gap, then a grade and a gap at each switch)."""
+
+    def __init__(self, road: Road, period: float) -> None:
+        self.road = road
+        self.period = period
+        self.rng = np.random.default_rng(road.seed)
+        self.grade = self._draw()
+        self.next = float(self.rng.exponential(road.switch_time))
+
+    def _draw(self) -> float:
+        return float(self.rng.uniform(self.road.grade_low, self.road.grade_high))
+
+    def take(self, start: int, count: int) -> np.ndarray:
+        times = np.arange(start, start + count) * self.period  # the floats k * dt of simulate
+        out = np.empty(count)
+        i = 0
+        while i < count:
+            j = int(np.searchsorted(times, self.next, side="left"))  # the first t >= next
+            out[i:j] = grade_accel(self.grade)
+            if j >= count:
+                break
+            while times[j] >= self.next:
+                self.grade = self._draw()
+                self.next += float(self.rng.exponential(self.road.switch_time))
+            i = j
+        return out
+
+
+class BatchRoads:
+    """The roads of a batch (module docstring): each scenario's grade per period and the
+    deceleration its brakes deliver; ``max_brake`` [m/s^2] is the vehicle's."""
+
+    def __init__(self, roads: Sequence[Road], period: float, max_brake: float) -> None:
+        self.brake = np.array(
+            [max_brake if r.friction is None else min(max_brake, r.friction) for r in roads],
+            dtype=float,
+        )
+        """[m/s^2]: min(vehicle.max_brake, friction), :meth:`safeacc.core.model.Plant.limit`'s."""
+        constant = np.array([grade_accel(r.grade_low) for r in roads], dtype=float)
+        streams: list[_LagStream | _GradeStream | None] = [
+            _GradeStream(r, period) if r.grade_low < r.grade_high else None for r in roads
+        ]
+        self._grade = _PerPeriod(constant, streams)
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
+        self.brake = self.brake[rows]
+        self._grade.keep(rows)
+
+    def grade(self, k: int) -> np.ndarray:
+        """[m/s^2]: what every scenario's grade adds to the acceleration in period ``k``."""
+        return self._grade.at(k)

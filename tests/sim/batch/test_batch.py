@@ -4,7 +4,8 @@ by part and whole.
 * NumpyOps: the numeric interface on arrays; ``hybrid.decide`` on arrays equals
   ``hybrid.decide`` on floats element by element, bit for bit, for several configurations.
 * The plant (batch_plant.advance) against model.advance element by element.
-* The world (batch_world) against safeacc.sim.world's Sensors and Actuation: exactly equal.
+* The world (batch_world) against safeacc.sim.world's Sensors, Actuation, Lags and Grades:
+  exactly equal.
 * The MPC (batch_mpc, batch_qp): the program equals MPC.build, the solution DAQP's.
 * The lead on the grid (batch_leads) against each scenario's lead().
 * Differential: random scenarios (sinusoids, sudden brakes, instant stops, drive-cycle
@@ -12,8 +13,10 @@ by part and whole.
   ``safeacc.simulate``: same collisions, min gap within 1 cm, every request within
   1e-3 m/s^2 outside tie periods until the states separate, after a separation the
   outcome and min gap within the one-by-one simulator's own spread (safeacc.sim.batch.compare),
-  the metrics equal where the states never separate.  A few dozen scenarios by default;
-  hundreds under ``-m slow``.
+  the metrics equal where the states never separate.  Again in worlds whose lag changes
+  (each LagModel kind) on roads with a grade (constant or switching) and tyres delivering
+  less than the requested braking.  A few dozen scenarios by default; hundreds under
+  ``-m slow``.
 * Replay: the batched controllers fed the one-by-one runs' observations, every request
   within 1e-3 m/s^2 (outside ties) over whole runs.
 """
@@ -41,13 +44,27 @@ from safeacc.sim.batch.leads import lead_grid
 from safeacc.sim.batch.mpc import BatchMPC
 from safeacc.sim.batch.qp import ActiveSetQP
 from safeacc.sim.batch.simulation import CONTROLLERS, BatchResult, seeded_worlds, simulate_batch
-from safeacc.sim.batch.world import BatchActuation, BatchSensors
-from safeacc.sim.world import Actuation, SensorError, Sensors, World
+from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors
+from safeacc.sim.world import (
+    Actuation,
+    Grades,
+    LagModel,
+    Lags,
+    Road,
+    SensorError,
+    Sensors,
+    World,
+    grade_accel,
+)
 from tests.conftest import REPO_ROOT, drive_cycle_files
 
 PAPER = load_config(REPO_ROOT / "examples" / "paper.toml")
 LONG_LATENCY = Config().replace(uncertainty={"latency": 0.25})
 CONFIGS = {"default": Config(), "paper": PAPER, "latency-0.25": LONG_LATENCY}
+REALISTIC = load_config(REPO_ROOT / "examples" / "realistic_brakes.toml")
+VARYING_CONFIGS = {"default": Config(), "realistic-brakes": REALISTIC}
+"""The configurations of the differential tests in worlds whose lag and road vary (the
+second with a declared grade range and a 0.05 s period)."""
 
 
 # --------------------------------------------------------------------------- NumpyOps
@@ -157,8 +174,10 @@ def test_decide_on_arrays_refuses_a_nan_naming_it() -> None:
 # --------------------------------------------------------------------------- plant
 
 
-def test_plant_equals_model_advance() -> None:
-    """Element by element, including stops inside a piece, standing, restarts, t = 0."""
+@pytest.mark.parametrize("grades", [0.0, 1.5], ids=["flat", "graded"])
+def test_plant_equals_model_advance(grades: float) -> None:
+    """Element by element, including stops inside a piece, standing, restarts, t = 0; on
+    a flat road and with grades adding up to +-``grades`` [m/s^2] (a fifth of them 0)."""
     rng = np.random.default_rng(3)
     n = 20000
     v0 = np.where(rng.random(n) < 0.3, 0.0, rng.uniform(0.0, 3.0, n) * rng.choice([1, 10], n))
@@ -166,29 +185,40 @@ def test_plant_equals_model_advance() -> None:
     u = rng.uniform(-12.0, 3.0, n) * (rng.random(n) > 0.05)
     t = np.where(rng.random(n) < 0.5, 0.1, rng.uniform(0.0, 0.1, n)) * (rng.random(n) > 0.02)
     tau = rng.uniform(0.2, 0.5, n)
-    dp, v, a = batch_plant.advance(v0, a0, u, t, tau)
+    g = rng.uniform(-grades, grades, n) * (rng.random(n) > 0.2)
+    dp, v, a = batch_plant.advance(v0, a0, u, t, tau, g if grades else None)
     stops = restarts = 0
     for i in range(n):
-        want = model.advance(float(v0[i]), float(a0[i]), float(u[i]), float(t[i]), float(tau[i]))
+        x = (float(v0[i]), float(a0[i]), float(u[i]), float(t[i]), float(tau[i]), float(g[i]))
+        want = model.advance(*x)
         assert dp[i] == pytest.approx(want[0], abs=1e-12), i
         assert v[i] == pytest.approx(want[1], abs=1e-12), i
         assert a[i] == pytest.approx(want[2], abs=1e-12), i
         assert v[i] >= 0.0 and dp[i] >= 0.0
         stops += v0[i] > 0.0 and want[1] == 0.0
-        restarts += v0[i] == 0.0 and a0[i] <= 0.0 and want[1] > 0.0
-    assert stops > 100 and restarts > 100  # the branches were exercised
+        restarts += v0[i] == 0.0 and a0[i] + g[i] <= 0.0 and want[1] > 0.0
+    assert stops > 100 and restarts > (100 if grades == 0.0 else 40)  # branches exercised
 
 
 def test_plant_matches_model_plant_over_a_drive() -> None:
-    """Many steps of batch_plant against model.Plant.step: the errors do not build up."""
+    """Many steps of batch_plant against model.Plant.step: the errors do not build up (on
+    grades, half of the cars with tyres delivering less than the brakes)."""
     rng = np.random.default_rng(5)
     n, tau = 50, 0.3
-    plants = [model.Plant(tau, 3.0, 12.0, speed=float(s)) for s in rng.uniform(0, 20, n)]
+    grade = rng.uniform(-0.6, 0.6, n)
+    friction = np.where(rng.random(n) < 0.5, rng.uniform(4.0, 11.0, n), math.inf)
+    plants = [
+        model.Plant(
+            tau, 3.0, 12.0, speed=float(s), grade=float(g), friction=f if f < math.inf else None
+        )
+        for s, g, f in zip(rng.uniform(0, 20, n), grade, friction, strict=True)
+    ]
     pos, speed, act = np.zeros(n), np.array([p.speed for p in plants]), np.zeros(n)
+    brake = np.minimum(12.0, friction)
     for _ in range(600):
         u = rng.uniform(-14.0, 4.0, n)
         dp, speed, act = batch_plant.advance(
-            speed, act, batch_plant.limit(u, 12.0, 3.0), np.full(n, 0.1), np.full(n, tau)
+            speed, act, batch_plant.limit(u, brake, 3.0), np.full(n, 0.1), np.full(n, tau), grade
         )
         pos += dp
         for i, p in enumerate(plants):
@@ -266,6 +296,69 @@ def test_actuation_equals_world_actuation(world: World) -> None:
             want = s.period(float(request[i]))
             got = [(float(u[i]), float(d[i])) for u, d in pieces if d[i] > 0.0]
             assert got == want, (k, i)
+
+
+LAGS = [
+    LagModel("direction", rise=0.2, fall=0.5),
+    LagModel("random", low=0.2, high=0.5, seed=3),
+    LagModel("sequence", values=(0.3, 0.25, 0.45, 0.2)),
+    LagModel("sequence", values=tuple(np.linspace(0.2, 0.5, 100).tolist())),
+]
+
+
+@pytest.mark.parametrize("lag", [None, *LAGS], ids=["constant", "direction", "random",
+                                                    "sequence-4", "sequence-100"])  # fmt: skip
+def test_lags_equal_world_lags(lag: LagModel | None) -> None:
+    """The lag of every piece, bit for bit, over more than two chunks, rows dropped."""
+    worlds = [
+        World(actuator_lag=None if lag else 0.45, lag=lag),
+        World(lag=dataclasses.replace(lag, seed=lag.seed + 1)) if lag else World(),
+        World(lag=LagModel("random", low=0.25, high=0.3, seed=7)),
+    ]
+    batch = BatchLags(worlds, 0.3)
+    singles = [Lags(w, 0.3) for w in worlds]
+    rng = np.random.default_rng(1)
+    for k in range(200):
+        if k == 70:
+            batch.keep(np.array([0, 1]))
+            singles = singles[:2]
+        tau = batch.period(k)
+        for _ in range(2):  # two pieces in a period
+            actuator, applied = rng.uniform(-6.0, 3.0, (2, len(singles)))
+            got = batch.piece(tau, actuator, applied)
+            for i, s in enumerate(singles):
+                want = s.tau(k, float(actuator[i]), float(applied[i]))
+                assert got[i] == want, (k, i)
+                assert (
+                    batch.piece_of(i, float(tau[i]), float(actuator[i]), float(applied[i])) == want
+                )
+
+
+@pytest.mark.parametrize("period", [0.1, 0.05])
+def test_roads_equal_world_grades(period: float) -> None:
+    """The grade of every period, bit for bit (constant and switching roads, rows dropped),
+    and the deceleration the brakes and the tyres deliver."""
+    roads = [
+        Road(),
+        Road(grade_low=-0.06, grade_high=-0.06, friction=7.5),
+        Road(grade_low=-0.08, grade_high=0.05, switch_time=0.4, seed=5),
+        Road(grade_low=0.0, grade_high=0.1, switch_time=3.0, seed=6, friction=20.0),
+    ]
+    batch = BatchRoads(roads, period, 12.0)
+    assert batch.brake.tolist() == [12.0, 7.5, 12.0, 12.0]
+    singles = [Grades(r) for r in roads]
+    switched = set()
+    for k in range(300):
+        if k == 100:
+            batch.keep(np.array([1, 2]))
+            singles = singles[1:3]
+        got = batch.grade(k)
+        for i, s in enumerate(singles):
+            want = s.accel(k * period)
+            assert got[i] == want, (k, i)
+            switched.add((i, want))
+    assert len(switched) > 20  # the switching road switched
+    assert grade_accel(-0.06) in {g for _, g in switched}
 
 
 # --------------------------------------------------------------------------- MPC
@@ -407,9 +500,10 @@ def _cycle_window(rng: np.random.Generator, path: Path, duration: float) -> scen
 
 
 def random_case(
-    rng: np.random.Generator, config: Config, duration: float
+    rng: np.random.Generator, config: Config, duration: float, varying: bool = False
 ) -> tuple[scenarios.Scenario, World]:
-    """A random scenario and a random world inside the declared bounds of ``config``."""
+    """A random scenario and a random world inside the declared bounds of ``config``;
+    ``varying``: also a lag that changes and a road (:func:`varying_world`)."""
     cycles = drive_cycle_files()
     kind = rng.integers(0, 5 if cycles else 4)
     a, period = rng.uniform(0.0, 12.0), rng.uniform(6.0, 40.0)
@@ -453,14 +547,55 @@ def random_case(
             None if rng.random() < 0.5 else float(rng.uniform(-config.safe.emergency_brake, 3.0))
         ),
     )
-    return s, world
+    return s, varying_world(rng, config, world, duration) if varying else world
+
+
+def varying_world(rng: np.random.Generator, config: Config, world: World, duration: float) -> World:
+    """``world`` with a random true lag in the declared range (constant, or a LagModel of
+    each kind: direction, random per period, a sequence shorter than the run) and a
+    random road: flat, a constant grade or a grade switching at random instants, in
+    [-0.08, 0.08] (beyond the default's declared flat road), and half of the time tyres
+    delivering 40-95 % of the emergency braking the controller requests."""
+    u = config.uncertainty
+    lo, hi = u.actuator_lag_min, u.actuator_lag_max
+    kind = str(rng.choice(["constant", "direction", "random", "sequence"]))
+    seed = int(rng.integers(1 << 30))
+    a, b = sorted(float(x) for x in rng.uniform(lo, hi, 2))
+    lag = {
+        "constant": None,
+        "direction": LagModel("direction", rise=a, fall=b),
+        "random": LagModel("random", low=a, high=b, seed=seed),
+        "sequence": LagModel(
+            "sequence",
+            values=tuple(
+                rng.uniform(lo, hi, int(rng.integers(1, round(duration / config.control.period))))
+            ),
+        ),
+    }[kind]
+    low, high = sorted(float(x) for x in rng.uniform(-0.08, 0.08, 2))
+    road = str(rng.choice(["flat", "constant", "switching"]))
+    if road != "switching":
+        low = high = 0.0 if road == "flat" else low
+    brake = config.safe.emergency_brake
+    friction = float(rng.uniform(0.4, 0.95) * brake) if rng.random() < 0.5 else None
+    return dataclasses.replace(
+        world,
+        actuator_lag=world.actuator_lag if lag is None else None,
+        lag=lag,
+        road=Road(low, high, float(rng.uniform(0.5, 5.0)), int(rng.integers(1 << 30)), friction),
+    )
 
 
 def _differential(
-    controller: str, config: Config, count: int, seed: int, duration: float
+    controller: str,
+    config: Config,
+    count: int,
+    seed: int,
+    duration: float,
+    varying: bool = False,
 ) -> Agreement:
     rng = np.random.default_rng(seed)
-    cases = [random_case(rng, config, duration) for _ in range(count)]
+    cases = [random_case(rng, config, duration, varying) for _ in range(count)]
     result = simulate_batch(
         controller, [c[0] for c in cases], config, [c[1] for c in cases], record=True
     )
@@ -524,6 +659,35 @@ def test_differential_long(controller: str, config_name: str) -> None:
     # A separation right after a tie is the discontinuous Switch; the others are closed
     # loops amplifying rounding (the module docstring of safeacc.sim.batch.compare; 13 of
     # 150 at most, measured): their outcomes are checked against the spread above.
+    assert agreement.separated - agreement.separated_after_tie <= 30, agreement.summary()
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("config_name", list(VARYING_CONFIGS))
+def test_differential_varying_worlds(controller: str, config_name: str) -> None:
+    """The closed loop in worlds whose lag changes, on grades, with weak tyres."""
+    seed = 700 + 10 * list(VARYING_CONFIGS).index(config_name) + CONTROLLERS.index(controller)
+    config = VARYING_CONFIGS[config_name]
+    agreement = _differential(controller, config, 12, seed, duration=30.0, varying=True)
+    assert agreement.ok, agreement.summary() | {"bad": agreement.bad[:5]}
+    assert agreement.periods > 12 * 100
+    assert agreement.separated <= 3, agreement.summary()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("config_name", list(VARYING_CONFIGS))
+def test_differential_varying_worlds_long(controller: str, config_name: str) -> None:
+    seed = 1700 + 10 * list(VARYING_CONFIGS).index(config_name) + CONTROLLERS.index(controller)
+    config = VARYING_CONFIGS[config_name]
+    agreement = _differential(controller, config, 150, seed, duration=60.0, varying=True)
+    # Every collision outcome and every request before a separation as the criteria say.
+    # One min gap may lie outside the one-by-one spread: measured, realistic-brakes hybrid
+    # scenario 41 (a 7.6 % downhill, start-up behind a stopped lead) separates after the
+    # MPC's u0 differs by 6.6e-5 m/s^2 (DAQP's tolerance at a vertex, docs/batch.md), and
+    # the 20 Hz loop spreads its min gap over 9 cm one by one, the batch 2.8 cm beyond.
+    assert not agreement.collision_mismatches and not agreement.bad, agreement.summary()
+    assert len(agreement.gap_bad) <= 1, agreement.summary() | {"gap_bad": agreement.gap_bad}
     assert agreement.separated - agreement.separated_after_tie <= 30, agreement.summary()
 
 
