@@ -97,7 +97,7 @@ def cmd_falsify(args: argparse.Namespace) -> int:
     ran = runs - camp.resumed  # the runs read from a checkpoint took no time here
     meta = {
         "n": args.n,
-        "backend": args.backend if args.world == "model" else "single",
+        "backend": args.backend,
         "world": args.world,
         "batch_size": args.batch_size,
         "executor": args.executor,
@@ -183,8 +183,8 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         "--world", choices=choices.WORLDS, default="declared",
         help="declared (default): each scenario also draws its world inside the declared "
         "[uncertainty] (a lag changing inside its range, the grade, the tyres down to "
-        "brake_min, every sensor error at its bound, the latency; safeacc.falsify.worlds), "
-        "run one by one; model: the model's own world (the batched simulator's)",
+        "brake_min, every sensor error at its bound, the latency; safeacc.falsify.worlds); "
+        "model: the model's own world (exact measurements, the model's lag, a flat road)",
     )  # fmt: skip
     p.add_argument(
         "--families",

@@ -7,14 +7,16 @@ simplex-*) stay on the one-by-one :func:`safeacc.simulate`.
 
 Random mode (:func:`random_parts`): scenario indices [a, b) of a campaign make one executor
 item (:class:`Chunk`, ``chunk`` scenarios).  The worker rebuilds the specs from (seed,
-index) (:func:`safeacc.falsify.families.sample`), simulates them for every batched controller and
-returns :class:`Records`, columns of a few numbers per scenario, never a trace: a
-campaign's memory is about 60 bytes per scenario and controller, plus one chunk's batch
-in each worker.  The chunk boundaries depend on ``chunk`` alone, never on the executor or
-the number of workers, so neither do the records (a scenario's numbers may change in the
-last bit with the other scenarios of its batch, docs/batch.md).  The search (CMA-ES)
-stays one by one: its populations are 10-12 scenarios, for which a batch costs about 3x
-the one-by-one CPU time (measured in docs/falsify_batch.md).
+index) (:func:`safeacc.falsify.families.sample`), simulates them for every batched controller,
+each scenario in its world (:func:`safeacc.falsify.worlds.world`: the declared one it
+drew, or the model's), and returns :class:`Records`, columns of a few numbers per
+scenario, never a trace: a campaign's memory is about 60 bytes per scenario and
+controller, plus one chunk's batch in each worker.  The chunk boundaries depend on
+``chunk`` alone, never on the executor or the number of workers, so neither do the
+records (a scenario's numbers may change in the last bit with the other scenarios of its
+batch, docs/batch.md).  The search (CMA-ES) stays one by one: its populations are 10-12
+scenarios, for which a batch costs about 3x the one-by-one CPU time (measured in
+docs/falsify_batch.md).
 
 A record has the keys and meaning of :func:`safeacc.falsify.campaign.run_job`'s: ``impact_speed``
 is the ego speed minus the lead speed at the contact sample, ``outside_invariant`` is
@@ -37,9 +39,11 @@ import numpy as np
 from safeacc.core import hybrid
 from safeacc.core.config import Config
 from safeacc.falsify.families import Context, ScenarioSpec, sample
+from safeacc.falsify.worlds import world
 from safeacc.sim.batch.controllers import CONTROLLERS as BATCHABLE
 from safeacc.sim.batch.simulation import simulate_batch
 from safeacc.sim.executors import Executor
+from safeacc.sim.world import World
 
 BACKENDS = ("batch", "single")
 BATCH_CHUNK = 5000
@@ -249,10 +253,13 @@ def simulate_specs(
     config: Config,
     families: Sequence[str],
 ) -> Records:
-    """``controller`` on every spec in one batch (in this process): the records."""
+    """``controller`` on every spec in one batch (in this process), each in its world
+    (:func:`safeacc.falsify.worlds.world`: the declared one it drew, or the model's): the
+    records."""
     scenarios = [s.scenario() for s in specs]
+    worlds = [world(s, config) or World() for s in specs]
     probe = [float(s.params["cut_time"]) if s.family == "cut_in" else math.inf for s in specs]
-    r = simulate_batch(controller, scenarios, config, probe_time=probe)
+    r = simulate_batch(controller, scenarios, config, worlds, probe_time=probe)
     names = tuple(families)
     return Records(
         controller=controller,

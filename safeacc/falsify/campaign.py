@@ -191,8 +191,8 @@ def random_campaign(
 ) -> Campaign:
     """``n`` random scenarios (indices 0..n-1 of ``seed``) for every controller.
 
-    ``backend`` "batch": mpc, safe and hybrid on the batched simulator (in the model's
-    own world; a campaign in a declared world, ``ctx.world``, runs one by one), ``chunk``
+    ``backend`` "batch": mpc, safe and hybrid on the batched simulator (each scenario in
+    its world: the model's, or the declared one it draws, ``ctx.world``), ``chunk``
     scenarios per executor item (:func:`safeacc.falsify.batch.random_parts`), the others
     one by one, :data:`SINGLE_CHUNK` at a time; "single": every controller one by one.
     With ``checkpoint`` (a folder) every finished chunk is kept there; with ``resume``
@@ -200,8 +200,7 @@ def random_campaign(
     (:mod:`safeacc.falsify.checkpoint`): the campaign is the uninterrupted one.
     """
     _check(controllers, n, families)
-    # The batched simulator runs the model's own world only: a declared one runs singly.
-    chosen = falsify_batch.backends(controllers, "single" if ctx.world else backend)
+    chosen = falsify_batch.backends(controllers, backend)
     batched = [c for c in controllers if chosen[c] == "batch"]
     single = [c for c in controllers if chosen[c] == "single"]
     camp = Campaign("random", seed, tuple(families), tuple(controllers), backends=chosen)

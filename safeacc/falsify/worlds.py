@@ -14,7 +14,8 @@ search moves them with the lead's.
 * the latency: the declared one, fixed, or random up to it.
 
 ``"model"`` is the model's own world (exact measurements, the model's lag, a flat road
-with unlimited friction): the batched simulator's, the paper's.
+with unlimited friction): the paper's.  Both run on the batched simulator (each
+scenario's world is its own: :func:`world`, rebuilt in the worker from the spec).
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""The batched backend of ``safeacc falsify``: agreement with the one-by-one backend,
-replayable worst cases, determinism, bad input, the families' numpy leads."""
+"""The batched backend of ``safeacc falsify``: agreement with the one-by-one backend (in
+the model's world and in declared worlds), replayable worst cases, determinism, bad
+input, the families' numpy leads."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import numpy as np
 import pytest
 
 from safeacc.cli.main import main
-from safeacc.core.config import Config
+from safeacc.core.config import Config, load_config
+from safeacc.falsify import worlds
 from safeacc.falsify.batch import (
     BATCH_CHUNK,
     BATCHABLE,
@@ -20,20 +22,29 @@ from safeacc.falsify.batch import (
     batch_size,
     random_parts,
 )
-from safeacc.falsify.campaign import Job, random_campaign, run_job
+from safeacc.falsify.campaign import Job, outside_invariant, random_campaign, run_job
 from safeacc.falsify.families import (
     FAMILIES,
     PARAMETRIC,
     Context,
     PhasedSinusoid,
+    ScenarioSpec,
     load_cycles,
     sample,
 )
 from safeacc.falsify.report import read_scenario_file
+from safeacc.sim.batch.compare import perturbed_runs, tie_aligned_run
 from safeacc.sim.batch.leads import lead_grid
+from safeacc.sim.batch.simulation import simulate_batch
 from safeacc.sim.executors import make_executor
+from safeacc.sim.simulation import simulate
+from tests.conftest import REPO_ROOT
 
 CTX = Context(Config())
+REALISTIC = load_config(REPO_ROOT / "examples" / "realistic_brakes.toml")
+DECLARED = Context(REALISTIC, (), worlds.params(REALISTIC))
+"""Declared worlds with a range in every coordinate (grades of +-6 %, tyres of 8-9 m/s^2)."""
+DECLARED_CONTROLLERS = ["mpc", "safe", "hybrid"]
 GAP_TOLERANCE = 0.01
 """[m]: the batched simulator's min gaps agree with the one-by-one's within 1 cm."""
 
@@ -47,6 +58,20 @@ def both() -> dict[str, object]:
             out[backend] = random_campaign(
                 list(BATCHABLE), 40, 11, CTX, ex, PARAMETRIC, progress=False, backend=backend
             )
+    return out
+
+
+@pytest.fixture(scope="module")
+def both_declared() -> dict[str, object]:
+    """30 scenarios in declared worlds (each lag kind, grades, weaker tyres, every sensor
+    kind), mpc, safe and hybrid, on both backends."""
+    out = {}
+    with make_executor("local", workers=2) as ex:
+        for backend in ("batch", "single"):
+            out[backend] = random_campaign(
+                DECLARED_CONTROLLERS, 30, 12, DECLARED, ex, PARAMETRIC, progress=False,
+                backend=backend,
+            )  # fmt: skip
     return out
 
 
@@ -69,6 +94,56 @@ def test_batch_and_single_backends_agree(both: dict) -> None:
             collisions += b["collided"]
     assert collisions > 0  # the campaign has collisions (the MPC's, the cut-ins') to compare
     assert sum(r["outside_invariant"] for r in batch.records["hybrid"]) > 0
+
+
+def test_batch_and_single_backends_agree_in_declared_worlds(both_declared: dict) -> None:
+    """Per scenario the agreement of docs/batch.md, in worlds whose every coordinate is
+    drawn (the batched simulator's lags and roads): the same collision and invariant
+    outcomes and min gaps within 1 cm, or, where a tie or the closed loop separated the
+    runs, within the one-by-one simulator's own spread (:func:`_within_spread`).  The
+    min time-to-collision is not compared: it often falls after such a separation (the
+    MPC riding its speed bound), where no two runs agree on it."""
+    batch, single = both_declared["batch"], both_declared["single"]
+    assert batch.backends == dict.fromkeys(DECLARED_CONTROLLERS, "batch")
+    assert single.backends == dict.fromkeys(DECLARED_CONTROLLERS, "single")
+    close = 0
+    for c in DECLARED_CONTROLLERS:
+        for i, (b, s) in enumerate(zip(batch.records[c], single.records[c], strict=True)):
+            spec = batch.specs[c][i]
+            assert spec == single.specs[c][i]
+            assert [b[k] for k in ("controller", "family", "seed", "index")] == [
+                s[k] for k in ("controller", "family", "seed", "index")
+            ]
+            same = [b[k] == s[k] for k in ("collided", "outside_invariant")]
+            if all(same) and abs(b["min_gap"] - s["min_gap"]) <= GAP_TOLERANCE:
+                close += 1
+                continue
+            assert _within_spread(c, spec, b), (c, i, b, s)
+    assert close >= 0.8 * 3 * 30  # most agree without the spread
+    specs = batch.specs["hybrid"]
+    assert {s.params[worlds.PREFIX + "lag"] for s in specs} == set(worlds.LAGS)
+    assert len({s.params[worlds.PREFIX + "grade"] for s in specs}) == len(specs)
+
+
+def _within_spread(controller: str, spec: ScenarioSpec, record: dict) -> bool:
+    """The batched ``record``'s collision and invariant outcomes among those of the
+    one-by-one runs of ``spec`` (the run, its runs from initial gaps 1 µm / 1 nm apart,
+    and for the Hybrid the run resolving each tie as the batch does), its min gap within
+    their min gaps +-1 cm (safeacc.sim.batch.compare)."""
+    config = DECLARED.config
+    scenario, world = spec.scenario(), worlds.world(spec, config)
+    assert world is not None
+    runs = [simulate(controller, scenario, config, world)]
+    runs += perturbed_runs(controller, scenario, config, world)
+    if controller == "hybrid":
+        alone = simulate_batch(controller, [scenario], config, [world], record=True)
+        runs.append(tie_aligned_run(scenario, config, world, alone, 0))
+    gaps = [float(r.gap.min()) for r in runs]
+    return (
+        record["collided"] in {r.collided for r in runs}
+        and record["outside_invariant"] in {outside_invariant(r, spec) for r in runs}
+        and min(gaps) - GAP_TOLERANCE <= record["min_gap"] <= max(gaps) + GAP_TOLERANCE
+    )
 
 
 def test_records_as_columns_are_the_records() -> None:
@@ -123,12 +198,13 @@ def test_batch_worst_cases_replay_one_by_one(
             assert ": reproduced" in capsys.readouterr().out
 
 
-def test_batched_records_do_not_depend_on_the_workers() -> None:
+@pytest.mark.parametrize("ctx", [CTX, DECLARED], ids=["model", "declared"])
+def test_batched_records_do_not_depend_on_the_workers(ctx: Context) -> None:
     runs = []
     for workers in (1, 2):
         with make_executor("local", workers=workers) as ex:
             camp = random_campaign(
-                ["hybrid", "mpc"], 30, 8, CTX, ex, PARAMETRIC, progress=False, chunk=10
+                ["hybrid", "mpc"], 30, 8, ctx, ex, PARAMETRIC, progress=False, chunk=10
             )
             runs.append(camp.records)
     assert runs[0] == runs[1]

@@ -46,7 +46,7 @@ def test_a_campaign_of_the_acc_never_collides_inside_the_invariant() -> None:
         camp = random_campaign(
             [drivers.CONTROLLER, "hybrid"], 40, 11, CTX, ex, PARAMETRIC, progress=False
         )
-    assert camp.backends == {"acc": "single", "hybrid": "single"}
+    assert camp.backends == {"acc": "single", "hybrid": "batch"}
     records = camp.records["acc"]
     assert len(records) == 40 and {r["controller"] for r in records} == {"acc"}
     inside = [r for r in records if not r["outside_invariant"]]

@@ -84,13 +84,13 @@ def test_a_spec_rebuilds_its_world_and_run_from_its_json() -> None:
 def test_the_hybrid_does_not_collide_in_declared_worlds(config: Config) -> None:
     """A random campaign and a CMA-ES search in declared worlds (changing lags, grades,
     tyres at brake_min, every sensor error at its bound): no collision inside the
-    invariant; every controller runs one by one (the batched simulator has no worlds)."""
+    invariant; the random campaign on the batched simulator, the search one by one."""
     with make_executor("local", None, 2) as ex:
         camp = random_campaign(["hybrid"], 60, 7, ctx(config), ex, PARAMETRIC, progress=False)
         found = search_campaign(
             ["hybrid"], 60, 7, ctx(config), ex, ("cruise_brake", "cut_in"), progress=False
         )
-    assert camp.backends == {"hybrid": "single"}
+    assert camp.backends == {"hybrid": "batch"}
     for records in (camp.records["hybrid"], found.records["hybrid"]):
         inside = [r for r in records if not r["outside_invariant"]]
         assert len(inside) >= 40
