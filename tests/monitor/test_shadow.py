@@ -19,7 +19,9 @@ from tests.monitor.test_loop import CONFIG, channel, check_invariants
 from tests.monitor.test_loop import Run as LoopRun
 
 DRIVE = sudden_brake(12.0, 8.0, 12.0, duration=12.0)
-"""A short drive with a hard braking of the lead (8 s period), so every mode shows."""
+"""A short drive with a hard braking of the lead (8 s period).  Fault-free, the monitor
+drives it in SAFE mode, then MPC from period 83; with the faults of :data:`EXAMPLE` the
+faults withhold the MPC for the rest of the drive (SAFE and EMERGENCY only)."""
 
 
 def recorded(path, faults=()) -> LoopRun:
