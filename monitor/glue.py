@@ -49,6 +49,8 @@ class Margins:
     lead_speed: Num = 0.0
 
 
+# Field lists like the ACC machine's Conditions in shape only: the glue's constants, not
+# per-period inputs, and Num so that the proofs can give exact rationals.
 @dataclass(frozen=True)
 class GlueParams:
     """The constants of the glue (SI units); floats, or exact z3 rationals in the proofs."""

@@ -167,6 +167,8 @@ class Decided:
     """The fallback held the last normal request (the request was capped by it)."""
 
 
+# Output's fields and more, not an Output: a record holds the values as sent (quantised)
+# with the period's index, time, gap and age; Output holds them before quantisation.
 @dataclass(frozen=True)
 class PeriodRecord:
     """What one period decided and sent (SI units)."""

@@ -69,6 +69,8 @@ ENVELOPE_TOLERANCE = 0.01
 """[m]: the bisection's resolution of the envelope gap (rounded up)."""
 
 
+# Shaped like proofs.world.World's fields only: those are the declared uncertainty as exact
+# Fractions for z3, these the ACC layer's float constants derived from the configuration.
 @dataclass(frozen=True)
 class LayerParams:
     """The constants of the ACC layer (from the configuration)."""

@@ -18,6 +18,8 @@ from safeacc.cli.common import (
 from safeacc.sim import jsonout
 
 
+# Every safeacc.cli module registers its parser through add_subcommand (cli.main calls
+# each); the opening is alike by that convention, the imports and flags are its own.
 def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc evaluate``."""
     p = sub.add_parser("evaluate", help="the paper's whole evaluation grid, figures and report")

@@ -27,6 +27,8 @@ from safeacc.cli.common import (
 from safeacc.cli.replay import add_shadow_flags
 
 
+# Every safeacc.cli module registers its parser through add_subcommand (cli.main calls
+# each); the opening is alike by that convention, the imports and flags are its own.
 def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc monitor``."""
     p = sub.add_parser(

@@ -20,6 +20,8 @@ from safeacc.cli.common import (
 from safeacc.sim import jsonout
 
 
+# Every safeacc.cli module registers its parser through add_subcommand (cli.main calls
+# each); the opening is alike by that convention, the imports and flags are its own.
 def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``safeacc simulate``."""
     p = sub.add_parser("simulate", help="run one scenario; write the trace and a plot")

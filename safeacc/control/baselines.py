@@ -107,6 +107,8 @@ class Baseline:
         )
 
 
+# CTHParams, IDMParams and RSSParams (and their baselines' __init__) are alike in shape only:
+# each lists the constants of a different published model, with its own source and units.
 @dataclass(frozen=True)
 class CTHParams:
     """Constant-time-headway ACC parameters (see the module docstring)."""

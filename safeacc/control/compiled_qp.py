@@ -292,6 +292,8 @@ def solve(
     return -1
 
 
+# solve's parameters again, not a bundle: a numba kernel takes each array as its own typed
+# argument, and a jitclass holding them could not be cached on disk (cache=True).
 @njit(**_OPTIONS)
 def solve_warm(
     n: int,
@@ -356,6 +358,7 @@ def solve_filled(work: np.ndarray) -> tuple[int, float]:
     return rounds, x[0] if rounds > 0 else np.nan
 
 
+# solve's parameters again, for the reason given at solve_warm (numba: typed arrays, cached).
 @njit(**_OPTIONS)
 def solve_rows(
     ct: np.ndarray,
@@ -380,6 +383,7 @@ def solve_rows(
         )
 
 
+# fill's parameters again, for the reason given at solve_warm (numba: typed arrays, cached).
 @njit(**_OPTIONS)
 def fill_rows(
     kt: np.ndarray,

@@ -315,6 +315,8 @@ def validate(config: Config) -> Config:
                 f"must be strictly increasing; level {i} ({levels[i]}) <= "
                 f"level {i - 1} ({levels[i - 1]})",
             )
+    # The limit checks below read alike but each names its own keys and says in its own
+    # words which bound is crossed; a shared helper would flatten the messages users see.
     nominal_accel = _positive("safe.nominal_accel", s.nominal_accel)
     nominal_brake = _positive("safe.nominal_brake", s.nominal_brake)
     emergency = _positive("safe.emergency_brake", s.emergency_brake)

@@ -624,6 +624,8 @@ def cycles_lines(records: Sequence[Record], reading: str) -> list[str]:
         if not m:
             continue
 
+        # Not the readings table's mean: this one skips None and inf (M_p of a lead that
+        # stopped) and formats with _g; the row is alike in shape only, other columns.
         def mean(k: str, rows: list[dict[str, Any]] = m) -> str:
             vals = [x[k] for x in rows if x[k] is not None and not math.isinf(x[k])]
             return _g(float(np.mean(vals))) if vals else "n/a"
