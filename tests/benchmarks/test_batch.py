@@ -3,30 +3,18 @@ sanity, never timing values."""
 
 from __future__ import annotations
 
-import contextlib
-import io
-import json
-import math
-from pathlib import Path
 from typing import Any
 
 import pytest
 
 from benchmarks import batch as bench
+from tests.benchmarks.quick import positive, run_quick
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], str]:
     """One in-process ``python -m benchmarks.batch --quick --json OUT``: (JSON, stdout)."""
-    out = tmp_path_factory.mktemp("bench") / "batch.json"
-    stdout = io.StringIO()
-    with contextlib.redirect_stdout(stdout):
-        assert bench.main(["--quick", "--json", str(out)]) == 0
-    return json.loads(Path(out).read_text()), stdout.getvalue()
-
-
-def _positive(x: Any) -> bool:
-    return isinstance(x, int | float) and math.isfinite(x) and x > 0.0
+    return run_quick(bench.main, tmp_path_factory.mktemp("bench") / "batch.json")
 
 
 def test_structure(quick: tuple[dict[str, Any], str]) -> None:
@@ -36,7 +24,7 @@ def test_structure(quick: tuple[dict[str, Any], str]) -> None:
     assert r["meta"]["quick"] is True
     t, b = r["target"], r["baseline"]
     assert t["scenarios"] == 12 and t["workers"] == 2
-    assert _positive(t["per_minute"]) and _positive(b["serial_per_minute"])
+    assert positive(t["per_minute"]) and positive(b["serial_per_minute"])
     assert r["ratios"]["batched_workers_over_serial_one_by_one"] == pytest.approx(
         t["per_minute"] / b["serial_per_minute"]
     )

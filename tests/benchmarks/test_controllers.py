@@ -3,11 +3,7 @@ timing values."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
-import math
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -15,20 +11,13 @@ import pytest
 pytest.importorskip("cvxopt")
 
 from benchmarks import controllers as bench
-
-
-def _positive_finite(x: Any) -> bool:
-    return isinstance(x, int | float) and math.isfinite(x) and x > 0.0
+from tests.benchmarks.quick import positive, run_quick
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], str]:
     """One in-process ``python -m benchmarks.controllers --quick --json OUT``: (JSON, stdout)."""
-    out = tmp_path_factory.mktemp("bench") / "bench.json"
-    stdout = io.StringIO()
-    with contextlib.redirect_stdout(stdout):
-        assert bench.main(["--quick", "--json", str(out)]) == 0
-    return json.loads(Path(out).read_text()), stdout.getvalue()
+    return run_quick(bench.main, tmp_path_factory.mktemp("bench") / "bench.json")
 
 
 def test_structure(quick: tuple[dict[str, Any], str]) -> None:
@@ -118,18 +107,18 @@ def test_ratios_and_times_positive_finite(quick: tuple[dict[str, Any], str]) -> 
         mem["rss_ratio"],
     ]
     assert len(ratios) == 18
-    assert all(_positive_finite(r) for r in ratios), ratios
+    assert all(positive(r) for r in ratios), ratios
     for s in (
         mpc["daqp"], mpc["osqp"], mpc["cvxopt"], mpc["compiled"], ctl["hybrid_step"],
         ctl["hybrid_step_compiled"], ctl["safe_step"],
     ):  # fmt: skip
-        assert _positive_finite(s["median_us"])
+        assert positive(s["median_us"])
         assert s["median_us"] <= s["p99_us"] <= s["max_us"]
-    assert _positive_finite(ev["wall_1_s"]) and _positive_finite(ev["wall_parallel_s"])
-    assert "extrapolated" in ev["method"] and _positive_finite(ev["grid_estimate_1_s"])
+    assert positive(ev["wall_1_s"]) and positive(ev["wall_parallel_s"])
+    assert "extrapolated" in ev["method"] and positive(ev["grid_estimate_1_s"])
     assert mem["periods"] > 0
     assert mem["tracemalloc"] is None  # skipped with --quick
-    assert _positive_finite(mem["rss_import_mib"]) and _positive_finite(mem["rss_simulate_mib"])
+    assert positive(mem["rss_import_mib"]) and positive(mem["rss_simulate_mib"])
 
 
 def test_markdown_table(quick: tuple[dict[str, Any], str]) -> None:
@@ -182,6 +171,6 @@ def test_compiled_path_equals_daqp_and_reports_itself(
     assert compiled["vs_daqp"]["steps"] == compiled["n"]
     assert compiled["vs_daqp"]["max"] <= compiled["equal_tol"] == bench.COMPILED_EQUAL_TOL
     assert compiled["solver_name"] == "compiled" or compiled["solver_name"].startswith("daqp")
-    assert all(_positive_finite(v) for v in result["mpc"]["cpu_s"].values())
+    assert all(positive(v) for v in result["mpc"]["cpu_s"].values())
     assert f"({compiled['solver_name']}, CPU" in stdout
     assert "Load average at the end" in stdout
