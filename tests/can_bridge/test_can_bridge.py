@@ -19,20 +19,20 @@ from safeacc.can_bridge import BusError, Codec, FrameError, Reason, database, op
 
 SETTINGS = settings(derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
+FLAG = ("-", 0, 1, 1)
+"""A one-bit signal."""
+# The camera's frame carries the radar's signals: one table for both.
+LEAD_SIGNALS = {
+    "Valid": FLAG,
+    "Distance": ("m", 0, 250, 0.01),
+    "RelativeSpeed": ("m/s", -60, 60, 0.01),
+    "SampleTime": ("ms", 0, 65535, 1),
+}
+
 # name -> signal -> (unit, minimum, maximum, resolution); the public contract of the DBC.
 REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
-    "LeadObject": {
-        "Valid": ("-", 0, 1, 1),
-        "Distance": ("m", 0, 250, 0.01),
-        "RelativeSpeed": ("m/s", -60, 60, 0.01),
-        "SampleTime": ("ms", 0, 65535, 1),
-    },
-    "LeadCamera": {
-        "Valid": ("-", 0, 1, 1),
-        "Distance": ("m", 0, 250, 0.01),
-        "RelativeSpeed": ("m/s", -60, 60, 0.01),
-        "SampleTime": ("ms", 0, 65535, 1),
-    },
+    "LeadObject": LEAD_SIGNALS,
+    "LeadCamera": LEAD_SIGNALS,
     "EgoState": {
         "Speed": ("m/s", 0, 80, 0.01),
         "Accel": ("m/s^2", -20, 20, 0.01),
@@ -50,25 +50,29 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "VMax": ("m/s", 0, 102.3, 0.1),
         "VSafe": ("m/s", 0, 102.3, 0.1),
         "VAdvanced": ("m/s", 0, 102.3, 0.1),
-        "FaultLeadStale": ("-", 0, 1, 1),
-        "FaultEgoStale": ("-", 0, 1, 1),
-        "FaultAdvancedStale": ("-", 0, 1, 1),
-        "FaultMpc": ("-", 0, 1, 1),
-        "FaultModel": ("-", 0, 1, 1),
-        "FaultRejected": ("-", 0, 1, 1),
-        "FaultLead": ("-", 0, 1, 1),
-        "FaultLatency": ("-", 0, 1, 1),
-        "FaultLag": ("-", 0, 1, 1),
-        "FaultBrake": ("-", 0, 1, 1),
-        "FaultSender": ("-", 0, 1, 1),
-        "TakeOverRequest": ("-", 0, 1, 1),
+        **dict.fromkeys(
+            (
+                "FaultLeadStale",
+                "FaultEgoStale",
+                "FaultAdvancedStale",
+                "FaultMpc",
+                "FaultModel",
+                "FaultRejected",
+                "FaultLead",
+                "FaultLatency",
+                "FaultLag",
+                "FaultBrake",
+                "FaultSender",
+                "TakeOverRequest",
+            ),
+            FLAG,
+        ),
         "RejectedFrames": ("frames", 0, 255, 1),
     },
     # The ACC's driver messages (issue 14, safeacc.monitor.driver).
     "DriverInput": {
-        **{
-            name: ("-", 0, 1, 1)
-            for name in (
+        **dict.fromkeys(
+            (
                 "MainSwitch",
                 "SetButton",
                 "ResumeButton",
@@ -78,8 +82,9 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
                 "GapButton",
                 "BrakePressed",
                 "GasPressed",
-            )
-        },
+            ),
+            FLAG,
+        ),
         "DriverAccel": ("m/s^2", -20, 20, 0.01),
         "SampleTime": ("ms", 0, 65535, 1),
     },
@@ -87,11 +92,11 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "State": ("-", 0, 5, 1),
         "SetSpeed": ("m/s", 0, 80, 0.01),
         "TimeGap": ("s", 0, 2.55, 0.01),
-        "TargetDetected": ("-", 0, 1, 1),
-        "TakeOverRequest": ("-", 0, 1, 1),
-        "FCW": ("-", 0, 1, 1),
+        "TargetDetected": FLAG,
+        "TakeOverRequest": FLAG,
+        "FCW": FLAG,
         "TimeGapSetting": ("-", 0, 3, 1),
-        "DriverDemand": ("-", 0, 1, 1),
+        "DriverDemand": FLAG,
         "GapTarget": ("m", 0, 655.35, 0.01),
     },
 }
