@@ -10,6 +10,8 @@ EgoState), the sensor errors at the declared bounds (:func:`bus_world`).
 from __future__ import annotations
 
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import can
@@ -56,6 +58,20 @@ class StatusLog(can.Listener):
             self.frames.append(signals)
 
 
+@contextmanager
+def buses() -> Iterator[tuple[can.BusABC, can.BusABC, StatusLog]]:
+    """The simulator's and the monitor's bus on a fresh virtual channel, and the log of a
+    third node's (the instrument cluster's) AccStatus frames, listened to until the end."""
+    ch = f"test-driver-{uuid.uuid4().hex}"
+    log = StatusLog()
+    with can.Bus(interface="virtual", channel=ch) as sim_bus, \
+            can.Bus(interface="virtual", channel=ch) as mon_bus, \
+            can.Bus(interface="virtual", channel=ch) as hud_bus:  # fmt: skip
+        notifier = can.Notifier(hud_bus, [log], timeout=0.02)
+        yield sim_bus, mon_bus, log
+        notifier.stop()
+
+
 @dataclass
 class Run:
     trace: Trace
@@ -71,23 +87,17 @@ def run(
     kind: str = "adversarial",
     extra: tuple[F.Fault, ...] = (),
 ) -> Run:
-    ch = f"test-driver-{uuid.uuid4().hex}"
     world, errors = bus_world(CONFIG, kind=kind, seed=3)
     faults: list[F.Fault] = [DriverSender(script=driver, period=PERIOD), *extra]
     if offset > 0.0:
         faults.append(F.Delay(0, float("inf"), offset))
-    log = StatusLog()
-    with can.Bus(interface="virtual", channel=ch) as sim_bus, \
-            can.Bus(interface="virtual", channel=ch) as mon_bus, \
-            can.Bus(interface="virtual", channel=ch) as hud_bus:  # fmt: skip
-        notifier = can.Notifier(hud_bus, [log], timeout=0.02)
+    with buses() as (sim_bus, mon_bus, log):
         clock = LockstepClock()
         monitor = Monitor(mon_bus, CONFIG, clock=clock, acc=True)
         with monitor:
             trace = run_bus_sim(
                 sim_bus, scenario, CONFIG, clock=clock, faults=faults, world=world, errors=errors
             )
-        notifier.stop()
     return Run(trace, monitor.records, monitor, log.frames)
 
 
@@ -226,17 +236,11 @@ def test_corrupt_driver_input_is_refused_and_counted() -> None:
 
 
 def test_monitor_without_acc_sends_no_acc_status() -> None:
-    ch = f"test-driver-{uuid.uuid4().hex}"
-    log = StatusLog()
-    with can.Bus(interface="virtual", channel=ch) as sim_bus, \
-            can.Bus(interface="virtual", channel=ch) as mon_bus, \
-            can.Bus(interface="virtual", channel=ch) as hud_bus:  # fmt: skip
-        notifier = can.Notifier(hud_bus, [log], timeout=0.02)
+    with buses() as (sim_bus, mon_bus, log):
         clock = LockstepClock()
         monitor = Monitor(mon_bus, CONFIG, clock=clock)
         with monitor:
             run_bus_sim(sim_bus, following(2.0), CONFIG, clock=clock)
-        notifier.stop()
     assert monitor.driver is None and log.frames == []
 
 
