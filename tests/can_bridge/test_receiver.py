@@ -434,6 +434,8 @@ def test_a_rejected_frame_leaves_the_pending_sequence_alone(why: Reason) -> None
     UNCONFIRMED; a repeat is a bit-identical copy of the pending frame, a frame not fresh
     one older than the last accepted) moves neither the reference nor the pending
     sequence: the genuine sequence is confirmed in the same period as a twin's."""
+    # The stream of test_a_rejected_frame_changes_nothing, but with a sequence pending: the
+    # bad frames, the state compared and the twin's outcomes (UNCONFIRMED) are its own.
     tx, rx, twin = Codec(), receiver(), receiver()
     previous = None
     for k in range(12):

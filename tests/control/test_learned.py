@@ -28,6 +28,8 @@ from safeacc.core.model import discretise
 from safeacc.sim import scenarios
 
 CONFIG = Config()
+# Wider than test_controllers' OBSERVATIONS (the driving range the safe layer is checked
+# on): a policy's forward pass and clipping must hold far outside what it was trained on.
 OBSERVATIONS = st.builds(
     Observation,
     gap=st.floats(0.0, 250.0),
