@@ -107,8 +107,8 @@ class Baseline:
         )
 
 
-# CTHParams, IDMParams and RSSParams (and their baselines' __init__) are alike in shape only:
-# each lists the constants of a different published model, with its own source and units.
+# CTHParams, IDMParams and RSSParams (and their baselines' __init__) are alike in shape only,
+# as dataclasses of documented numbers are: each holds a different published model's constants.
 @dataclass(frozen=True)
 class CTHParams:
     """Constant-time-headway ACC parameters (see the module docstring)."""

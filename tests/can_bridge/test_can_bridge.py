@@ -50,6 +50,8 @@ REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
         "VMax": ("m/s", 0, 102.3, 0.1),
         "VSafe": ("m/s", 0, 102.3, 0.1),
         "VAdvanced": ("m/s", 0, 102.3, 0.1),
+        # Spelled out, not monitor.outputs.FAULT_BITS: this table pins the DBC's contract
+        # apart from the code that sends it (test_units checks FAULT_BITS against the DBC).
         **dict.fromkeys(
             (
                 "FaultLeadStale",
