@@ -666,6 +666,8 @@ def format_report(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+# Not safeacc.sim.jsonout.dumps alone, as benchmarks.controllers writes: numpy scalars in
+# this result other than float64 (np.int64, np.bool_) jsonout.strict leaves json to refuse.
 def _json_safe(x: Any) -> Any:
     if isinstance(x, dict):
         return {k: _json_safe(v) for k, v in x.items()}

@@ -93,7 +93,7 @@ from safeacc.control.mpc import MPC, QPData
 from safeacc.control.qp_solvers import OSQPSolver, full_hessian, run_osqp
 from safeacc.core.config import Config
 from safeacc.paper.evaluate import CONTROLLER_NAMES, Run, build_jobs, run_all
-from safeacc.sim import scenarios
+from safeacc.sim import jsonout, scenarios
 from safeacc.sim.scenarios import Scenario
 from safeacc.sim.simulation import simulate
 
@@ -956,16 +956,6 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.controllers",
@@ -1001,7 +991,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = run(quick=args.quick, repeats=args.repeats, workers=args.workers)
     print(format_table(result))
     if args.json is not None:
-        args.json.write_text(json.dumps(_json_safe(result), indent=1) + "\n")
+        args.json.write_text(jsonout.dumps(result, indent=1) + "\n")
     return 0
 
 
