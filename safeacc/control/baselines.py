@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 from safeacc.control.controllers import HybridController
 from safeacc.control.interface import Command, Controller, MPCResult, Observation
@@ -64,16 +65,23 @@ def _interp(v: float, v_lo: float, v_hi: float, at_lo: float, at_hi: float) -> f
     return at_lo + (at_hi - at_lo) * (v - v_lo) / (v_hi - v_lo)
 
 
-class Baseline:
-    """What the three baselines share: the request -> proposal / command plumbing.
+P = TypeVar("P")
+"""A baseline's parameter class."""
+
+
+class Baseline(Generic[P]):
+    """What the three baselines share: their parameters and the request -> proposal /
+    command plumbing.
 
     Subclasses implement :meth:`request` (acceleration [m/s^2] for an observation,
-    already within the baseline's own limits) and set ``name``.
+    already within the baseline's own limits) and set ``name`` and ``params_type`` (the
+    parameters taken when none are given).
     """
 
     name = "baseline"
+    params_type: type[P]
 
-    def __init__(self, config: Config | None = None) -> None:
+    def __init__(self, config: Config | None = None, params: P | None = None) -> None:
         self.config = validate(config or Config())
         disc = discretise(self.config.vehicle.actuator_lag, self.config.control.period)
         # v one period ahead = v + A[1, 2] a + B[1] u (eq. 4-5), as the MPC's v_mpc.
@@ -82,6 +90,7 @@ class Baseline:
         self._params = hybrid.DecisionParams.from_config(self.config)
         self.set_speed = self.config.mpc.max_speed
         """[m/s]: the road limit, cruised at when nothing is ahead."""
+        self.params = params or self.params_type()
 
     def reset(self) -> None:
         """The baselines are memoryless: nothing to forget."""
@@ -107,8 +116,8 @@ class Baseline:
         )
 
 
-# CTHParams, IDMParams and RSSParams (and their baselines' __init__) are alike in shape only,
-# as dataclasses of documented numbers are: each holds a different published model's constants.
+# CTHParams, IDMParams and RSSParams are alike in shape only, as dataclasses of documented
+# numbers are: each holds a different published model's constants.
 @dataclass(frozen=True)
 class CTHParams:
     """Constant-time-headway ACC parameters (see the module docstring)."""
@@ -133,14 +142,11 @@ class CTHParams:
     """[m/s]."""
 
 
-class ConstantTimeHeadway(Baseline):
+class ConstantTimeHeadway(Baseline[CTHParams]):
     """ISO 15622-style ACC: gap d0 + h v, Rajamani's spacing law, ISO limits."""
 
     name = "cth"
-
-    def __init__(self, config: Config | None = None, params: CTHParams | None = None) -> None:
-        super().__init__(config)
-        self.params = params or CTHParams()
+    params_type = CTHParams
 
     def limits(self, speed: float) -> tuple[float, float]:
         """(largest deceleration, largest acceleration) [m/s^2] at ``speed`` [m/s], both > 0."""
@@ -175,14 +181,11 @@ class IDMParams:
     """delta: acceleration exponent."""
 
 
-class IntelligentDriver(Baseline):
+class IntelligentDriver(Baseline[IDMParams]):
     """The IDM, a = a [1 - (v/v0)^delta - (s*/s)^2], clipped to the vehicle's braking."""
 
     name = "idm"
-
-    def __init__(self, config: Config | None = None, params: IDMParams | None = None) -> None:
-        super().__init__(config)
-        self.params = params or IDMParams()
+    params_type = IDMParams
 
     def desired_gap(self, speed: float, closing_speed: float) -> float:
         """s* [m] = s0 + v T + v dv / (2 sqrt(a b)), never below s0."""
@@ -217,14 +220,11 @@ class RSSParams:
     following a steady lead does not chatter on the boundary of the proper response."""
 
 
-class RSSFollower(Baseline):
+class RSSFollower(Baseline[RSSParams]):
     """Tracks the speed at which the gap is RSS's d_min; brakes in [b_min, b_max] below d_min."""
 
     name = "rss"
-
-    def __init__(self, config: Config | None = None, params: RSSParams | None = None) -> None:
-        super().__init__(config)
-        self.params = params or RSSParams()
+    params_type = RSSParams
 
     def safe_distance(self, rear_speed: float, front_speed: float) -> float:
         """d_min [m] of RSS Definition 1 for the rear (ego) and front (lead) speeds [m/s]."""
