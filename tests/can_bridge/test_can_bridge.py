@@ -29,7 +29,8 @@ LEAD_SIGNALS = {
     "SampleTime": ("ms", 0, 65535, 1),
 }
 
-# name -> signal -> (unit, minimum, maximum, resolution); the public contract of the DBC.
+# name -> signal -> (unit, minimum, maximum, resolution); the public contract of the DBC,
+# written out signal by signal (not read from the DBC or the code): what the DBC is held to.
 REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
     "LeadObject": LEAD_SIGNALS,
     "LeadCamera": LEAD_SIGNALS,
