@@ -989,6 +989,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     result = run(quick=args.quick, repeats=args.repeats, workers=args.workers)
+    # Every benchmark's main ends so (the table on stdout, the result into --json); the
+    # results and how each is made strict JSON differ, so only the convention is shared.
     print(format_table(result))
     if args.json is not None:
         args.json.write_text(jsonout.dumps(result, indent=1) + "\n")
