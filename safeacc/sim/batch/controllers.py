@@ -22,6 +22,7 @@ The decision is :func:`safeacc.core.hybrid.decide` itself, run on arrays through
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 
@@ -46,8 +47,29 @@ COMMAND_FIELDS = (
 :data:`safeacc.core.switch.MODE_NAMES`)."""
 
 
+class Batched(Protocol):
+    """A controller of the batched simulator: :class:`BatchController`, or one given to
+    :func:`safeacc.sim.batch.simulation.simulate_batch` as an object (the ACC with its
+    drivers, :class:`safeacc.acc.batch.BatchACC`)."""
+
+    controller: str
+    """Its name."""
+    extra: tuple[str, ...]
+    """Record columns beyond the simulator's, returned by :meth:`step` (int8 codes)."""
+    qp: QPStats
+    """How its MPC's programs were solved so far."""
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
+
+    def step(self, m: Measured, lead_accel: np.ndarray) -> dict[str, np.ndarray]:
+        """The command (:data:`COMMAND_FIELDS` and :attr:`extra`) of every scenario."""
+
+
 class BatchController:
     """``controller`` ("mpc", "safe" or "hybrid") for ``count`` scenarios (module docstring)."""
+
+    extra: tuple[str, ...] = ()
 
     def __init__(self, controller: str, config: Config, count: int) -> None:
         if controller not in CONTROLLERS:

@@ -61,7 +61,7 @@ from safeacc.core.config import Config, validate
 from safeacc.core.model import Plant
 from safeacc.core.uncertainty import Measured
 from safeacc.sim.batch import plant as batch_plant
-from safeacc.sim.batch.controllers import CONTROLLERS, BatchController
+from safeacc.sim.batch.controllers import CONTROLLERS, BatchController, Batched
 from safeacc.sim.batch.leads import lead_grid
 from safeacc.sim.batch.qp import QPStats
 from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors
@@ -143,8 +143,9 @@ class BatchResult:
     qp: QPStats = field(default_factory=QPStats)
     """How the MPC's programs were solved, over the whole batch."""
     record: dict[str, np.ndarray] | None = None
-    """With ``record=True``: each of :data:`RECORD_COLUMNS` as (scenarios x samples), rows
-    padded with nan (False, :data:`NO_MODE`) after their ``length`` samples."""
+    """With ``record=True``: each of :data:`RECORD_COLUMNS`, and the controller's
+    ``extra`` columns (int8 codes), as (scenarios x samples), rows padded with nan (False,
+    :data:`NO_MODE`) after their ``length`` samples."""
     length: np.ndarray | None = None
     """With ``record=True``: samples of each scenario's record."""
 
@@ -192,7 +193,7 @@ class BatchResult:
             width = max(p.record["t"].shape[1] for p in parts)  # type: ignore[index]
             values["record"] = {
                 c: np.concatenate([_pad(p.record[c], width) for p in parts])  # type: ignore[index]
-                for c in RECORD_COLUMNS
+                for c in parts[0].record  # type: ignore[union-attr]
             }
             values["length"] = np.concatenate([p.length for p in parts])
         return BatchResult(**values)
@@ -230,7 +231,7 @@ def seeded_worlds(world: World, seeds: Sequence[int]) -> list[World]:
 
 
 def simulate_batch(
-    controller: str,
+    controller: str | Batched,
     scenarios: Sequence[Scenario],
     config: Config | None = None,
     world: World | Sequence[World] | None = None,
@@ -252,7 +253,19 @@ def simulate_batch(
     programs are always solved by :mod:`safeacc.sim.batch.qp` (their optimum, exact to
     rounding, with DAQP under ``mpc.max_iter`` as its fallback), whatever ``mpc.solver``
     chooses for the one-by-one MPC.
+
+    ``controller`` may also be a controller object for exactly these scenarios, in order
+    (:class:`safeacc.sim.batch.controllers.Batched`: the ACC with one scripted driver per
+    scenario, :class:`safeacc.acc.batch.BatchACC`); it runs in this process (``workers``
+    1).
     """
+    if not isinstance(controller, str):
+        if workers != 1:
+            raise ValueError("a controller object runs in this process: workers must be 1")
+        config = validate(config or Config())
+        worlds = _worlds(world, len(scenarios))
+        probes = _probes(probe_time, len(scenarios))
+        return _Run(controller, list(scenarios), config, worlds, record, probes).result()
     if controller not in CONTROLLERS:
         raise ValueError(
             f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}"
@@ -412,21 +425,24 @@ class _Run:
 
     def __init__(
         self,
-        controller: str,
+        controller: str | Batched,
         scenarios: list[Scenario],
         config: Config,
         worlds: list[World],
         record: bool,
         probes: np.ndarray,
     ) -> None:
-        self.controller = controller
         self.config = config
         self.scenarios = scenarios
         n = len(scenarios)
         v = config.vehicle
         self.dt = dt = config.control.period
         self.steps = np.array([round(s.duration / dt) for s in scenarios], dtype=np.int64)
-        self.ctrl = BatchController(controller, config, n)
+        self.ctrl: Batched = (
+            BatchController(controller, config, n) if isinstance(controller, str) else controller
+        )
+        self.controller = self.ctrl.controller
+        self.columns = (*RECORD_COLUMNS, *self.ctrl.extra)
         # Per live scenario (compacted as scenarios finish): index into the batch, state.
         self.live = np.arange(n)
         self.gap0 = np.array([s.initial_gap for s in scenarios], dtype=float)
@@ -460,8 +476,8 @@ class _Run:
         if record:
             width = int(self.steps.max(initial=0)) + 1  # samples k = 0..steps
             self.rec = {}
-            for c in RECORD_COLUMNS:
-                if c == "mode":
+            for c in self.columns:
+                if c == "mode" or c in self.ctrl.extra:
                     self.rec[c] = np.full((n, width), NO_MODE, dtype=np.int8)
                 elif c in ("emergency", "solver_ok"):
                     self.rec[c] = np.zeros((n, width), dtype=bool)
@@ -655,7 +671,7 @@ class _Run:
         self.acc.over = np.where(finite, np.maximum(self.acc.over, over), self.acc.over)
         if self.rec is not None:
             at = (self.live, np.full(self.live.size, k))
-            for name in RECORD_COLUMNS[5:]:
+            for name in self.columns[5:]:
                 self.rec[name][at] = cmd[name]
 
     def _finish(self, rows: np.ndarray, collided: np.ndarray, t: float | np.ndarray) -> None:
