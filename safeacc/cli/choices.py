@@ -18,8 +18,8 @@ FAMILIES = ("sinusoid", "piecewise", "stop_and_go", "cruise_brake", "cut_in", "d
 """``safeacc.falsify.families.FAMILIES``."""
 BACKENDS = ("batch", "single")
 """``safeacc.falsify.batch.BACKENDS``."""
-BATCHABLE = ("mpc", "safe", "hybrid", "learned", "learned-hybrid")
-"""``safeacc.sim.batch.controllers.CONTROLLERS``."""
+BATCHABLE = ("mpc", "safe", "hybrid", "learned", "learned-hybrid", "acc")
+"""``safeacc.falsify.batch.BATCHABLE``."""
 BATCH_CHUNK = 5000
 """``safeacc.falsify.batch.BATCH_CHUNK``."""
 OBJECTIVES = ("min_gap", "min_ttc")

@@ -1,7 +1,8 @@
 """The batched backend of ``safeacc falsify``, and a campaign's records as columns.
 
 With ``backend="batch"`` (the default) the controllers the batched simulator runs
-(:data:`BATCHABLE`: mpc, safe, hybrid, learned, learned-hybrid) are simulated by
+(:data:`BATCHABLE`: mpc, safe, hybrid, learned, learned-hybrid, and the ACC with each
+scenario's scripted driver, :class:`safeacc.acc.batch.BatchACC`) are simulated by
 :func:`safeacc.sim.batch.simulation.simulate_batch`; the baselines (cth, idm, rss,
 simplex-*) stay on the one-by-one :func:`safeacc.simulate`.
 
@@ -36,16 +37,20 @@ from typing import Any, overload
 
 import numpy as np
 
+from safeacc.acc.batch import BatchACC
 from safeacc.core import hybrid
 from safeacc.core.config import Config
+from safeacc.falsify import drivers
 from safeacc.falsify.families import Context, ScenarioSpec, sample
 from safeacc.falsify.worlds import world
-from safeacc.sim.batch.controllers import CONTROLLERS as BATCHABLE
+from safeacc.sim.batch.controllers import CONTROLLERS, Batched
 from safeacc.sim.batch.simulation import simulate_batch
 from safeacc.sim.executors import Executor
 from safeacc.sim.world import World
 
 BACKENDS = ("batch", "single")
+BATCHABLE = (*CONTROLLERS, drivers.CONTROLLER)
+"""The controllers the batched backend runs: the batched simulator's and the ACC."""
 BATCH_CHUNK = 5000
 """Scenarios per executor item in a batched random campaign: a batch of 5,000 runs at
 about 94 % of the largest per-CPU throughput measured (docs/batch.md) in ~130 MiB."""
@@ -259,7 +264,14 @@ def simulate_specs(
     scenarios = [s.scenario() for s in specs]
     worlds = [world(s, config) or World() for s in specs]
     probe = [float(s.params["cut_time"]) if s.family == "cut_in" else math.inf for s in specs]
-    r = simulate_batch(controller, scenarios, config, worlds, probe_time=probe)
+    ctrl: str | Batched = controller
+    if controller == drivers.CONTROLLER:  # each scenario's own scripted driver
+        scripts = [
+            drivers.driver(s.seed, s.index, sc.duration)
+            for s, sc in zip(specs, scenarios, strict=True)
+        ]
+        ctrl = BatchACC(config, scripts)
+    r = simulate_batch(ctrl, scenarios, config, worlds, probe_time=probe)
     names = tuple(families)
     return Records(
         controller=controller,

@@ -38,13 +38,12 @@ def test_building_the_parser_imports_no_command_work() -> None:
 def test_the_choices_are_the_modules_names() -> None:
     from safeacc.falsify import batch, campaign, families, worlds
     from safeacc.sim import executors, scenarios, simulation
-    from safeacc.sim.batch import controllers
 
     assert tuple(simulation.CONTROLLERS) == choices.CONTROLLERS
     assert campaign.CONTROLLERS == choices.FALSIFIED
     assert tuple(families.FAMILIES) == choices.FAMILIES
     assert choices.BACKENDS == batch.BACKENDS
-    assert choices.BATCHABLE == controllers.CONTROLLERS
+    assert choices.BATCHABLE == batch.BATCHABLE
     assert choices.BATCH_CHUNK == batch.BATCH_CHUNK
     assert choices.OBJECTIVES == campaign.OBJECTIVES
     assert choices.EXECUTORS == executors.KINDS

@@ -225,7 +225,7 @@ def test_bad_backend_and_batch_size_are_refused(
     with make_executor("local", workers=1) as ex:
         with pytest.raises(ValueError, match="unknown backend 'gpu'; expected one of batch"):
             random_campaign(["hybrid"], 2, 0, CTX, ex, PARAMETRIC, progress=False, backend="gpu")
-        with pytest.raises(ValueError, match="hybrid, learned, learned-hybrid only, not cth"):
+        with pytest.raises(ValueError, match="learned-hybrid, acc only, not cth"):
             list(random_parts(["hybrid", "cth"], 2, 0, CTX, ex, PARAMETRIC))
 
 

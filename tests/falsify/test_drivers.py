@@ -46,10 +46,24 @@ def test_a_campaign_of_the_acc_never_collides_inside_the_invariant() -> None:
         camp = random_campaign(
             [drivers.CONTROLLER, "hybrid"], 40, 11, CTX, ex, PARAMETRIC, progress=False
         )
-    assert camp.backends == {"acc": "single", "hybrid": "batch"}
+    assert camp.backends == {"acc": "batch", "hybrid": "batch"}
     records = camp.records["acc"]
     assert len(records) == 40 and {r["controller"] for r in records} == {"acc"}
     inside = [r for r in records if not r["outside_invariant"]]
     assert inside and not any(r["collided"] for r in inside)
     gaps = [r["min_gap"] for r in records]
     assert gaps != [r["min_gap"] for r in camp.records["hybrid"]]  # it drove, differently
+
+
+def test_batched_acc_records_do_not_depend_on_the_workers() -> None:
+    """The ACC's campaign on the batched backend: the same records on 1 and 2 workers."""
+    runs = []
+    for workers in (1, 2):
+        with make_executor("local", workers=workers) as ex:
+            camp = random_campaign(
+                [drivers.CONTROLLER], 20, 8, CTX, ex, PARAMETRIC, progress=False, chunk=10
+            )
+        assert camp.backends == {"acc": "batch"}
+        runs.append(camp.records)
+    assert runs[0] == runs[1]
+    assert runs[0]["acc"][19]["index"] == 19
