@@ -1,6 +1,7 @@
 """The batched simulator: many scenarios advance together, one numpy array per quantity.
 
-:func:`simulate_batch` runs one controller ("mpc", "safe" or "hybrid") on a list of
+:func:`simulate_batch` runs one controller ("mpc", "safe" or "hybrid", or a controller
+object such as the ACC with its drivers, :class:`safeacc.acc.batch.BatchACC`) on a list of
 :class:`safeacc.sim.scenarios.Scenario` objects, each in its own :class:`safeacc.sim.world.World`,
 and gives per scenario what :func:`safeacc.simulate` followed by ``Trace.metrics()``
 gives (a :class:`BatchResult`; the whole per-period record with ``record=True``).  It
