@@ -13,7 +13,8 @@ same steps as ``ACCController.step``:
 2. the proposal: in an ACTIVE state the MPC (:class:`safeacc.sim.batch.mpc.BatchMPC` of
    :func:`safeacc.acc.layer.mpc_config`) asked with the driver's references: the
    estimate and the latency prediction (:func:`~safeacc.acc.layer.estimate`,
-   :func:`~safeacc.acc.layer.predict`, per row), the virtual target of
+   :func:`~safeacc.acc.layer.predict`, on arrays: :func:`estimate`, :func:`predict`), the
+   virtual target of
    :func:`~safeacc.acc.layer.advanced_observation` (on arrays here, the envelope gap's
    bisection too: :func:`envelope_gap`), then :func:`~safeacc.acc.layer.shape` and
    :func:`~safeacc.acc.layer.hysteresis` on arrays; elsewhere the driver's demand
@@ -37,11 +38,11 @@ import numpy as np
 from safeacc.acc import layer, machine
 from safeacc.acc.controller import SENSOR_RANGE, Script
 from safeacc.acc.machine import ACTIVE, Conditions, Memory, State
-from safeacc.control.interface import Observation
 from safeacc.core import hybrid, safe_controller, switch, vmax
 from safeacc.core.acc_config import HIGH_SPEED, LOW_SPEED, ACCConfig
 from safeacc.core.config import Config, validate
 from safeacc.core.hybrid import state_bounds
+from safeacc.core.model import lag_motion
 from safeacc.core.numeric import clip
 from safeacc.core.numpy_ops import NUMPY
 from safeacc.core.uncertainty import Measured
@@ -98,6 +99,54 @@ def approach_speed(p: layer.LayerParams, error: np.ndarray, lead: np.ndarray) ->
     return np.where((error < 0.0) & ~stopped, back_off, np.where(stopped, braking, closing))
 
 
+OBSERVED = ("gap", "ego_speed", "ego_accel", "lead_speed", "lead_accel")
+"""The columns of an observation on arrays (those of
+:class:`safeacc.control.interface.Observation`)."""
+
+
+def estimate(
+    p: layer.LayerParams,
+    before: np.ndarray,
+    estimated: np.ndarray,
+    obs: np.ndarray,
+    previous: np.ndarray,
+) -> np.ndarray:
+    """:func:`safeacc.acc.layer.estimate` per row: the estimates ``before`` (rows x
+    :data:`OBSERVED`; a row not ``estimated`` starts from its measurement) moved one
+    period under the requests ``previous`` [m/s^2] and corrected towards ``obs``."""
+    before = np.where(estimated[:, None], before, obs)
+    dt = p.period
+    b_gap, b_speed, b_accel, b_lead, b_lead_accel = before.T
+    o_gap, o_speed, o_accel, o_lead, o_lead_accel = obs.T
+    # model.lag_motion's closed form is elementwise (its t and tau are scalars here).
+    travel, v_pred, a_pred = lag_motion(b_speed, b_accel, previous, dt, p.lag)  # type: ignore[arg-type]
+    lead_pred = np.maximum(b_lead + b_lead_accel * dt, 0.0)
+    gap_pred = b_gap + 0.5 * (b_lead + lead_pred) * dt - travel
+    g_v, g_a, g_d, g_l, g_la = layer.ESTIMATE_GAINS
+    v = np.maximum(v_pred + g_v * (o_speed - v_pred), 0.0)
+    a = a_pred + g_a * (o_accel - a_pred)
+    retarget = np.abs(o_gap - gap_pred) > layer.RETARGET_GAP
+    gap = np.where(retarget, o_gap, gap_pred + g_d * (o_gap - gap_pred))
+    lead = np.maximum(lead_pred + g_l * (o_lead - lead_pred), 0.0)
+    lead = np.where(retarget, o_lead, lead)
+    lead_accel = np.where(retarget, 0.0, b_lead_accel + g_la * (o_lead_accel - b_lead_accel))
+    out = np.stack([gap, v, a, lead, lead_accel], axis=1)
+    return np.where(estimated[:, None], out, obs)
+
+
+def predict(p: layer.LayerParams, x: np.ndarray, previous: np.ndarray) -> tuple[np.ndarray, ...]:
+    """:func:`safeacc.acc.layer.predict` per row of ``x`` (rows x :data:`OBSERVED`), as
+    the columns of :data:`OBSERVED`."""
+    gap, speed, accel, lead, lead_accel = x.T
+    lat = p.latency
+    if lat <= 0.0:
+        return gap, speed, accel, lead, lead_accel
+    dp, v, a = lag_motion(speed, accel, previous, lat, p.lag)  # type: ignore[arg-type]
+    lead_v = np.maximum(lead + lead_accel * lat, 0.0)
+    lead_dp = 0.5 * (lead + lead_v) * lat
+    return gap + lead_dp - dp, np.maximum(v, 0.0), np.asarray(a), lead_v, lead_accel
+
+
 class BatchACC:
     """The ACC of :class:`safeacc.acc.controller.ACCController` for one scripted driver per
     row (module docstring); a controller of
@@ -126,7 +175,10 @@ class BatchACC:
         """How the MPC's programs were solved so far."""
         n = len(self.drivers)
         self.memory: list[Memory] = [machine.initial(self.config.acc)] * n
-        self.estimate: list[Observation | None] = [None] * n
+        self.estimate = np.zeros((n, len(OBSERVED)))
+        """The advanced controller's estimate per row (columns :data:`OBSERVED`)."""
+        self.estimated = np.zeros(n, dtype=bool)
+        """The rows with an estimate (False: the next starts from the measurement)."""
         self.level = np.zeros(n, dtype=np.int64)
         pending = np.asarray(p.decision.initial_pending(), dtype=float)
         self.pending = np.tile(pending, (n, 1))
@@ -140,9 +192,9 @@ class BatchACC:
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the rows ``rows`` (indices into the current batch), in order."""
-        for name in ("level", "pending", "sides", "mode", "last"):
+        for name in ("level", "pending", "sides", "mode", "last", "estimate", "estimated"):
             setattr(self, name, getattr(self, name)[rows])
-        for name in ("drivers", "memory", "estimate"):
+        for name in ("drivers", "memory"):
             items = getattr(self, name)
             setattr(self, name, [items[int(r)] for r in rows])
 
@@ -175,8 +227,7 @@ class BatchACC:
         v_mpc = m.ego_speed + u0 / p.gain
         ok = np.ones(n, dtype=bool)
         rows = np.flatnonzero(active)
-        for r in np.flatnonzero(~active):
-            self.estimate[int(r)] = None
+        self.estimated &= active
         if rows.size:
             ok[rows], v_mpc[rows], u0[rows] = self._proposal(rows, m, lead_accel, target)
         use = ok & np.isfinite(v_mpc) & np.isfinite(u0)  # controllers.usable
@@ -209,21 +260,11 @@ class BatchACC:
         """(ok, v_mpc, u0) of the ACTIVE ``rows``: the MPC asked with the driver's
         references, shaped and with the hysteresis (``ACCController._proposal``)."""
         p = self.params
-        ahead = []
-        for r in rows:  # the estimate and the latency prediction: per row
-            i = int(r)
-            obs = Observation(
-                float(m.gap[i]), float(m.ego_speed[i]), float(m.ego_accel[i]),
-                float(m.lead_speed[i]), float(lead_accel[i]),
-            )  # fmt: skip
-            self.estimate[i] = filtered = layer.estimate(
-                p, self.estimate[i], obs, float(self.last[i])
-            )
-            ahead.append(layer.predict(p, filtered, float(self.last[i])))
-        gap, speed, accel, lead, lead_acc = (
-            np.array([getattr(o, name) for o in ahead], dtype=float)
-            for name in ("gap", "ego_speed", "ego_accel", "lead_speed", "lead_accel")
-        )
+        obs = np.stack([*(x[rows] for x in m), lead_accel[rows]], axis=1)
+        last = self.last[rows]
+        filtered = estimate(p, self.estimate[rows], self.estimated[rows], obs, last)
+        self.estimate[rows], self.estimated[rows] = filtered, True
+        gap, speed, accel, lead, lead_acc = predict(p, filtered, last)
         mems = [self.memory[int(r)] for r in rows]
         set_speed = np.array([mem.set_speed for mem in mems], dtype=float)
         q = self._advanced(mems, set_speed, gap, speed, lead, lead_acc, target[rows])

@@ -7,14 +7,15 @@ forms of the layer functions against the float ones, element by element."""
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import astuple, replace
 
 import numpy as np
 import pytest
 
 from safeacc.acc import layer
-from safeacc.acc.batch import BatchACC, approach_speed, envelope_gap
+from safeacc.acc.batch import BatchACC, approach_speed, envelope_gap, estimate, predict
 from safeacc.acc.controller import ACCController, Script
+from safeacc.control.interface import Observation
 from safeacc.core.config import Config
 from safeacc.falsify import drivers, worlds
 from safeacc.falsify.families import PARAMETRIC, Context, sample
@@ -41,6 +42,27 @@ def test_envelope_gap_and_approach_speed_on_arrays_are_the_float_ones() -> None:
         layer.approach_speed(PARAMS, float(e), float(v)) for e, v in zip(error, lead, strict=True)
     ]
     assert [float(x) for x in got] == want
+
+
+def test_estimate_and_predict_on_arrays_are_the_float_ones() -> None:
+    rng = np.random.default_rng(4)
+    n = 400
+    low, high = [0.0, 0.0, -8.0, 0.0, -8.0], [150.0, 35.0, 3.0, 35.0, 3.0]
+    obs = rng.uniform(low, high, (n, 5))
+    before = np.maximum(obs + rng.normal(0.0, [4.0, 0.5, 0.5, 0.5, 0.5], (n, 5)), low)
+    estimated = rng.random(n) > 0.2
+    previous = rng.uniform(-8.0, 3.0, n)
+    got = estimate(PARAMS, before, estimated, obs, previous)
+    ahead = predict(PARAMS, got, previous)
+    retargets = 0
+    for i in range(n):
+        prior = Observation(*before[i]) if estimated[i] else None
+        want = layer.estimate(PARAMS, prior, Observation(*obs[i]), float(previous[i]))
+        assert tuple(float(x) for x in got[i]) == astuple(want), i
+        moved = layer.predict(PARAMS, want, float(previous[i]))
+        assert tuple(float(c[i]) for c in ahead) == astuple(moved), i
+        retargets += bool(estimated[i] and want.lead_accel == 0.0)
+    assert retargets > 10  # both branches of the retarget test
 
 
 def _compare(n: int, seed: int) -> tuple[Agreement, int]:
