@@ -7,6 +7,7 @@ and comfort limits, on top of the proved Hybrid Controller.
 * :mod:`safeacc.acc.layer`: the references, comfort limits, hysteresis and the request
   selection around :func:`safeacc.core.hybrid.decide`;
 * :mod:`safeacc.acc.controller`: the ACC with a scripted driver for the simulator;
+* :mod:`safeacc.acc.batch`: the same for a batch of scenarios (the batched simulator);
 * :mod:`safeacc.acc.comfort`: the comfort figures of a run.
 
 Nothing is imported here: the modules import from the module that defines a name.

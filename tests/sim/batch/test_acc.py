@@ -122,3 +122,9 @@ def test_batched_acc_with_the_default_driver_stays_off() -> None:
     for i in range(4):
         k = int(result.length[i]) - 1
         assert (result.record["acc_state"][i, :k] == 0).all()
+
+
+def test_a_controller_object_runs_in_this_process_only() -> None:
+    scenarios = [sample(1, i, CTX, PARAMETRIC).scenario() for i in range(2)]
+    with pytest.raises(ValueError, match="workers must be 1"):
+        simulate_batch(BatchACC(CONFIG, [Script()] * 2), scenarios, CONFIG, workers=2)
