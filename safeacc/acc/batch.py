@@ -10,14 +10,14 @@ same steps as ``ACCController.step``:
    state machine (:func:`safeacc.acc.machine.step`): Python control flow over buttons,
    stepped row by row in a Python loop; the engagement condition it is given,
    :func:`safeacc.acc.layer.inside`, runs on arrays (:data:`safeacc.core.numpy_ops.NUMPY`);
-2. the proposal: in an ACTIVE state the MPC (:class:`safeacc.sim.batch.mpc.BatchMPC` of
-   :func:`safeacc.acc.layer.mpc_config`) asked with the driver's references: the
-   estimate and the latency prediction (:func:`~safeacc.acc.layer.estimate`,
-   :func:`~safeacc.acc.layer.predict`, on arrays: :func:`estimate`, :func:`predict`), the
-   virtual target of
-   :func:`~safeacc.acc.layer.advanced_observation` (on arrays here, the envelope gap's
-   bisection too: :func:`envelope_gap`), then :func:`~safeacc.acc.layer.shape` and
-   :func:`~safeacc.acc.layer.hysteresis` on arrays; elsewhere the driver's demand
+2. the proposal, on arrays: in an ACTIVE state the MPC
+   (:class:`safeacc.sim.batch.mpc.BatchMPC` of :func:`safeacc.acc.layer.mpc_config`)
+   asked with the driver's references, after the estimate and the latency prediction
+   (:func:`estimate`, :func:`predict`: :func:`~safeacc.acc.layer.estimate`,
+   :func:`~safeacc.acc.layer.predict`), as the virtual target of
+   :func:`~safeacc.acc.layer.advanced_observation` (the envelope gap's bisection too:
+   :func:`envelope_gap`), then :func:`~safeacc.acc.layer.shape` and
+   :func:`~safeacc.acc.layer.hysteresis`; elsewhere the driver's demand
    (:func:`~safeacc.acc.layer.driver_plan`);
 3. the proved decision :func:`safeacc.core.hybrid.decide` and the request selection of
    :func:`~safeacc.acc.layer.select` on arrays, with the proved layer functions
