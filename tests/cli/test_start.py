@@ -12,6 +12,9 @@ import sys
 
 import pytest
 
+HANG_S = 900.0
+"""[s]: a probe that runs longer has hung; a guard, not a verdict on speed (a busy CI
+machine takes up to 19 s for the longest probe)."""
 HEAVY = ("scipy", "osqp", "matplotlib", "numba", "cvxopt", "ray", "safeacc.falsify")
 PROVE_NEEDS_NONE_OF = (
     "numpy",
@@ -33,7 +36,7 @@ def _loaded_after(code: str) -> set[str]:
         f"print(json.dumps(sorted(h for h in {HEAVY!r} if h in sys.modules)))"
     )
     out = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=HANG_S
     )
     return set(json.loads(out.stdout.strip().splitlines()[-1]))
 
@@ -60,7 +63,7 @@ def test_proving_every_obligation_loads_no_bus_codec_numpy_or_simulator() -> Non
         "if m in sys.modules)]))"
     )
     out = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=300
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=HANG_S
     )
     assert json.loads(out.stdout.strip().splitlines()[-1]) == [0, []]
 
@@ -105,7 +108,7 @@ def test_the_monitor_loads_neither_numpy_nor_the_mpc_without_the_acc() -> None:
         "if m in sys.modules))"
     )
     out = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=HANG_S
     )
     assert out.stdout.strip() == "[]"
 
@@ -139,6 +142,6 @@ def test_the_monitors_first_command_needs_the_bus_and_the_codec_only() -> None:
     not_needed = ("numpy", "safeacc.control.mpc", "multiprocessing", "tomllib", "safeacc.sim")
     out = subprocess.run(
         [sys.executable, "-c", _FIRST_COMMAND, *needed, *not_needed],
-        capture_output=True, text=True, check=True, timeout=120,
+        capture_output=True, text=True, check=True, timeout=HANG_S,
     )  # fmt: skip
     assert json.loads(out.stdout.strip().splitlines()[-1]) == ["SpeedCommand", sorted(needed)]
