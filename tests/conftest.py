@@ -1,4 +1,4 @@
-"""Shared test set-up: hypothesis profiles and the drive-cycles folder.
+"""Shared test set-up: hypothesis profiles, the drive-cycles folder, the paper's brakes.
 
 Hypothesis profiles, chosen with the environment variable ``HYPOTHESIS_PROFILE``:
 
@@ -22,7 +22,16 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, settings
 
+from safeacc.core.config import Config
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+PAPER_BRAKES = Config().replace(
+    vehicle={"max_brake": 12.0}, safe={"emergency_brake": 12.0}, uncertainty={"brake_min": 12.0}
+)
+"""The defaults with the paper's vehicle (brakes at 12 m/s^2 delivered, section 2.3) in the
+declared world: the defaults until 2026-12-24, for tests whose scenarios and figures are
+built around the paper's brakes (the defaults now declare a car's, 8 m/s^2)."""
 
 settings.register_profile(
     "default",

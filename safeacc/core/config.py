@@ -5,7 +5,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     [vehicle]
     actuator_lag = 0.3      # s, tau of the first-order actuator lag a' = (u - a)/tau (eq. 3)
     max_accel = 3.0         # m/s^2, largest acceleration the vehicle can produce
-    max_brake = 12.0        # m/s^2 (positive), largest deceleration the vehicle can produce
+    max_brake = 9.0         # m/s^2 (positive), largest deceleration the vehicle can produce
+                            # (about 0.9 g, a passenger car on dry asphalt; the paper's 12)
 
     [control]
     period = 0.1            # s, control (sampling) period Delta of every controller
@@ -15,7 +16,7 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     levels = [0, 4, 8, 12, 16, 20, 24, 28, 32]   # m/s, the automaton's speed levels
     nominal_accel = 3.0     # m/s^2, rate of A(v, v') in nominal conditions
     nominal_brake = 3.0     # m/s^2, rate of B(v, v') in nominal conditions
-    emergency_brake = 12.0  # m/s^2, braking requested out of nominal conditions (v_max's b);
+    emergency_brake = 8.0   # m/s^2, braking requested out of nominal conditions (v_max's b);
                             # at most uncertainty.brake_min (the paper's 12)
     vmax_model = "sampled"  # "sampled" (lag- and period-aware, default) or "ideal" (sqrt(2 b d))
     reading = "absolute"    # how Control(d, v_e - v_a) becomes a speed: "absolute",
@@ -46,9 +47,9 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     lead_speed_error = 0.5  # m/s, bound on |measured lead speed - true lead speed|
     actuator_lag_min = 0.2  # s, range of the true actuator lag tau(t), which may change at
     actuator_lag_max = 0.5  # s  any time inside it; vehicle.actuator_lag (the MPC's) lies inside
-    brake_min = 12.0        # m/s^2, the least deceleration the car delivers when braking up to
-                            # it is requested (tyres, road); >= safe.emergency_brake.  Declare
-                            # your car's: examples/realistic_brakes.toml declares 8
+    brake_min = 8.0         # m/s^2, the least deceleration the car delivers when braking up to
+                            # it is requested (tyres, road); >= safe.emergency_brake: a car
+                            # with ABS on a dry road (the paper's vehicle: 12); declare yours
     grade_min = 0.0         # the road's grade range, rise over run (+ uphill): a downhill of
     grade_max = 0.0         # x adds up to g x to the acceleration (realistic_brakes: +-0.06)
 
@@ -102,8 +103,9 @@ class VehicleConfig:
     """tau [s]: time constant of the actuator lag a' = (u - a) / tau."""
     max_accel: float = 3.0
     """[m/s^2]: largest acceleration the vehicle produces."""
-    max_brake: float = 12.0
-    """[m/s^2, positive]: largest deceleration the vehicle produces."""
+    max_brake: float = 9.0
+    """[m/s^2, positive]: largest deceleration the vehicle produces (the default: about
+    0.9 g, a passenger car on dry asphalt; the paper's vehicle brakes at 12)."""
 
 
 @dataclass(frozen=True)
@@ -127,11 +129,11 @@ class SafeConfig:
     """[m/s^2]: rate of the accelerating function A(v, v') in nominal conditions."""
     nominal_brake: float = 3.0
     """[m/s^2]: rate of the braking function B(v, v') in nominal conditions."""
-    emergency_brake: float = 12.0
+    emergency_brake: float = 8.0
     """b [m/s^2]: the deceleration requested out of nominal conditions (the emergency rule,
     v_max's braking, paper section 2.3); at most ``uncertainty.brake_min``, what the car is
-    declared to deliver.  12 m/s^2 is beyond a passenger car on most roads: declare the
-    car's (``examples/realistic_brakes.toml``: 8)."""
+    declared to deliver.  The default 8 m/s^2 is what a passenger car with ABS delivers on
+    a dry road; the paper's 12 (``examples/paper.toml``) is beyond one on most roads."""
     vmax_model: str = "sampled"
     """"sampled" (safe for the lagged, sampled plant) or "ideal" (sqrt(2 b d))."""
     reading: str = "absolute"
@@ -204,11 +206,11 @@ class UncertaintyConfig:
     rates, brakes and engine, temperature)."""
     actuator_lag_max: float = 0.5
     """[s]: largest possible true actuator lag tau."""
-    brake_min: float = 12.0
+    brake_min: float = 8.0
     """[m/s^2]: the least deceleration the car delivers when it is asked for a deceleration
     up to this (the tyres' and the road's friction, brake fade); ``safe.emergency_brake``
-    must not exceed it.  The default is the paper's vehicle (12); a passenger car with ABS
-    stops at about 8 on a dry road, less on a wet one: declare what yours delivers."""
+    must not exceed it.  The default is a passenger car with ABS on a dry road (8; the
+    paper's vehicle: 12); a wet road gives less: declare what yours delivers."""
     grade_min: float = 0.0
     """[1]: the steepest downhill, as rise over run (negative).  Gravity adds up to
     g * |grade_min| [m/s^2] to the car's acceleration (an upper bound: g sin(atan x) <= g x)."""

@@ -7,7 +7,9 @@ Hybrid controllers (the MPC ignores ``[uncertainty]``) on the 9 nominal scenario
 
 * the idealisation: every error and the latency 0, the lag range the point
   ``vehicle.actuator_lag``;
-* the default bounds: ``UncertaintyConfig()`` as declared;
+* the default bounds: ``UncertaintyConfig()``'s measurement, latency and lag bounds as
+  declared (the car's brakes and the road, ``brake_min`` and the grades, stay the
+  evaluated configuration's: they describe the car, not what it measures);
 * each default bound alone on top of the idealisation (latency, gap error, ego speed
   error, ego acceleration error, lead speed error, the lag range),
 
@@ -18,7 +20,6 @@ from the evaluated one, so the rest (levels, rates, reading, MPC) is unchanged.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -53,12 +54,15 @@ def idealisation(config: Config) -> Config:
 
 
 def default_bounds(config: Config) -> Config:
-    """``config`` with ``[uncertainty]`` = ``UncertaintyConfig()`` (the declared defaults).
+    """``config`` with the default measurement, latency and lag bounds of ``[uncertainty]``
+    (``UncertaintyConfig()``'s :data:`ERRORS` and lag range; the brakes and grades stay).
 
     Raises :class:`safeacc.ConfigError` when the default lag range does not contain
     ``vehicle.actuator_lag``.
     """
-    return config.replace(uncertainty=dataclasses.asdict(UncertaintyConfig()))
+    bounds = UncertaintyConfig()
+    keys = (*ERRORS, "actuator_lag_min", "actuator_lag_max")
+    return config.replace(uncertainty={k: getattr(bounds, k) for k in keys})
 
 
 def configurations(config: Config) -> list[tuple[str, Config]]:

@@ -131,9 +131,15 @@ def with_lag(config: Config, tau: float) -> Config:
 
 
 def variants(config: Config) -> list[Variant]:
-    """Every assumption of the study, on top of ``config`` (the baseline comes first)."""
+    """Every assumption of the study, on top of ``config`` (the baseline comes first).
+
+    The u_min values stop at what the car can brake (``vehicle.max_brake``): a lower
+    bound beyond it is a configuration :func:`safeacc.core.config.validate` refuses
+    (the paper's vehicle brakes at 12 m/s^2 and takes all of :data:`U_MIN`).
+    """
     out = [Variant("baseline", "", config)]
-    out += [Variant("u_min", f"{u:g} m/s^2", config.replace(mpc={"min_accel": u})) for u in U_MIN]
+    u_mins = [u for u in U_MIN if -u <= config.vehicle.max_brake]
+    out += [Variant("u_min", f"{u:g} m/s^2", config.replace(mpc={"min_accel": u})) for u in u_mins]
     out += [Variant("onset", f"{k:g} T", config, onset=k) for k in ONSET]
     out += [Variant("lag", f"{tau:g} s", with_lag(config, tau)) for tau in LAG]
     out += [
@@ -148,6 +154,7 @@ def variants(config: Config) -> list[Variant]:
         Variant("u_min x lag", f"{u:g} m/s^2, {tau:g} s",
                 with_lag(config, tau).replace(mpc={"min_accel": u}))
         for u in GRID_U_MIN
+        if -u <= config.vehicle.max_brake
         for tau in GRID_LAG
     ]  # fmt: skip
     return out

@@ -20,6 +20,7 @@ from safeacc.core.uncertainty import Measured
 from safeacc.sim.scenarios import Scenario, from_profile
 from safeacc.sim.simulation import Trace, simulate
 from safeacc.sim.world import World
+from tests.conftest import PAPER_BRAKES
 
 CONFIG = Config()
 P = layer.LayerParams.from_config(CONFIG)
@@ -28,10 +29,10 @@ EMPTY_ROAD = 1000.0  # m: a lead far beyond the sensor range
 
 
 def run(
-    scenario: Scenario, driver: Script, world: World | None = None
+    scenario: Scenario, driver: Script, world: World | None = None, config: Config = CONFIG
 ) -> tuple[Trace, list[ACCRecord]]:
-    acc = ACCController(CONFIG, driver)
-    trace = simulate(acc, scenario, CONFIG, world)
+    acc = ACCController(config, driver)
+    trace = simulate(acc, scenario, config, world)
     return trace, acc.records
 
 
@@ -89,10 +90,14 @@ def test_empty_road_at_the_speed_bound_no_phantom_braking(world: str) -> None:
 
 
 def test_following_keeps_the_time_gap_and_the_gap_button_changes_it() -> None:
+    """With the paper's brakes (12 m/s^2): with the defaults' 8 m/s^2 the proved envelope
+    (the lead may stop dead, the absolute reading) asks for more than every time-gap
+    setting at 20 m/s (:func:`test_the_envelope_overrides_the_time_gap_with_a_cars_brakes`)."""
     drive = script((0.0, "main_on"), (0.5, "set"), *ups(1.0, 5), Action(40.0, "gap_button"))
-    trace, recs = run(constant_lead(20.0, 80.0, 20.0, 80.0), drive)
-    first = layer.gap_reference(P, CONFIG.acc.time_gap_default, 20.0)
-    after = layer.gap_reference(P, (CONFIG.acc.time_gap_default + 1) % 4, 20.0)
+    trace, recs = run(constant_lead(20.0, 80.0, 20.0, 80.0), drive, config=PAPER_BRAKES)
+    p = layer.LayerParams.from_config(PAPER_BRAKES)
+    first = layer.gap_reference(p, CONFIG.acc.time_gap_default, 20.0)
+    after = layer.gap_reference(p, (CONFIG.acc.time_gap_default + 1) % 4, 20.0)
     assert after > first
     for r in recs[5:]:
         assert r.state == State.FOLLOW and r.target and not r.emergency
@@ -102,6 +107,20 @@ def test_following_keeps_the_time_gap_and_the_gap_button_changes_it() -> None:
     assert recs[-1].time_gap == CONFIG.acc.time_gaps[(CONFIG.acc.time_gap_default + 1) % 4]
     f = figures(trace, start=20.0)
     assert f["mode_changes"] == 0 and f["requests_below"] == 0
+
+
+def test_the_envelope_overrides_the_time_gap_with_a_cars_brakes() -> None:
+    """The defaults' 8 m/s^2 brakes under the absolute reading (the lead may stop dead):
+    from 20 m/s up the envelope gap exceeds the longest time-gap setting, so every
+    setting follows at the envelope's reference (2.8 s at 20 m/s, 3.3 s at 30 m/s); with
+    the paper's 12 m/s^2 the settings still differ at 20 m/s."""
+    paper = layer.LayerParams.from_config(PAPER_BRAKES)
+    for v in (20.0, 30.0):
+        refs = {layer.gap_reference(P, s, v) for s in range(len(CONFIG.acc.time_gaps))}
+        assert refs == {layer.gap_reference(P, 0, v)}
+        longest = CONFIG.acc.standstill_gap + max(CONFIG.acc.time_gaps) * v
+        assert layer.envelope_gap(P, v) > longest
+    assert len({layer.gap_reference(paper, s, 20.0) for s in range(4)}) > 1
 
 
 def test_time_gap_reference_is_iso_and_at_least_the_envelope() -> None:
@@ -224,12 +243,16 @@ def test_cut_in_and_cut_out_are_target_changes(kind: str) -> None:
         else cut("cut-out", 20.0, 45.0, 20.0, 120.0, 25.0)
     )
     drive = script((0.0, "main_on"), (0.5, "set"), *ups(1.0, 10))
-    trace, recs = run(sc, drive, World.inside(CONFIG, sensor="none", lag="max"))
+    # the paper's brakes: with the defaults' 8 m/s^2, 45 m behind at 20 m/s is outside the
+    # envelope and the ACC does not engage (test_no_engagement_outside_the_invariant_...)
+    trace, recs = run(sc, drive, World.inside(PAPER_BRAKES, sensor="none", lag="max"),
+                      config=PAPER_BRAKES)  # fmt: skip
     assert not trace.collided
     assert all(r.state == State.FOLLOW for r in recs[5:])
     late = [r for r in recs if r.time > 40.0]
     assert all(not r.take_over for r in late)
-    final_ref = layer.gap_reference(P, CONFIG.acc.time_gap_default, trace.ego_speed[-1])
+    p = layer.LayerParams.from_config(PAPER_BRAKES)
+    final_ref = layer.gap_reference(p, CONFIG.acc.time_gap_default, trace.ego_speed[-1])
     assert trace.gap[-1] == pytest.approx(final_ref, abs=1.0)
     if kind == "cut-out":  # resumes towards the set speed at comfort acceleration
         assert trace.ego_speed[-1] == pytest.approx(25.0, abs=0.3)

@@ -17,6 +17,7 @@ import uuid
 import can
 import pytest
 
+from safeacc import Config
 from safeacc.monitor import LockstepClock, Monitor, run_bus_sim
 from safeacc.sim.scenarios import sudden_brake
 
@@ -89,7 +90,8 @@ def test_monitor_daemon_stops_cleanly_on_a_signal(sig: signal.Signals) -> None:
     assert "advanced=mpc" in started[-1] and "level=INFO" in started[-1]
     stop = [line for line in rest.splitlines() if "event=stop " in line]
     assert len(stop) == 1, rest
-    assert "final_mode=EMERGENCY" in stop[0] and "final_accel=-12" in stop[0]
+    b = Config().safe.emergency_brake
+    assert "final_mode=EMERGENCY" in stop[0] and f"final_accel=-{b:g}" in stop[0]
     assert "periods=" in stop[0] and "logger=monitor" in stop[0]
     assert "Traceback" not in rest
 

@@ -12,16 +12,16 @@ import safeacc
 from safeacc import Config, ConfigError, config_from_dict, load_config, validate
 
 
-def test_defaults_are_the_papers_values() -> None:
+def test_defaults_are_the_papers_values_with_a_real_cars_brakes() -> None:
     c = Config()
     assert c.vehicle.actuator_lag == 0.3
     assert c.vehicle.max_accel == 3.0
-    assert c.vehicle.max_brake == 12.0
+    # a passenger car with ABS on a dry road, not the paper's 12 m/s^2 (examples/paper.toml)
+    assert (c.vehicle.max_brake, c.safe.emergency_brake, c.uncertainty.brake_min) == (9, 8, 8)
     assert c.control.period == 0.1
     assert c.safe.levels == (0.0, 4.0, 8.0, 12.0, 16.0, 20.0, 24.0, 28.0, 32.0)
     assert c.safe.nominal_accel == 3.0
     assert c.safe.nominal_brake == 3.0
-    assert c.safe.emergency_brake == 12.0
     assert c.mpc.horizon == 10
     assert c.mpc.gap_target == 20.0
     assert c.mpc.weights == (50.0, 400.0, 1.0)
@@ -72,7 +72,7 @@ def test_load_config_round_trip_of_changed_values(tmp_path: Path) -> None:
         control={"period": 0.05},
         safe={
             "levels": (0.0, 5.0, 10.0, 15.0),
-            "emergency_brake": 9.0,
+            "emergency_brake": 7.0,
             "vmax_model": "ideal",
             "reading": "closing",
         },
@@ -121,7 +121,7 @@ BAD: list[tuple[str, str]] = [
     ("[safe]\nnominal_brake = -3\n", "safe.nominal_brake"),
     ("[safe]\nemergency_brake = 0\n", "safe.emergency_brake"),
     ("[safe]\nemergency_brake = 13.0\n", "safe.emergency_brake"),
-    ("[vehicle]\nmax_brake = 8.0\n", "safe.emergency_brake"),
+    ("[vehicle]\nmax_brake = 7.5\n", "safe.emergency_brake"),
     ("[safe]\nlevels = [0, 4, 4, 8]\n", "safe.levels"),
     ("[safe]\nlevels = [0, 8, 4]\n", "safe.levels"),
     ("[safe]\nlevels = [1, 4, 8]\n", "safe.levels"),

@@ -47,7 +47,11 @@ def test_decide_sends_safe_request_in_safe_mode(level, gap, speed, accel, lead, 
 def test_safe_controller_keeps_the_nominal_invariant_and_never_emergency_brakes(name) -> None:
     """In every nominal scenario whose lead stays within the nominal rate, the Safe
     Controller alone keeps U_n(v + (a + b_n) tau) < d (B(v) <= d on the car's actual
-    state, with the lag) at every sample, and the emergency rule never fires."""
+    state, with the lag) at every sample, and the emergency rule never fires.  The code's
+    own nominal reach test holds at every sample in SAFE mode: with brakes weaker than
+    the paper's 12 m/s^2 (the defaults' 8), v_max can fall below the level in a nominal
+    scenario (sinusoid A=9 T=30: 1.5 % of the periods), and the Safe Controller then
+    tracks v_max, whose reach is the emergency rate's (obligation 5b), not the nominal."""
     config = CONFIGS[name]
     p = hybrid.DecisionParams.from_config(config)
     b_n, tau = config.safe.nominal_brake, config.uncertainty.actuator_lag_max
@@ -60,6 +64,8 @@ def test_safe_controller_keeps_the_nominal_invariant_and_never_emergency_brakes(
         w = tr.ego_speed + (np.maximum(tr.ego_accel, -b_n) + b_n) * tau
         assert np.all(w * w / (2 * b_n) < tr.gap), sc.name
         for i in range(0, tr.t.size - 1, 25):  # and the code's own nominal reach test
+            if tr.mode[i] != "safe":
+                continue
             bnd = hybrid.state_bounds(
                 p, Measured(tr.gap[i], tr.ego_speed[i], tr.ego_accel[i], tr.lead_speed[i])
             )

@@ -29,7 +29,7 @@ from safeacc.sim.world import Actuation, World
 CFG = Config()
 SAMPLED = DecisionParams.from_config(CFG).vmax
 IDEAL = DecisionParams.from_config(CFG.replace(safe={"vmax_model": "ideal"})).vmax
-B, AM, TAU_MAX, DT, LAT = 12.0, 3.0, 0.5, 0.1, 0.1
+B, AM, TAU_MAX, DT, LAT = 8.0, 3.0, 0.5, 0.1, 0.1
 PARAMS = DecisionParams.from_config(CFG)
 U = CFG.uncertainty
 

@@ -118,12 +118,13 @@ def test_a_flood_of_other_ids_costs_no_period(nominal: Run) -> None:
 
 
 def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> None:
-    """A (re)started monitor meets the car at 25 m/s, 49 m behind a lead at 25 m/s, with
-    no history (the requests in flight unknown: the worst, a_m).  Old: EMERGENCY -12 m/s^2
-    from there.  ``engage_check`` finds the first measurements inside the invariant; the
-    decision tracks v_max (-10.32 m/s^2 in the first period, then -2.92), never at the
-    emergency rate, and follows.  30 m behind is outside it: the emergency rate there has
-    its cause, and the car does not collide."""
+    """A (re)started monitor meets the car at 25 m/s, 66 m behind a lead at 25 m/s, with
+    no history (the requests in flight unknown: the worst, a_m).  Old: EMERGENCY from
+    there.  ``engage_check`` finds the first measurements inside the invariant; the
+    decision tracks v_max (with the defaults' 8 m/s^2 brakes: -0.13 m/s^2 in the first
+    period; with the paper's 12, the same holds 49 m behind), never at the emergency
+    rate, and follows.  30 m behind is outside it: the emergency rate there has its
+    cause, and the car does not collide."""
 
     def start(gap: float) -> Run:
         scenario = sudden_brake(0.0, 30.0, 12.0, base_speed=25.0, duration=5.0,
@@ -133,7 +134,7 @@ def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> Non
         assert r.records[0].mode != "FAULT"  # decided from the first period's frames
         return r
 
-    inside = start(49.0)
+    inside = start(66.0)
     assert inside.stats.engaged_inside is True
     assert all(x.mode != "EMERGENCY" for x in inside.records)
     first = inside.records[0]

@@ -18,7 +18,6 @@ import math
 import pytest
 
 from safeacc.control.controllers import MPCController
-from safeacc.core.config import Config
 from safeacc.monitor import MonitorOptions
 from safeacc.monitor import faults as F
 from safeacc.sim.scenarios import from_profile, sinusoid, with_instant_stop
@@ -115,14 +114,17 @@ def test_a_constant_0_2_m_distance_bias_is_inside_the_declared_error(nominal: Ru
 
 
 def test_one_egostate_with_an_impossible_acceleration() -> None:
-    """Row 5: the lead stops dead; one EgoState says -12.00 m/s^2 where the lag model
-    driven by the monitor's own requests allows far less braking.  Old: MPC -6 where VMAX
-    -11.4 was needed, collision.  Now ego_accel (FaultModel): the acceleration the lag
-    model allows is used, the MPC withheld that period."""
+    """Row 5: the lead stops dead; one EgoState says -b (the emergency rate) while the car
+    is still 2.5-4 m/s^2 short of it, where the lag model driven by the monitor's own
+    requests allows far less braking.  Old (b = 12): MPC -6 where VMAX -11.4 was needed,
+    collision.  Now ego_accel (FaultModel): the acceleration the lag model allows is used,
+    the MPC withheld that period."""
+    b = CONFIG.safe.emergency_brake
     lead = with_instant_stop(sinusoid(12.0, 30.0, duration=60.0), 39.0)
     clean = run(lead)
-    k = next(x.index for x in clean.records[395:] if -9.5 < clean.trace.ego_accel[x.index] < -8.0)
-    r = run(lead, [F.parse(f"ego-accel=-12:{k}:{k}")])
+    k = next(x.index for x in clean.records[395:]
+             if -b + 2.5 < clean.trace.ego_accel[x.index] < -b + 4.0)  # fmt: skip
+    r = run(lead, [F.parse(f"ego-accel={-b:g}:{k}:{k}")])
     check_invariants(r)
     assert r.stats.violations_by_check == {"ego_accel": 1}
     assert "FaultModel" in r.records[k].faults and r.records[k].mode != "MPC"
@@ -295,10 +297,16 @@ def test_a_vehicle_slower_than_the_declared_lag() -> None:
 
 
 def test_a_brake_weaker_than_the_emergency_rate() -> None:
-    """The vehicle brakes at 8 m/s^2 at most, the decision assumes 12: brake_weak
+    """The vehicle brakes at 0.65 b at most, the decision assumes b: brake_weak
     (FaultBrake) in the first full-braking episode, with the deceleration seen (b_obs)
     latched; the lead stopping dead is still survived here."""
-    weak = Config().replace(vehicle={"max_brake": 8.0}, safe={"emergency_brake": 8.0})
+    rate = 0.65 * CONFIG.safe.emergency_brake
+    weak = CONFIG.replace(
+        vehicle={"max_brake": rate},
+        safe={"emergency_brake": rate},
+        mpc={"min_accel": -rate},
+        uncertainty={"brake_min": rate},
+    )
     lead = with_instant_stop(sinusoid(12.0, 30.0, duration=60.0), 39.0)
     r = run(lead, plant=weak)
     check_invariants(r)
@@ -307,4 +315,4 @@ def test_a_brake_weaker_than_the_emergency_rate() -> None:
     assert all("FaultBrake" in x.faults for x in r.records[first:])
     assert all("TakeOverRequest" in x.faults for x in r.records[first:])
     estimate = r.monitor._ego.brake_estimate
-    assert estimate is not None and 6.0 < estimate <= 8.0
+    assert estimate is not None and rate - 2.0 < estimate <= rate + 0.01

@@ -520,7 +520,8 @@ def test_stop_logs_a_structured_line(buses, caplog) -> None:
     lines = [r.getMessage() for r in caplog.records if r.name == "monitor"]
     assert any(line.startswith("event=start ") and "allowance_s=" in line for line in lines)
     stop = [line for line in lines if line.startswith("event=stop ")]
-    assert len(stop) == 1 and "final_mode=EMERGENCY" in stop[0] and "final_accel=-12" in stop[0]
+    b = CONFIG.safe.emergency_brake
+    assert len(stop) == 1 and "final_mode=EMERGENCY" in stop[0] and f"final_accel=-{b:g}" in stop[0]
 
 
 def test_stop_without_start_does_nothing(buses) -> None:

@@ -439,24 +439,25 @@ def test_negative_and_jumping_lead_speeds(clean_traces) -> None:
 
 
 def test_an_impossible_acceleration_is_refuted_by_the_lag_model() -> None:
-    """One EgoState claims -12.00 m/s^2 while the requests allowed far less braking."""
-    trace = simulate("hybrid", with_instant_stop(sinusoid(12, 30, duration=60), 39.0))
+    """One EgoState claims -b (the emergency rate) while the car is still 2.5-4 m/s^2 short
+    of it: the requests and the lag allowed far less braking."""
+    trace = simulate("hybrid", with_instant_stop(sinusoid(12, 30, duration=60), 39.0), CONFIG)
     frames = frames_of(trace)
-    k = next(i for i in range(390, 430) if -9.5 < frames.accel[i] < -8.0)
+    k = next(i for i in range(390, 430) if -B + 2.5 < frames.accel[i] < -B + 4.0)
 
     def lie(i, f):
         if i == k:
-            f["accel"] = -12.0
+            f["accel"] = -B
 
     found, _ego, *_ = observe(frames, change=lie)
     assert checks(found) == Counter({"ego_accel": 1}) and found[k][0].check == "ego_accel"
     # the observer keeps the larger acceleration: the one the lag model allows
     probe = EgoObserver(CONFIG, OPTIONS)
     for i in range(k + 1):
-        speed, accel = frames.speed[i], (-12.0 if i == k else frames.accel[i])
+        speed, accel = frames.speed[i], (-B if i == k else frames.accel[i])
         probe.update(float(frames.t[i]), float(speed), float(accel))
         probe.requests.add(float(frames.t[i]), float(frames.requests[i]))
-    assert probe.accel_margin(-12.0) > 12.0 + frames.accel[k] - 1.0
+    assert probe.accel_margin(-B) > B + frames.accel[k] - 1.0
     assert "FaultModel" in probe.faults
 
 
@@ -472,8 +473,9 @@ def test_a_slower_lag_is_found_and_compensated() -> None:
 
 
 def test_a_weak_brake_is_found_and_compensated() -> None:
-    """Full braking (every request -b = -12) on a car that brakes at 8 m/s^2 at most."""
-    plant = Plant(tau=0.3, max_accel=3.0, max_brake=8.0, speed=25.0)
+    """Full braking (every request -b) on a car that brakes 4 m/s^2 less than b at most."""
+    weak = B - 4.0
+    plant = Plant(tau=0.3, max_accel=3.0, max_brake=weak, speed=25.0)
     ego = EgoObserver(CONFIG, OPTIONS)
     found = []
     for k in range(20):
@@ -484,11 +486,11 @@ def test_a_weak_brake_is_found_and_compensated() -> None:
     # the speed, too, falls slower than the declared car allows
     assert Counter(v.check for v in found).keys() == {"brake_weak", "ego_speed"}
     assert "FaultBrake" in ego.faults
-    assert ego.brake_estimate is not None and 7.0 < ego.brake_estimate <= 8.0
+    assert ego.brake_estimate is not None and weak - 1.0 < ego.brake_estimate <= weak + 0.01
     w = 20.0 + (0.0 + B) * CONFIG.uncertainty.actuator_lag_max
     assert ego.compensation(20.0, 0.0) == pytest.approx(w * (math.sqrt(B / ego.brake_estimate) - 1))
     # a later full-braking episode that reaches b clears it
-    strong = Plant(tau=0.3, max_accel=3.0, max_brake=12.0, speed=25.0)
+    strong = Plant(tau=0.3, max_accel=3.0, max_brake=CONFIG.vehicle.max_brake, speed=25.0)
     for k in range(20, 40):
         ego.update(k * DT, round(strong.speed, 2), round(strong.accel, 2))
         ego.requests.add(k * DT, -B)

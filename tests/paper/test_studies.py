@@ -133,8 +133,16 @@ def test_idealisation_and_default_bounds_are_what_they_say() -> None:
         assert all(getattr(u, k) == 0.0 for k in robustness.ERRORS)
         assert u.actuator_lag_min == u.actuator_lag_max == base.vehicle.actuator_lag
         assert dataclasses.replace(ideal, uncertainty=base.uncertainty) == base
-        assert robustness.default_bounds(base).uncertainty == UncertaintyConfig()
-    assert robustness.idealisation(Config()).uncertainty == PAPER.uncertainty
+        # the measurement, latency and lag bounds are the defaults', the car's brakes stay
+        bounds = robustness.default_bounds(base).uncertainty
+        assert bounds == dataclasses.replace(
+            UncertaintyConfig(),
+            brake_min=base.uncertainty.brake_min,
+            grade_min=base.uncertainty.grade_min,
+            grade_max=base.uncertainty.grade_max,
+        )
+    ideal = robustness.idealisation(Config()).uncertainty
+    assert ideal == dataclasses.replace(PAPER.uncertainty, brake_min=ideal.brake_min)
 
 
 def test_each_bound_alone_differs_from_the_idealisation_by_that_bound() -> None:

@@ -207,8 +207,9 @@ def test_safety_metrics_and_shares_by_hand() -> None:
     # closing speed v_e - v_a = [-1, 2, 1, 0]: TTC = [inf, 9/2, 7/1, inf]
     assert m["min_ttc"] == 4.5
     assert m["max_speed_over_vmax"] == 1.0  # 3 - 2 in the second row
-    # against the paper's v_max = sqrt(2 b d), b = 12 m/s^2 (section 3.1)
-    ideal = np.array([0.0, 3.0, 3.0, 0.0]) - np.sqrt(24.0 * np.array([5.0, 9.0, 7.0, 5.0]))
+    # against the paper's v_max = sqrt(2 b d) (section 3.1), b = safe.emergency_brake
+    b = Config().safe.emergency_brake
+    ideal = np.array([0.0, 3.0, 3.0, 0.0]) - np.sqrt(2.0 * b * np.array([5.0, 9.0, 7.0, 5.0]))
     assert m["max_speed_over_ideal_vmax"] == pytest.approx(ideal.max(), rel=1e-12)
     assert m["time_share"] == {"mpc": 2 / 3, "safe": 1 / 3, "vmax": 0.0}
     assert m["vsafe_above_vmax_share"] == pytest.approx(1 / 3)  # 6 > 5 only

@@ -124,13 +124,15 @@ def test_a_direction_dependent_lag_inside_the_range_does_not_collide(rise, fall,
 
 
 def test_brakes_weaker_than_declared_collide_and_declared_ones_do_not():
-    """Issue 13: brakes that deliver 9 m/s^2 where 12 are declared collide at the
-    boundary; declaring 9 (and braking at most 9 in an emergency) does not."""
-    wet = Road(friction=9.0)
+    """Issue 13: brakes that deliver three quarters of the declared rate (6 m/s^2 where
+    the defaults declare 8; 9 where the paper's 12) collide at the boundary; declaring
+    them (and braking at most at that rate in an emergency) does not."""
+    rate = 0.75 * CONFIG.uncertainty.brake_min
+    wet = Road(friction=rate)
     weak = dataclasses.replace(World.beyond(CONFIG, "actuator_lag", 0.0), road=wet)
     collided, text = negative.replay(CONFIG, weak)
     assert collided, text
-    declared = CONFIG.replace(safe={"emergency_brake": 9.0}, uncertainty={"brake_min": 9.0})
+    declared = CONFIG.replace(safe={"emergency_brake": rate}, uncertainty={"brake_min": rate})
     world = dataclasses.replace(World.beyond(declared, "actuator_lag", 0.0), road=wet)
     collided, text = negative.replay(declared, world)
     assert not collided, text
