@@ -476,7 +476,13 @@ def main(argv: list[str] | None = None) -> int:
     new = [r for r in groups["survived"] if r["id"] not in known]
     if new:
         print(f"{len(new)} survivor(s) not in {OPEN.relative_to(ROOT)}: a new hole")
-    return 1 if new else 0
+    # a listed hole that no longer survives (killed now, or gone) is a stale entry: the
+    # list must say what is open today, so it fails too (only on a run of every mutant)
+    survivors = {r["id"] for r in groups["survived"]}
+    stale = [] if args.only is not None else sorted(set(known) - survivors)
+    for ident in stale:
+        print(f"  stale entry in {OPEN.relative_to(ROOT)}: {ident} no longer survives")
+    return 1 if new or stale else 0
 
 
 if __name__ == "__main__":

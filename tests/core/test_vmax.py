@@ -160,6 +160,17 @@ def test_rounding_margin_refuses_the_one_ulp_boundary() -> None:
     assert admissible(b._replace(gap=r + 2 * ROUNDING_MARGIN), -B, [-B], SAMPLED)
 
 
+def test_the_admissibility_room_is_the_documented_1_nm() -> None:
+    """The decision's boundary, R + mu < d with mu = 1 nm (module docstring; obligation
+    6c proves any mu >= 0.3 nm sufficient): a request with 1.05 nm of room is taken, one
+    with 0.95 nm is refused.  A margin of 1.1 or 0.9 nm is as safe, but moves decisions
+    (the traces of tools/mutate.py's study differ), so the boundary is pinned here."""
+    b = Bounds(0.0, 20.0, -B, 0.0)
+    r = reach(b.speed, b.accel, envelope(-B, [-B], SAMPLED), SAMPLED)
+    assert admissible(b._replace(gap=r + 1.05e-9), -B, [-B], SAMPLED)
+    assert not admissible(b._replace(gap=r + 0.95e-9), -B, [-B], SAMPLED)
+
+
 def _stopping_distance(speed, actuator, u, pending, tau, latency) -> float:
     """The plant with lag ``tau``: ``pending`` acting for ``latency``, then ``u`` for a
     period, then braking at b until it stops (requests arrive ``latency`` late)."""
