@@ -240,9 +240,10 @@ class LearnedAdvanced:
         lead_accel: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(v_mpc [m/s], u0 [m/s^2]) for arrays of observations (the batched simulator's)."""
-        if not isinstance(self.policy, Policy):
-            raise TypeError("solve_batch needs a Policy (weights), not another actor")
-        u = self.policy.act_batch(np.stack([gap, speed, accel, lead_speed, lead_accel], axis=1))
+        act_batch = getattr(self.policy, "act_batch", None)
+        if act_batch is None:
+            raise TypeError("solve_batch needs a policy with act_batch (a Policy's weights)")
+        u = act_batch(np.stack([gap, speed, accel, lead_speed, lead_accel], axis=1))
         u0 = np.clip(u, self._lo, self._hi)
         a_v, a_a, b_v = self._v1
         return a_v * speed + a_a * accel + b_v * u0, u0

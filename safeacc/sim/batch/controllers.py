@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from safeacc.control.learned import LearnedAdvanced
+from safeacc.control.learned import Actor, LearnedAdvanced
 from safeacc.core import hybrid, switch, vmax
 from safeacc.core.config import Config
 from safeacc.core.hybrid import DecisionParams, state_bounds
@@ -67,11 +67,19 @@ class Batched(Protocol):
 
 
 class BatchController:
-    """``controller`` ("mpc", "safe" or "hybrid") for ``count`` scenarios (module docstring)."""
+    """``controller`` (:data:`CONTROLLERS`) for ``count`` scenarios (module docstring).
+
+    ``policy``: the learned controllers' policy (default the shipped one), anything with
+    ``act_batch(obs) -> requests`` for observations of shape (count, 5): a
+    :class:`safeacc.control.learned.Policy`, or the vector environment's actions
+    (:class:`safeacc.learn.vec_env.HeldActions`).
+    """
 
     extra: tuple[str, ...] = ()
 
-    def __init__(self, controller: str, config: Config, count: int) -> None:
+    def __init__(
+        self, controller: str, config: Config, count: int, policy: Actor | None = None
+    ) -> None:
         if controller not in CONTROLLERS:
             raise ValueError(
                 f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}"
@@ -80,19 +88,34 @@ class BatchController:
         self.config = config
         self.params = DecisionParams.from_config(config)
         self.mpc = BatchMPC(config) if controller in ("mpc", "hybrid") else None
-        self.learned = LearnedAdvanced(config) if controller.startswith("learned") else None
+        self.learned = LearnedAdvanced(config, policy) if controller.startswith("learned") else None
         self.qp = QPStats()
         """How the MPC's programs were solved so far."""
-        self.level = np.zeros(count, dtype=np.int64)
-        self.pending = np.tile(np.asarray(self.params.initial_pending(), dtype=float), (count, 1))
-        """(count x pending_count) [m/s^2], the latest first."""
-        self.sides = np.zeros((count, 2 * config.mpc.horizon), dtype=np.int8)
-        self.fallback = np.full(count, config.mpc.min_accel)
+        self.level, self.pending, self.sides, self.fallback = self._fresh(count)
+        """Per scenario: the automaton level; the last pending_count requests [m/s^2]
+        (count x pending_count, the latest first); the MPC's working set; the input the
+        MPC alone falls back to [m/s^2]."""
+
+    def _fresh(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The memory of ``count`` scenarios before their first period."""
+        return (
+            np.zeros(count, dtype=np.int64),
+            np.tile(np.asarray(self.params.initial_pending(), dtype=float), (count, 1)),
+            np.zeros((count, 2 * self.config.mpc.horizon), dtype=np.int8),
+            np.full(count, self.config.mpc.min_accel),
+        )
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
         for name in ("level", "pending", "sides", "fallback"):
             setattr(self, name, getattr(self, name)[rows])
+
+    def extend(self, count: int) -> None:
+        """Append ``count`` scenarios with a fresh memory (as a new controller's, or one
+        after ``reset()``)."""
+        fresh = self._fresh(count)
+        for name, value in zip(("level", "pending", "sides", "fallback"), fresh, strict=True):
+            setattr(self, name, np.concatenate([getattr(self, name), value]))
 
     def step(self, m: Measured, lead_accel: np.ndarray) -> dict[str, np.ndarray]:
         """The command of every scenario for its measurements ``m`` (arrays, SI units) and

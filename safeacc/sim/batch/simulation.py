@@ -30,7 +30,12 @@ once:
   per piece, else 20 instants inside it), on :class:`safeacc.core.model.Plant`.
 
 A scenario leaves the batch when it collides or its duration is over, so a batch of
-unequal durations costs what its scenarios need.  With ``workers`` > 1 the scenarios are
+unequal durations costs what its scenarios need.  The loop is :class:`BatchLoop`, one
+control period at a time (observe, measure, command, advance), each row at its own period:
+:func:`simulate_batch` runs it to the end, and the vector environment
+(:class:`safeacc.learn.vec_env.CarFollowingVecEnv`) steps it with the agent's actions,
+starting new episodes in the rows of finished ones (:meth:`BatchLoop.add`), on the same
+code.  With ``workers`` > 1 the scenarios are
 split into that many contiguous chunks, each simulated in its own process
 (:func:`simulate_batch` in a spawned worker, BLAS limited to one thread there).
 
@@ -65,7 +70,7 @@ from safeacc.sim.batch import plant as batch_plant
 from safeacc.sim.batch.controllers import CONTROLLERS, BatchController, Batched
 from safeacc.sim.batch.leads import lead_grid
 from safeacc.sim.batch.qp import QPStats
-from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors
+from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors, Window
 from safeacc.sim.metrics import MODES
 from safeacc.sim.scenarios import Scenario
 from safeacc.sim.simulation import _first_contact
@@ -266,7 +271,7 @@ def simulate_batch(
         config = validate(config or Config())
         worlds = _worlds(world, len(scenarios))
         probes = _probes(probe_time, len(scenarios))
-        return _Run(controller, list(scenarios), config, worlds, record, probes).result()
+        return BatchLoop(controller, list(scenarios), config, worlds, record, probes).run()
     if controller not in CONTROLLERS:
         raise ValueError(
             f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}"
@@ -278,7 +283,7 @@ def simulate_batch(
     probes = _probes(probe_time, len(scenarios))
     if workers > 1 and len(scenarios) > 1:
         return _parallel(controller, scenarios, config, worlds, record, workers, probes)
-    return _Run(controller, list(scenarios), config, worlds, record, probes).result()
+    return BatchLoop(controller, list(scenarios), config, worlds, record, probes).run()
 
 
 def _probes(probe_time: Sequence[float] | None, count: int) -> np.ndarray:
@@ -353,7 +358,7 @@ def _parallel(
 
 
 class Count(IntEnum):
-    """The columns of the per-scenario period counters (``_Run.counts``): one per mode of
+    """The columns of the per-scenario period counters (``BatchLoop.counts``): one per mode of
     :data:`safeacc.sim.metrics.MODES` (in its order), then the emergency periods, those
     while moving, and the advanced controller's failures."""
 
@@ -420,9 +425,35 @@ class _Running:
         """Only ``rows``, in that order."""
         return _Running(**{f.name: getattr(self, f.name)[rows] for f in fields(self)})
 
+    def extend(self, other: _Running) -> _Running:
+        """These rows, then ``other``'s."""
+        return _Running(**{
+            f.name: np.concatenate([getattr(self, f.name), getattr(other, f.name)])
+            for f in fields(self)
+        })  # fmt: skip
 
-class _Run:
-    """One batch in one process: the loop of :func:`safeacc.simulate` on arrays."""
+
+class BatchLoop:
+    """One batch in one process: the loop of :func:`safeacc.simulate` on arrays, one
+    control period at a time (the stepper :func:`simulate_batch` and the vector
+    environment :class:`safeacc.learn.vec_env.CarFollowingVecEnv` both drive).
+
+    Rows are the *live* runs (:attr:`live`: their indices into :attr:`scenarios`), each
+    at its own period :attr:`k`.  One period of every live row is::
+
+        gap, lead = loop.observe()            # sample at k; finish the runs that are over
+        loop.drop()                           # (their rows leave the batch)
+        m = loop.measure(gap, lead)           # what the controller sees
+        cmd = loop.command(m, lead[:, 2])     # the controller's decision
+        loop.advance(cmd, lead)               # plant, latency, lag, road, collisions
+        loop.drop(); loop.k += 1
+
+    which is :meth:`run`.  A row whose run collides inside the period is finished by
+    :meth:`advance` (its contact sampled); a finished row stays in the batch, marked in
+    :attr:`ended`, until :meth:`drop`.  :meth:`add` starts new runs in the slots of
+    finished ones (the vector environment's resets); :meth:`result` holds the last run
+    of every slot.
+    """
 
     def __init__(
         self,
@@ -434,11 +465,10 @@ class _Run:
         probes: np.ndarray,
     ) -> None:
         self.config = config
-        self.scenarios = scenarios
+        self.scenarios = list(scenarios)
         n = len(scenarios)
-        v = config.vehicle
-        self.dt = dt = config.control.period
-        self.steps = np.array([round(s.duration / dt) for s in scenarios], dtype=np.int64)
+        self.dt = config.control.period
+        self.steps = np.array([round(s.duration / self.dt) for s in scenarios], dtype=np.int64)
         self.ctrl: Batched = (
             BatchController(controller, config, n) if isinstance(controller, str) else controller
         )
@@ -446,23 +476,23 @@ class _Run:
         self.columns = (*RECORD_COLUMNS, *self.ctrl.extra)
         # Per live scenario (compacted as scenarios finish): index into the batch, state.
         self.live = np.arange(n)
-        self.gap0 = np.array([s.initial_gap for s in scenarios], dtype=float)
-        self.lags = BatchLags(worlds, v.actuator_lag)
-        self.roads = BatchRoads([w.road for w in worlds], dt, v.max_brake)
-        self.position = np.zeros(n)
-        self.speed = np.array([s.initial_ego_speed for s in scenarios], dtype=float)
-        self.actuator = np.array([s.initial_ego_accel for s in scenarios], dtype=float)
-        self.sensors = BatchSensors([w.sensor for w in worlds], dt)
-        first = [
-            s.initial_ego_accel if w.initial_request is None else w.initial_request
-            for s, w in zip(scenarios, worlds, strict=True)
-        ]
-        self.actuation = BatchActuation(worlds, dt, np.array(first, dtype=float))
-        self._lead_chunk = np.zeros((n, 0, 3))
-        self._lead_start = 0
-        self.acc = _Running.start(n, probes)
-        self.counts = np.zeros((n, len(Count)), dtype=np.int64)  # columns: Count
-        self.samples = np.zeros(n, dtype=np.int64)
+        rows = self._rows(self.scenarios, worlds, probes)
+        self.gap0: np.ndarray = rows["gap0"]
+        self.position: np.ndarray = rows["position"]
+        self.speed: np.ndarray = rows["speed"]
+        self.actuator: np.ndarray = rows["actuator"]
+        self.counts: np.ndarray = rows["counts"]  # columns: Count
+        self.samples: np.ndarray = rows["samples"]
+        self.k: np.ndarray = rows["k"]
+        """Per live row: the period it samples next (its time is k dt)."""
+        self.ended: np.ndarray = rows["ended"]
+        """Per live row: its run is finished (its outputs written), it leaves at :meth:`drop`."""
+        self.lags: BatchLags = rows["lags"]
+        self.roads: BatchRoads = rows["roads"]
+        self.sensors: BatchSensors = rows["sensors"]
+        self.actuation: BatchActuation = rows["actuation"]
+        self._lead_window: Window = rows["lead_window"]
+        self.acc: _Running = rows["acc"]
         # Outputs, per batch index.
         self.out_collided = np.zeros(n, dtype=bool)
         self.out_time = np.full(n, math.nan)
@@ -484,61 +514,115 @@ class _Run:
                     self.rec[c] = np.zeros((n, width), dtype=bool)
                 else:
                     self.rec[c] = np.full((n, width), math.nan)
-        self._run()
+
+    _ROW_ARRAYS = ("gap0", "position", "speed", "actuator", "counts", "samples", "k", "ended")
+    """The per-live-row arrays (compacted by :meth:`_keep`, appended by :meth:`add`)."""
+    _ROW_PARTS = ("lags", "roads", "sensors", "actuation", "_lead_window")
+    """The per-live-row world objects (``keep``, ``extend``)."""
+
+    def _rows(
+        self, scenarios: Sequence[Scenario], worlds: Sequence[World], probes: np.ndarray
+    ) -> dict[str, Any]:
+        """The state of new rows for ``scenarios`` in ``worlds``, before their period 0."""
+        n, v, dt = len(scenarios), self.config.vehicle, self.dt
+        first = [
+            s.initial_ego_accel if w.initial_request is None else w.initial_request
+            for s, w in zip(scenarios, worlds, strict=True)
+        ]
+        return {
+            "gap0": np.array([s.initial_gap for s in scenarios], dtype=float),
+            "position": np.zeros(n),
+            "speed": np.array([s.initial_ego_speed for s in scenarios], dtype=float),
+            "actuator": np.array([s.initial_ego_accel for s in scenarios], dtype=float),
+            "counts": np.zeros((n, len(Count)), dtype=np.int64),
+            "samples": np.zeros(n, dtype=np.int64),
+            "k": np.zeros(n, dtype=np.int64),
+            "ended": np.zeros(n, dtype=bool),
+            "lags": BatchLags(worlds, v.actuator_lag),
+            "roads": BatchRoads([w.road for w in worlds], dt, v.max_brake),
+            "sensors": BatchSensors([w.sensor for w in worlds], dt),
+            "actuation": BatchActuation(worlds, dt, np.array(first, dtype=float)),
+            "lead_window": Window(n, (3,), LEAD_CHUNK),
+            "acc": _Running.start(n, probes),
+        }
 
     # ------------------------------------------------------------------ the loop
 
-    def _run(self) -> None:
-        dt = self.dt
-        k = 0
+    def run(self) -> BatchResult:
+        """Every live run to its end (class docstring); the result."""
         while self.live.size:
-            t = k * dt
-            lead = self._lead(k)
-            gap = self.gap0 + lead[:, 0] - self.position
-            self._sample(np.arange(self.live.size), t, gap, lead[:, 1])
-            done = (gap <= 0.0) | (k == self.steps[self.live])
-            if done.any():
-                rows = np.flatnonzero(done)
-                self._finish(rows, gap[rows] <= 0.0, t)
-                keep = ~done
-                lead, gap = lead[keep], gap[keep]
-                if not self.live.size:
-                    break
-            self._period(k, t, gap, lead)
-            k += 1
+            gap, lead = self.observe()
+            keep = ~self.ended
+            self.drop()
+            if not self.live.size:
+                break
+            gap, lead = gap[keep], lead[keep]
+            cmd = self.command(self.measure(gap, lead), lead[:, 2])
+            self.advance(cmd, lead)
+            self.drop()
+            self.k += 1
+        return self.result()
 
-    def _lead(self, k: int) -> np.ndarray:
-        """(live x 3): each live scenario's lead (position, speed, acceleration) at k dt,
-        sampled :data:`LEAD_CHUNK` periods at a time (:func:`safeacc.sim.batch.leads.lead_grid`)."""
-        if not self._lead_start <= k < self._lead_start + self._lead_chunk.shape[1]:
-            times = np.arange(k, k + LEAD_CHUNK) * self.dt  # the floats k * dt of simulate
-            chunk = np.empty((self.live.size, LEAD_CHUNK, 3))
-            for r, i in enumerate(self.live):
-                chunk[r] = lead_grid(self.scenarios[i], times)
-            bad = ~np.isfinite(chunk).all(axis=(1, 2))
-            if bad.any():
-                row = int(np.flatnonzero(bad)[0])
-                which = int(self.live[row])
-                j = int(np.flatnonzero(~np.isfinite(chunk[row]).all(axis=1))[0])
-                raise ValueError(
-                    f"scenario {which} ({self.scenarios[which].name}): lead({times[j]}) = "
-                    f"{tuple(chunk[row, j])} is not finite"
-                )
-            self._lead_chunk, self._lead_start = chunk, k
-        return self._lead_chunk[:, k - self._lead_start]
+    def observe(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Record the state of the live ``rows`` (default all) at the start of their period
+        k, finish those whose run is over (gap <= 0: a collision; k the last sample); the
+        true gap [m] and the lead (position [m], speed [m/s], acceleration [m/s^2]) of
+        every live row at its k (live x 3)."""
+        lead = self._lead()
+        gap = self.gap0 + lead[:, 0] - self.position
+        t = self.k * self.dt  # the floats k * dt of simulate
+        idx = np.arange(self.live.size) if rows is None else rows
+        self._sample(idx, t[idx], gap[idx], lead[idx, 1])
+        done = (gap[idx] <= 0.0) | (self.k[idx] == self.steps[self.live[idx]])
+        if done.any():
+            over = idx[done]
+            self._finish(over, gap[over] <= 0.0, t[over])
+        return gap, lead
 
-    def _period(self, k: int, t: float, gap: np.ndarray, lead: np.ndarray) -> None:
+    def measure(self, gap: np.ndarray, lead: np.ndarray) -> Measured:
+        """What the controller of every live row observes in its period k: the true
+        ``gap`` [m], the ego's state and the lead's speed (``lead[:, 1]``) through the
+        sensors (:class:`safeacc.sim.batch.world.BatchSensors`)."""
         true_accel = batch_plant.measured_accel(self.speed, self.actuator)
         seen = self.sensors.measure(
-            k, {"gap": gap, "ego_speed": self.speed, "ego_accel": true_accel,
-                "lead_speed": lead[:, 1]},
+            self.k, {"gap": gap, "ego_speed": self.speed, "ego_accel": true_accel,
+                     "lead_speed": lead[:, 1]},
         )  # fmt: skip
-        m = Measured(seen["gap"], seen["ego_speed"], seen["ego_accel"], seen["lead_speed"])
-        cmd = self.ctrl.step(m, lead[:, 2])
-        self._commanded(k, cmd)
-        pieces = self.actuation.period_pieces(k, cmd["accel_request"])
+        return Measured(seen["gap"], seen["ego_speed"], seen["ego_accel"], seen["lead_speed"])
+
+    def command(self, m: Measured, lead_accel: np.ndarray) -> dict[str, np.ndarray]:
+        """The controller's command for every live row (measurements ``m``, the lead's
+        acceleration [m/s^2]), counted and recorded."""
+        cmd = self.ctrl.step(m, lead_accel)
+        self._commanded(cmd)
+        return cmd
+
+    def _lead(self) -> np.ndarray:
+        """(live x 3): each live row's lead (position, speed, acceleration) at its k dt,
+        sampled :data:`LEAD_CHUNK` periods at a time (:func:`safeacc.sim.batch.leads.lead_grid`)."""
+        return self._lead_window.at(self.k, self._lead_chunk)
+
+    def _lead_chunk(self, row: int, k: int) -> np.ndarray:
+        times = np.arange(k, k + LEAD_CHUNK) * self.dt  # the floats k * dt of simulate
+        which = int(self.live[row])
+        chunk = lead_grid(self.scenarios[which], times)
+        bad = ~np.isfinite(chunk).all(axis=1)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"scenario {which} ({self.scenarios[which].name}): lead({times[j]}) = "
+                f"{tuple(chunk[j])} is not finite"
+            )
+        return chunk
+
+    def advance(self, cmd: dict[str, np.ndarray], lead: np.ndarray) -> None:
+        """Every live row through its period k under ``cmd`` (the requests through the
+        latency, the lag, the road and the plant), the collision check of
+        :mod:`safeacc.sim.simulation`; a contact is sampled and its run finished.  ``lead``:
+        the rows' leads at k (:meth:`observe`)."""
+        pieces = self.actuation.period_pieces(self.k, cmd["accel_request"])
         start = (self.position.copy(), self.speed.copy(), self.actuator.copy())
-        tau, grade = self.lags.period(k), self.roads.grade(k)
+        tau, grade = self.lags.period(self.k), self.roads.grade(self.k)
         max_accel = self.config.vehicle.max_accel
         for u, length in pieces:
             applied = batch_plant.limit(u, self.roads.brake, max_accel)
@@ -554,19 +638,59 @@ class _Run:
         # Both cars only move forward: gap(t) >= lead(t_k) - ego(t_{k+1}) within the period.
         unclear = np.flatnonzero(self.gap0 + lead[:, 0] - self.position <= 0.0)
         if unclear.size:
-            self._replay(unclear, t, pieces, start, tau, grade)
+            self._replay(unclear, self.k * self.dt, pieces, start, tau, grade)
+
+    def drop(self) -> None:
+        """The finished rows leave the batch."""
+        if self.ended.any():
+            self._keep(np.flatnonzero(~self.ended))
+
+    def add(
+        self,
+        slots: np.ndarray,
+        scenarios: Sequence[Scenario],
+        worlds: Sequence[World],
+    ) -> None:
+        """New runs of ``scenarios`` in ``worlds`` in the ``slots`` (indices into
+        :attr:`scenarios` whose runs have left the batch), at their period 0, with a
+        fresh controller memory; the live rows stay in the order of their slots.  The
+        controller must be able to add rows (``extend(count)``,
+        :meth:`safeacc.sim.batch.controllers.BatchController.extend`); nothing recorded."""
+        slots = np.asarray(slots, dtype=np.int64)
+        extend = getattr(self.ctrl, "extend", None)
+        if extend is None or self.rec is not None:
+            raise TypeError("BatchLoop.add needs a controller with extend() and no record")
+        if np.isin(slots, self.live).any() or len(scenarios) != slots.size:
+            raise ValueError("add: one scenario per slot, in slots that are not running")
+        for i, s in zip(slots.tolist(), scenarios, strict=True):
+            self.scenarios[i] = s
+            self.steps[i] = round(s.duration / self.dt)
+        self.out_collided[slots], self.out_time[slots] = False, math.nan
+        for name, values in self.out.items():
+            values[slots] = math.nan if name in PROBED else 0.0
+        self.out_counts[slots], self.out_length[slots] = 0, 0
+        rows = self._rows(scenarios, worlds, np.full(slots.size, math.inf))
+        self.live = np.concatenate([self.live, slots])
+        for name in self._ROW_ARRAYS:
+            setattr(self, name, np.concatenate([getattr(self, name), rows[name]]))
+        for name in self._ROW_PARTS:
+            getattr(self, name).extend(rows[name.lstrip("_")])
+        self.acc = self.acc.extend(rows["acc"])
+        extend(slots.size)
+        self._keep(np.argsort(self.live, kind="stable"))
 
     def _replay(
         self,
         rows: np.ndarray,
-        t: float,
+        t: np.ndarray,
         pieces: list[tuple[np.ndarray, np.ndarray]],
         start: tuple[np.ndarray, np.ndarray, np.ndarray],
         tau: np.ndarray,
         grade: np.ndarray,
     ) -> None:
         """The period again for ``rows``, one by one, with the one-by-one collision check
-        (the period's lags ``tau`` [s], :meth:`BatchLags.period`, and ``grade`` [m/s^2])."""
+        (the live rows' period start times ``t`` [s], the period's lags ``tau`` [s],
+        :meth:`BatchLags.period`, and ``grade`` [m/s^2])."""
         v = self.config.vehicle
         hit, hit_time, hit_gap, hit_lead = [], [], [], []
         for r in rows:
@@ -580,7 +704,7 @@ class _Run:
                 actuator=float(start[2][r]),
                 grade=float(grade[r]),
             )
-            offset = 0.0
+            offset, t_r = 0.0, float(t[r])
             for u_all, length_all in pieces:
                 u, length = float(u_all[r]), float(length_all[r])
                 if length <= 0.0:
@@ -588,12 +712,12 @@ class _Run:
                 plant.tau = self.lags.piece_of(
                     int(r), float(tau[r]), plant.actuator, plant.limit(u)
                 )
-                contact = _first_contact(plant, scenario, t + offset, u, length)
+                contact = _first_contact(plant, scenario, t_r + offset, u, length)
                 if contact is not None:
                     s, gap_c, speed_c, act_c = contact
                     plant.position = plant.preview(u, s)[0]
                     plant.speed, plant.actuator = speed_c, act_c
-                    when = t + offset + s
+                    when = t_r + offset + s
                     hit.append(r)
                     hit_time.append(when)
                     hit_gap.append(gap_c)
@@ -659,7 +783,7 @@ class _Run:
                 self.rec[name][at] = value
         self.samples[rows] += 1
 
-    def _commanded(self, k: int, cmd: dict[str, np.ndarray]) -> None:
+    def _commanded(self, cmd: dict[str, np.ndarray]) -> None:
         mode = cmd["mode"]
         counts = self.counts
         for c in range(len(MODES)):
@@ -671,12 +795,12 @@ class _Run:
         finite = np.isfinite(cmd["v_max"])
         self.acc.over = np.where(finite, np.maximum(self.acc.over, over), self.acc.over)
         if self.rec is not None:
-            at = (self.live, np.full(self.live.size, k))
+            at = (self.live, self.k)
             for name in self.columns[5:]:
                 self.rec[name][at] = cmd[name]
 
     def _finish(self, rows: np.ndarray, collided: np.ndarray, t: float | np.ndarray) -> None:
-        """Write the results of ``rows`` (live indices) and drop them from the batch."""
+        """Write the results of ``rows`` (live indices) and mark them :attr:`ended`."""
         i = self.live[rows]
         acc = self.acc
         duration = acc.prev_t[rows]  # the first sample is at t = 0
@@ -714,21 +838,16 @@ class _Run:
         moving = counts[:, Count.EMERGENCY_MOVING]
         o["emergency_share"][i] = np.where(periods > 0, moving / np.maximum(periods, 1), 0.0)
         self.out_length[i] = self.samples[rows]
-        keep = np.ones(self.live.size, dtype=bool)
-        keep[rows] = False
-        self._keep(np.flatnonzero(keep))
+        self.ended[rows] = True
 
     def _keep(self, rows: np.ndarray) -> None:
         self.live = self.live[rows]
-        for name in ("gap0", "position", "speed", "actuator", "counts", "samples"):
+        for name in self._ROW_ARRAYS:
             setattr(self, name, getattr(self, name)[rows])
-        self.lags.keep(rows)
-        self.roads.keep(rows)
+        for name in self._ROW_PARTS:
+            getattr(self, name).keep(rows)
         self.ctrl.keep(rows)
         self.acc = self.acc.keep(rows)
-        self._lead_chunk = self._lead_chunk[rows]
-        self.sensors.keep(rows)
-        self.actuation.keep(rows)
 
     def result(self) -> BatchResult:
         counts = self.out_counts

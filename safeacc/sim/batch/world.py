@@ -21,12 +21,18 @@
 
 Every scenario's random numbers come from its own World's seeds, never from its position
 in the batch, so a scenario's result does not depend on what else is in the batch.
+
+The rows need not be at the same period: every method that takes the period ``k`` takes
+one per row too (an array), and :meth:`extend` appends rows built for new scenarios (a
+fresh object of the same class), at their period 0.  The vector environment
+(:mod:`safeacc.learn.vec_env`) runs each row in its own episode that way; the batched
+simulator passes one ``k`` for all rows and never extends.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -37,6 +43,48 @@ CHUNK = 64
 ARRIVAL_FRACTION = 1.0 - 1e-9
 """A request arrives within the period when its delay is below this fraction of the
 period (safeacc.sim.world.Actuation)."""
+
+
+class Window:
+    """Per row, the values of :attr:`width` consecutive periods of that row's stream
+    (``fill(row, start)``: the values of periods start .. start + width - 1, asked in
+    order), refilled when the row's period leaves its window.  Rows may be at different
+    periods; rows at the same period are refilled at the same periods, every
+    :attr:`width` of them from period 0."""
+
+    def __init__(self, rows: int, shape: tuple[int, ...] = (), width: int = CHUNK) -> None:
+        self.width = width
+        self.start = np.full(rows, -width, dtype=np.int64)
+        """Each row's first period in :attr:`data` (-width: none yet)."""
+        self.data = np.zeros((rows, width, *shape))
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only ``rows`` (indices into the current rows), in that order."""
+        self.start, self.data = self.start[rows], self.data[rows]
+
+    def extend(self, other: Window) -> None:
+        """Append ``other``'s rows."""
+        self.start = np.concatenate([self.start, other.start])
+        self.data = np.concatenate([self.data, other.data])
+
+    def at(
+        self,
+        k: int | np.ndarray,
+        fill: Callable[[int, int], np.ndarray],
+        rows: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Every row's value in its period ``k`` (one for all rows, or one per row),
+        refilling the windows of the rows (only those of the mask ``rows``, if given)
+        that do not hold it; a row without a window gives zeros (never filled)."""
+        k = np.broadcast_to(np.asarray(k, dtype=np.int64), self.start.shape)
+        stale = (k < self.start) | (k >= self.start + self.width)
+        if rows is not None:
+            stale &= rows
+        for i in np.flatnonzero(stale):
+            self.data[i] = fill(int(i), int(k[i]))
+            self.start[i] = k[i]
+        at = np.clip(k - self.start, 0, self.width - 1)
+        return self.data[np.arange(k.size), at]
 
 
 class _SensorStream:
@@ -94,28 +142,34 @@ class BatchSensors:
                 _SensorStream(e, period) if e.kind in ("uniform", "adversarial") else None
             )
         self.random = np.array([s is not None for s in self.streams], dtype=bool)
-        self._chunk = np.zeros((b, 0, len(CHANNELS)))
-        self._start = 0
+        self._window = Window(b, (len(CHANNELS),))
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
         self.constant = self.constant[rows]
         self.streams = [self.streams[i] for i in rows]
         self.random = self.random[rows]
-        self._chunk = self._chunk[rows]
+        self._window.keep(rows)
 
-    def measure(self, k: int, true: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Measured values in period ``k`` (all rows at the same period) for the true ones
-        (keys :data:`safeacc.sim.world.CHANNELS`); gap and speeds never below 0."""
+    def extend(self, other: BatchSensors) -> None:
+        """Append the scenarios of ``other`` (a fresh BatchSensors, at their period 0)."""
+        self.constant = np.concatenate([self.constant, other.constant])
+        self.streams = self.streams + other.streams
+        self.random = np.concatenate([self.random, other.random])
+        self._window.extend(other._window)
+
+    def _take(self, row: int, start: int) -> np.ndarray:
+        stream = self.streams[row]
+        assert stream is not None and stream.k == start  # asked in order
+        return stream.take(CHUNK)
+
+    def measure(self, k: int | np.ndarray, true: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Measured values in period ``k`` (one for all rows, or one per row) for the true
+        ones (keys :data:`safeacc.sim.world.CHANNELS`); gap and speeds never below 0."""
         err = self.constant
         if self.random.any():
-            if not self._start <= k < self._start + self._chunk.shape[1]:
-                self._start = k
-                self._chunk = np.zeros((len(self.streams), CHUNK, len(CHANNELS)))
-                for i, s in enumerate(self.streams):
-                    if s is not None:
-                        self._chunk[i] = s.take(CHUNK)
-            err = np.where(self.random[:, None], self._chunk[:, k - self._start], err)
+            chunk = self._window.at(k, self._take, self.random)
+            err = np.where(self.random[:, None], chunk, err)
         out = {}
         for c, name in enumerate(CHANNELS):
             value = true[name] + err[:, c]
@@ -156,29 +210,44 @@ class BatchActuation:
         self.delay = np.zeros((b, size))
         self.request = np.zeros((b, size))
         self.count = np.zeros(b, dtype=np.int64)
-        self._chunk = np.zeros((b, 0))
-        self._start = 0
+        self._window = Window(b)
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
-        for name in ("latency", "random", "acting", "delay", "request", "count", "_chunk"):
+        for name in ("latency", "random", "acting", "delay", "request", "count"):
             setattr(self, name, getattr(self, name)[rows])
         self.streams = [self.streams[i] for i in rows]
+        self._window.keep(rows)
 
-    def _delays(self, k: int) -> np.ndarray:
+    def extend(self, other: BatchActuation) -> None:
+        """Append the scenarios of ``other`` (a fresh BatchActuation, at their period 0);
+        the requests in flight are kept in the wider of the two tables."""
+        width = max(self.delay.shape[1], other.delay.shape[1])
+        for name in ("delay", "request"):
+            parts = [getattr(x, name) for x in (self, other)]
+            parts = [np.pad(p, ((0, 0), (0, width - p.shape[1]))) for p in parts]
+            setattr(self, name, np.concatenate(parts))
+        for name in ("latency", "random", "acting", "count"):
+            setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
+        self.streams = self.streams + other.streams
+        self._window.extend(other._window)
+
+    def _take(self, row: int, start: int) -> np.ndarray:
+        stream = self.streams[row]
+        assert stream is not None
+        return stream.take(CHUNK)
+
+    def _delays(self, k: int | np.ndarray) -> np.ndarray:
         delay = self.latency
         if self.random.any():
-            if not self._start <= k < self._start + self._chunk.shape[1]:
-                self._start = k
-                self._chunk = np.zeros((len(self.streams), CHUNK))
-                for i, s in enumerate(self.streams):
-                    if s is not None:
-                        self._chunk[i] = s.take(CHUNK)
-            delay = np.where(self.random, self._chunk[:, k - self._start], delay)
+            delay = np.where(self.random, self._window.at(k, self._take, self.random), delay)
         return delay
 
-    def period_pieces(self, k: int, request: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The pieces (input [m/s^2], duration [s]) of period ``k`` for every scenario when
+    def period_pieces(
+        self, k: int | np.ndarray, request: np.ndarray
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The pieces (input [m/s^2], duration [s]) of period ``k`` (one for all rows, or
+        one per row) for every scenario when
         ``request`` is issued now; durations may be 0 (a piece a scenario does not have)."""
         rows = np.arange(self.count.size)
         delay = self._delays(k)
@@ -226,27 +295,33 @@ class _PerPeriod:
         self.constant = constant
         self.streams = streams
         self.varying = np.array([s is not None for s in streams], dtype=bool)
-        self._chunk = np.zeros((len(streams), 0))
-        self._start = 0
+        self._window = Window(len(streams))
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
         self.constant = self.constant[rows]
         self.streams = [self.streams[i] for i in rows]
         self.varying = self.varying[rows]
-        self._chunk = self._chunk[rows]
+        self._window.keep(rows)
 
-    def at(self, k: int) -> np.ndarray:
-        """Every scenario's value in period ``k`` (all rows at the same period)."""
+    def extend(self, other: _PerPeriod) -> None:
+        """Append the scenarios of ``other`` (a fresh one, at their period 0)."""
+        self.constant = np.concatenate([self.constant, other.constant])
+        self.streams = self.streams + other.streams
+        self.varying = np.concatenate([self.varying, other.varying])
+        self._window.extend(other._window)
+
+    def _take(self, row: int, start: int) -> np.ndarray:
+        stream = self.streams[row]
+        assert stream is not None
+        return stream.take(start, CHUNK)
+
+    def at(self, k: int | np.ndarray) -> np.ndarray:
+        """Every scenario's value in period ``k`` (one for all rows, or one per row)."""
         if not self.varying.any():
             return self.constant
-        if not self._start <= k < self._start + self._chunk.shape[1]:
-            self._start = k
-            self._chunk = np.zeros((len(self.streams), CHUNK))
-            for i, s in enumerate(self.streams):
-                if s is not None:
-                    self._chunk[i] = s.take(k, CHUNK)
-        return np.where(self.varying, self._chunk[:, k - self._start], self.constant)
+        values = self._window.at(k, self._take, self.varying)
+        return np.where(self.varying, values, self.constant)
 
 
 class _LagStream:
@@ -292,8 +367,15 @@ class BatchLags:
         )
         self._period.keep(rows)
 
-    def period(self, k: int) -> np.ndarray:
-        """[s]: every scenario's lag in period ``k`` (a direction lag's: nan, see :meth:`piece`)."""
+    def extend(self, other: BatchLags) -> None:
+        """Append the scenarios of ``other`` (a fresh BatchLags, at their period 0)."""
+        for name in ("direction", "rise", "fall"):
+            setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
+        self._period.extend(other._period)
+
+    def period(self, k: int | np.ndarray) -> np.ndarray:
+        """[s]: every scenario's lag in period ``k`` (one for all rows, or one per row; a
+        direction lag's: nan, see :meth:`piece`)."""
         return np.where(self.direction, math.nan, self._period.at(k))
 
     def piece(self, period: np.ndarray, actuator: np.ndarray, applied: np.ndarray) -> np.ndarray:
@@ -361,6 +443,12 @@ class BatchRoads:
         self.brake = self.brake[rows]
         self._grade.keep(rows)
 
-    def grade(self, k: int) -> np.ndarray:
-        """[m/s^2]: what every scenario's grade adds to the acceleration in period ``k``."""
+    def extend(self, other: BatchRoads) -> None:
+        """Append the scenarios of ``other`` (a fresh BatchRoads, at their period 0)."""
+        self.brake = np.concatenate([self.brake, other.brake])
+        self._grade.extend(other._grade)
+
+    def grade(self, k: int | np.ndarray) -> np.ndarray:
+        """[m/s^2]: what every scenario's grade adds to the acceleration in period ``k``
+        (one for all rows, or one per row)."""
         return self._grade.at(k)
