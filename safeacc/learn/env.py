@@ -79,6 +79,32 @@ def observation_array(obs: Observation) -> np.ndarray:
     )
 
 
+def period_reward(
+    weights: tuple[float, float, float, float],
+    config: Config,
+    lead_distance: float | np.ndarray,
+    duration: float | np.ndarray,
+    gap: float | np.ndarray,
+    speed: float | np.ndarray,
+    accel: float | np.ndarray,
+    collided: bool | np.ndarray,
+) -> np.ndarray:
+    """The reward of one period (module docstring) ending in the state ``gap`` [m],
+    ``speed`` [m/s], ``accel`` [m/s^2], of an episode of ``duration`` [s] whose lead
+    drives ``lead_distance`` [m]; ``weights`` (w_performance, w_occupancy, w_comfort,
+    collision_penalty).  Numbers or arrays (one element per episode: the vector
+    environment's rows), the same arithmetic."""
+    w_p, w_o, w_c, penalty = weights
+    dt = config.control.period
+    moving = np.asarray(lead_distance) > 0.0
+    reward = np.where(moving, w_p * speed * dt / np.where(moving, lead_distance, 1.0), 0.0)
+    reward = reward + w_o * (dt / duration) * config.mpc.gap_target / np.maximum(
+        gap, MIN_OCCUPANCY_GAP
+    )
+    reward = reward - w_c * (dt / duration) * accel * accel / config.safe.nominal_accel**2
+    return np.where(collided, reward - penalty, reward)
+
+
 class CarFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
     """The car-following task (module docstring)."""
 
@@ -184,16 +210,12 @@ class CarFollowingEnv(gym.Env[np.ndarray, np.ndarray]):
         nxt = loop.sense()
         cols = loop.cols
         gap, speed, accel = cols["gap"][-1], cols["ego_speed"][-1], cols["ego_accel"][-1]
-        w_p, w_o, w_c, penalty = self.weights
-        dt, duration = loop.dt, self.scenario.duration if self.scenario else 1.0
-        reward = 0.0
-        if self._lead_distance > 0.0:
-            reward += w_p * speed * dt / self._lead_distance
-        reward += w_o * (dt / duration) * m.gap_target / max(gap, MIN_OCCUPANCY_GAP)
-        reward -= w_c * (dt / duration) * accel * accel / self.config.safe.nominal_accel**2
+        duration = self.scenario.duration if self.scenario else 1.0
         terminated = loop.collided
-        if terminated:
-            reward -= penalty
+        reward = float(
+            period_reward(self.weights, self.config, self._lead_distance, duration,
+                          gap, speed, accel, terminated)
+        )  # fmt: skip
         truncated = nxt is None and not terminated
         shielded = self._ctrl is self._shielded
         info: dict[str, Any] = {

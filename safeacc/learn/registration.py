@@ -15,9 +15,12 @@ gymnasium releases (0.26-0.29) and the tools that load environment plugins from 
 points; gymnasium 1.0 dropped that plugin loading, so with the 1.x this package
 requires it is metadata only.
 
-Vectorised training uses gymnasium's own ``SyncVectorEnv`` / ``AsyncVectorEnv`` over
-this environment (``gymnasium.make_vec``); there is no batched-simulator vector
-environment.
+The registration also names the vector environment on the batched simulator,
+:class:`safeacc.learn.vec_env.CarFollowingVecEnv` (:data:`VECTOR_ENTRY_POINT`), so
+``gymnasium.make_vec(ENV_ID, num_envs=n)`` builds it (gymnasium's default
+``vectorization_mode`` when a vector entry point exists; ``vectorization_mode="sync"`` or
+``"async"`` still give gymnasium's own ``SyncVectorEnv`` / ``AsyncVectorEnv`` over the
+single environment).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ if TYPE_CHECKING:
 
 ENV_ID = "safeacc/CarFollowing-v0"
 ENTRY_POINT = "safeacc.learn.env:CarFollowingEnv"
+VECTOR_ENTRY_POINT = "safeacc.learn.vec_env:CarFollowingVecEnv"
 
 
 def register() -> None:
@@ -40,7 +44,12 @@ def register() -> None:
     import gymnasium
 
     if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point=ENTRY_POINT, disable_env_checker=False)
+        gymnasium.register(
+            id=ENV_ID,
+            entry_point=ENTRY_POINT,
+            vector_entry_point=VECTOR_ENTRY_POINT,
+            disable_env_checker=False,
+        )
 
 
 class _AfterGymnasium:
