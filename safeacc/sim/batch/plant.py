@@ -47,7 +47,7 @@ def lag_motion(
     v = v0 + u * t + da * tau * one_minus_e
     dp = v0 * t + 0.5 * u * t * t + da * tau * (t - tau * one_minus_e)
     sloped = grade != 0.0
-    if np.any(sloped):  # the scalar adds the grade's terms only on a graded road
+    if sloped.any():  # the scalar adds the grade's terms only on a graded road
         v = np.where(sloped, v + grade * t, v)
         dp = np.where(sloped, dp + 0.5 * grade * t * t, dp)
     return dp, v, u + da * (1.0 - one_minus_e)
@@ -156,11 +156,19 @@ def _stops(
     if np.any(falling_input):
         f = falling_input
         t_lo[f] = _zero_crossing(tau[f], a0[f], u[f], grade[f])
-    # Bisection on [t_lo, t_hi] with v(t_lo) >= 0 > v(t_hi); lo keeps v >= 0.
+    # Bisection on [t_lo, t_hi] with v(t_lo) >= 0 > v(t_hi); lo keeps v >= 0.  The speed
+    # is lag_motion's, term by term the same operations (so the same bits), without the
+    # distance and the acceleration it also computes.
     lo, hi = t_lo, t_hi
+    da_tau = (a0 - u) * tau  # lag_motion's da * tau
+    sloped = grade != 0.0
+    graded = bool(sloped.any())
     for _ in range(STOP_BISECTIONS):
         mid = 0.5 * (lo + hi)
-        below = lag_motion(v0, a0, u, mid, tau, grade)[1] < 0.0
+        v = v0 + u * mid + da_tau * -np.expm1(-mid / tau)
+        if graded:
+            v = np.where(sloped, v + grade * mid, v)
+        below = v < 0.0
         lo = np.where(below, lo, mid)
         hi = np.where(below, mid, hi)
     t_stop = lo
