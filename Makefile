@@ -73,6 +73,7 @@ bench: $(STAMP)
 	$(BIN)/python -m benchmarks.controllers --json results/bench/controllers.json
 	$(BIN)/python -m benchmarks.monitor_latency
 	$(BIN)/python -m benchmarks.batch --json results/bench/batch.json
+	$(BIN)/python -m benchmarks.vec_env --json results/bench/vec_env.json
 	$(BIN)/python -m benchmarks.start --json results/bench/start.json
 	$(BIN)/python -m benchmarks.readme --dir results/bench
 	$(BIN)/python -m benchmarks.robustness
