@@ -42,7 +42,10 @@ emergency rule) keeps its full authority beyond them.
 
 The section is plain data beside the others of :mod:`safeacc.core.config`, which
 imports it; it is validated by :func:`problems`, which the configuration's ``validate``
-calls (so this module imports nothing else of :mod:`safeacc.core`).
+calls (so this module imports nothing else of :mod:`safeacc.core` but the numeric
+interface :mod:`safeacc.core.numeric`, which imports nothing of it: :meth:`ACCConfig.time_gap`
+and :meth:`ACCConfig.comfort` are written once over :class:`~safeacc.core.numeric.Ops`, so
+the batched ACC runs them on arrays).
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import Any
+
+from safeacc.core.numeric import FLOAT, Num, Ops, clip
 
 ISO_MIN_TIME_GAP = 0.8
 """[s]: ISO 15622: the smallest time gap setting allowed."""
@@ -107,17 +112,22 @@ class ACCConfig:
     auto_resume_time: float = 3.0
     """[s]."""
 
-    def time_gap(self, setting: int) -> float:
-        """The time gap [s] of a setting index (clipped to the settings)."""
-        return self.time_gaps[min(max(setting, 0), len(self.time_gaps) - 1)]
+    def time_gap(self, setting: Num, ops: Ops = FLOAT) -> Num:
+        """The time gap [s] of a setting index (clipped to the settings); ``ops``:
+        :data:`~safeacc.core.numeric.FLOAT` for an int, or an integer array per scenario
+        with :data:`~safeacc.core.numpy_ops.NUMPY`."""
+        count = len(self.time_gaps)
+        index = ops.min(ops.max(setting, 0), count - 1)
+        return ops.cases(index, count, lambda k: self.time_gaps[k])
 
-    def comfort(self, speed: float) -> tuple[float, float, float]:
+    def comfort(self, speed: Num, ops: Ops = FLOAT) -> tuple[Num, Num, Num]:
         """(largest acceleration [m/s^2], largest deceleration [m/s^2, positive], largest
         jerk [m/s^3]) at ``speed`` [m/s]: the low-speed values below 5 m/s, the
-        high-speed ones above 20 m/s, linear in between."""
-        w = min(max((speed - LOW_SPEED) / (HIGH_SPEED - LOW_SPEED), 0.0), 1.0)
+        high-speed ones above 20 m/s, linear in between (on floats, or on arrays per
+        scenario with :data:`~safeacc.core.numpy_ops.NUMPY`)."""
+        w = clip((speed - LOW_SPEED) / (HIGH_SPEED - LOW_SPEED), 0.0, 1.0, ops)
 
-        def lerp(low: float, high: float) -> float:
+        def lerp(low: float, high: float) -> Num:
             return low + (high - low) * w
 
         return (
