@@ -47,9 +47,9 @@ sampling offset within the budget does not reach the emergency rule.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from safeacc.acc.machine import ACTIVE, STANDSTILL_SPEED, Conditions, DriverInput, Memory, State
 from safeacc.control.interface import MPCResult, Observation
@@ -205,7 +205,22 @@ def conditions(
     )
 
 
-def envelope_gap(p: LayerParams, speed: float) -> float:
+def _halvings(width: float, tolerance: float) -> int:
+    """How often an interval ``width`` wide is halved until it is at most ``tolerance``."""
+    count = 0
+    while width > tolerance:
+        width *= 0.5
+        count += 1
+    return count
+
+
+ENVELOPE_STEPS = _halvings(ENVELOPE_GAP_MAX, ENVELOPE_TOLERANCE)
+"""The bisection steps of :func:`envelope_gap`: the halvings of [0, ENVELOPE_GAP_MAX]
+down to ENVELOPE_TOLERANCE (every width is ENVELOPE_GAP_MAX / 2^k exactly, so each
+bisection of it takes exactly this many steps)."""
+
+
+def envelope_gap(p: LayerParams, speed: Num, ops: Ops = FLOAT) -> Num:
     """The smallest gap [m] (to ``ENVELOPE_TOLERANCE``, rounded up) at which v_max, for
     the acceleration at the comfort limit and the sampling offset ``acc.offset_budget``,
     is at least ``speed + acc.vmax_margin`` [m/s] (module docstring).
@@ -216,29 +231,35 @@ def envelope_gap(p: LayerParams, speed: float) -> float:
     newer, B t_o when it is the older: the ego may have been braking at B since).
     The rise counted was a_m t_o before, though the monitor's LeadObject is the older
     frame: at 40 ms the decision's speed was raised by 0.48 m/s (B = 12 m/s^2), of which
-    the envelope counted 0.15 m/s (a_m = 3 m/s^2 over the 50 ms budget)."""
+    the envelope counted 0.15 m/s (a_m = 3 m/s^2 over the 50 ms budget).
+
+    A bisection of [0, ENVELOPE_GAP_MAX] in :data:`ENVELOPE_STEPS` steps, each keeping
+    the half with the sought gap by ``ops.ite``, so the same arithmetic runs on floats
+    and on an array of speeds (:data:`~safeacc.core.numpy_ops.NUMPY`); 0 when the gap 0
+    is enough."""
     acc = p.acc
     budget = acc.offset_budget
-    accel = acc.comfort(speed)[0] + p.comfort_rate * budget
+    accel = acc.comfort(speed, ops)[0] + p.comfort_rate * budget
     raised = speed + max(p.max_accel, p.max_brake) * budget
     want = speed + acc.vmax_margin
 
-    def enough(gap: float) -> bool:
-        m = Measured(gap, raised, accel, 0.0)
-        return vmax_of(p, m)[1] - (raised - speed) >= want
+    def enough(gap: Num) -> Bool:
+        bnd = state_bounds(p.decision, Measured(gap, raised, accel, 0.0), ops=ops)
+        return vmax.v_max(bnd, raised, p.decision.vmax, ops) - (raised - speed) >= want
 
-    lo, hi = 0.0, ENVELOPE_GAP_MAX
-    if enough(lo):
-        return lo
-    while hi - lo > ENVELOPE_TOLERANCE:
+    lo: Num = 0.0
+    hi: Num = ENVELOPE_GAP_MAX
+    for _ in range(ENVELOPE_STEPS):
         mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if enough(mid) else (mid, hi)
-    return hi
+        ok = enough(mid)
+        lo, hi = ops.ite(ok, lo, mid), ops.ite(ok, mid, hi)
+    return ops.ite(enough(0.0), 0.0, hi)
 
 
-def time_gap_target(p: LayerParams, setting: int, speed: float) -> float:
-    """The driver's gap target d0 + t_gap v [m] (ISO 15622's time gap)."""
-    return p.acc.standstill_gap + p.acc.time_gap(setting) * max(speed, 0.0)
+def time_gap_target(p: LayerParams, setting: Num, speed: Num, ops: Ops = FLOAT) -> Num:
+    """The driver's gap target d0 + t_gap v [m] (ISO 15622's time gap) for the time-gap
+    ``setting`` (an index) at ``speed`` [m/s]."""
+    return p.acc.standstill_gap + p.acc.time_gap(setting, ops) * ops.max(speed, 0.0)
 
 
 def tracking_deficit(p: LayerParams) -> float:
@@ -258,14 +279,18 @@ def tracking_deficit(p: LayerParams) -> float:
     return p.closing_error / p.acc.approach_gain
 
 
-def gap_reference(p: LayerParams, setting: int, speed: float) -> float:
-    """The gap [m] the MPC is asked to keep: the time gap, at least the envelope gap
-    plus the :func:`tracking_deficit` (so that the car stays ``acc.vmax_margin`` below
-    v_max wherever within the declared errors steady following settles)."""
-    return max(time_gap_target(p, setting, speed), envelope_gap(p, speed) + tracking_deficit(p))
+def gap_reference(p: LayerParams, setting: Num, speed: Num, ops: Ops = FLOAT) -> Num:
+    """The gap [m] the MPC is asked to keep at ``speed`` [m/s]: the time gap, at least the
+    envelope gap plus the :func:`tracking_deficit` (so that the car stays
+    ``acc.vmax_margin`` below v_max wherever within the declared errors steady following
+    settles)."""
+    return ops.max(
+        time_gap_target(p, setting, speed, ops),
+        envelope_gap(p, speed, ops) + tracking_deficit(p),
+    )
 
 
-def approach_speed(p: LayerParams, gap_error: float, lead_speed: float) -> float:
+def approach_speed(p: LayerParams, gap_error: Num, lead_speed: Num, ops: Ops = FLOAT) -> Num:
     """The speed [m/s] at which to approach a target ``gap_error`` [m] beyond the gap
     reference: the lead's speed plus the closing speed from which the error is taken
     up at ``acc.approach_brake``, sqrt(2 b_a e), and near the reference the linear
@@ -277,13 +302,13 @@ def approach_speed(p: LayerParams, gap_error: float, lead_speed: float) -> float
     (below :data:`STOPPED_LEAD`) the braking curve alone (0 inside the reference), so
     the car comes to a stop at the reference instead of creeping towards it."""
     acc = p.acc
-    if gap_error < 0.0 and lead_speed >= STOPPED_LEAD:
-        return max(lead_speed - min(-acc.approach_gain * gap_error, p.closing_error), 0.0)
-    e = max(gap_error, 0.0)
-    braking = math.sqrt(2.0 * acc.approach_brake * e)
-    if lead_speed < STOPPED_LEAD:  # stop at the reference in finite time, not creep
-        return braking
-    return lead_speed + min(braking, acc.approach_gain * e)
+    stopped = lead_speed < STOPPED_LEAD
+    back_off = ops.max(lead_speed - ops.min(-acc.approach_gain * gap_error, p.closing_error), 0.0)
+    e = ops.max(gap_error, 0.0)
+    braking = ops.sqrt(2.0 * acc.approach_brake * e)
+    # behind a stopped lead: stop at the reference in finite time, not creep
+    closing = ops.ite(stopped, braking, lead_speed + ops.min(braking, acc.approach_gain * e))
+    return ops.ite(ops.and_(gap_error < 0.0, ops.not_(stopped)), back_off, closing)
 
 
 ESTIMATE_GAINS = (0.3, 0.2, 0.3, 0.3, 0.2)
@@ -292,6 +317,28 @@ lead acceleration (:func:`estimate`)."""
 RETARGET_GAP = 3.0
 """[m]: a gap measurement this far from the estimate is a new target (cut-in, cut-out):
 the estimate restarts from the measurement."""
+
+
+class Fields(NamedTuple):
+    """The numbers of an :class:`~safeacc.control.interface.Observation`, without its
+    checks: floats, or arrays with one element per scenario (the batched ACC,
+    :mod:`safeacc.acc.batch`, with :data:`~safeacc.core.numpy_ops.NUMPY`)."""
+
+    gap: Num
+    """[m]."""
+    ego_speed: Num
+    """[m/s]."""
+    ego_accel: Num
+    """[m/s^2]."""
+    lead_speed: Num
+    """[m/s]."""
+    lead_accel: Num
+    """[m/s^2]."""
+
+
+def fields(obs: Observation) -> Fields:
+    """The numbers of ``obs``."""
+    return Fields(obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed, obs.lead_accel)
 
 
 def estimate(
@@ -304,36 +351,74 @@ def estimate(
     controller only (the proved decision takes the measurements with their declared
     errors): measurement errors that change sign each period made the MPC's requests
     change with them, and the monitor's lead acceleration, a difference of two lead
-    speeds 0.1 s apart, moves by 10 m/s^2 when their errors flip."""
+    speeds 0.1 s apart, moves by 10 m/s^2 when their errors flip.  The arithmetic:
+    :func:`filtered`."""
     if before is None:
         return obs
+    return Observation(*filtered(p, fields(before), fields(obs), previous))
+
+
+def filtered(
+    p: LayerParams, before: Fields, obs: Fields, previous: Num, ops: Ops = FLOAT
+) -> Fields:
+    """:func:`estimate` of an estimate ``before``: on floats, or on arrays per scenario."""
     dt = p.period
     travel, v_pred, a_pred = lag_motion(before.ego_speed, before.ego_accel, previous, dt, p.lag)
-    lead_pred = max(before.lead_speed + before.lead_accel * dt, 0.0)
+    lead_pred = ops.max(before.lead_speed + before.lead_accel * dt, 0.0)
     gap_pred = before.gap + 0.5 * (before.lead_speed + lead_pred) * dt - travel
     g_v, g_a, g_d, g_l, g_la = ESTIMATE_GAINS
-    v = max(v_pred + g_v * (obs.ego_speed - v_pred), 0.0)
+    v = ops.max(v_pred + g_v * (obs.ego_speed - v_pred), 0.0)
     a = a_pred + g_a * (obs.ego_accel - a_pred)
-    if abs(obs.gap - gap_pred) > RETARGET_GAP:
-        return Observation(obs.gap, v, a, obs.lead_speed, 0.0)
+    miss = obs.gap - gap_pred
+    retarget = ops.or_(miss > RETARGET_GAP, miss < -RETARGET_GAP)  # |miss| > RETARGET_GAP
     gap = gap_pred + g_d * (obs.gap - gap_pred)
-    lead = max(lead_pred + g_l * (obs.lead_speed - lead_pred), 0.0)
+    lead = ops.max(lead_pred + g_l * (obs.lead_speed - lead_pred), 0.0)
     lead_accel = before.lead_accel + g_la * (obs.lead_accel - before.lead_accel)
-    return Observation(gap, v, a, lead, lead_accel)
+    return Fields(
+        ops.ite(retarget, obs.gap, gap),
+        v,
+        a,
+        ops.ite(retarget, obs.lead_speed, lead),
+        ops.ite(retarget, 0.0, lead_accel),
+    )
 
 
 def predict(p: LayerParams, obs: Observation, previous: float) -> Observation:
     """``obs`` moved forward by the latency L under the request ``previous`` [m/s^2]
     still acting (the model's lag, the lead's measured acceleration held): the state the
     new request will meet when it reaches the actuator (latency compensation; the MPC
-    itself plans from the instant of the measurement)."""
+    itself plans from the instant of the measurement).  The arithmetic:
+    :func:`predicted`."""
+    if p.latency <= 0.0:
+        return obs
+    return Observation(*predicted(p, fields(obs), previous))
+
+
+def predicted(p: LayerParams, obs: Fields, previous: Num, ops: Ops = FLOAT) -> Fields:
+    """:func:`predict` on floats, or on arrays per scenario."""
     lat = p.latency
     if lat <= 0.0:
         return obs
     dp, v, a = lag_motion(obs.ego_speed, obs.ego_accel, previous, lat, p.lag)
-    lead_v = max(obs.lead_speed + obs.lead_accel * lat, 0.0)
+    lead_v = ops.max(obs.lead_speed + obs.lead_accel * lat, 0.0)
     lead_dp = 0.5 * (obs.lead_speed + lead_v) * lat
-    return Observation(obs.gap + lead_dp - dp, max(v, 0.0), a, lead_v, obs.lead_accel)
+    return Fields(obs.gap + lead_dp - dp, ops.max(v, 0.0), a, lead_v, obs.lead_accel)
+
+
+def virtual_target(
+    p: LayerParams, setting: Num, set_speed: Num, obs: Fields, ops: Ops = FLOAT
+) -> tuple[Num, Num, Num]:
+    """(gap [m], speed [m/s], acceleration [m/s^2]) of the virtual target the MPC is
+    asked about while a lead is detected (:func:`advanced_observation`), for the
+    driver's time-gap ``setting`` (an index) and ``set_speed`` [m/s]."""
+    error = obs.gap - gap_reference(p, setting, obs.ego_speed, ops)
+    speed = approach_speed(p, error, obs.lead_speed, ops)
+    follow = ops.and_(error <= 0.0, speed <= set_speed)
+    return (
+        p.mpc_gap_target + ops.min(error, 0.0),
+        ops.min(speed, set_speed),
+        ops.ite(follow, obs.lead_accel, 0.0),
+    )
 
 
 def advanced_observation(
@@ -342,21 +427,14 @@ def advanced_observation(
     """What the MPC is asked in an ACTIVE state: a virtual target at the MPC's own gap
     target d_c plus the gap error to the reference where it is negative (too close),
     moving at the smaller of the set speed and the approach speed (:func:`approach_speed`;
-    module docstring).  ``obs`` is the measured observation (already moved by
-    :func:`predict`), ``target`` whether a lead is detected."""
+    module docstring; :func:`virtual_target`); without a target, at d_c moving at the
+    set speed.  ``obs`` is the measured observation (already moved by :func:`predict`),
+    ``target`` whether a lead is detected."""
     assert mem.set_speed is not None
     if not target:
         return Observation(p.mpc_gap_target, obs.ego_speed, obs.ego_accel, mem.set_speed, 0.0)
-    error = obs.gap - gap_reference(p, mem.time_gap_setting, obs.ego_speed)
-    speed = approach_speed(p, error, obs.lead_speed)
-    lead_accel = obs.lead_accel if error <= 0.0 and speed <= mem.set_speed else 0.0
-    return Observation(
-        p.mpc_gap_target + min(error, 0.0),
-        obs.ego_speed,
-        obs.ego_accel,
-        min(speed, mem.set_speed),
-        lead_accel,
-    )
+    gap, speed, accel = virtual_target(p, mem.time_gap_setting, mem.set_speed, fields(obs))
+    return Observation(gap, obs.ego_speed, obs.ego_accel, speed, accel)
 
 
 def shape(p: LayerParams, res: MPCResult, speed: float) -> MPCResult:
@@ -368,20 +446,21 @@ def shape(p: LayerParams, res: MPCResult, speed: float) -> MPCResult:
     declared world it drove steady following into a limit cycle (speed swinging by
     +-1.8 m/s, RMS jerk 1.8 m/s^3, against 0.02 m/s^3 without it, measured on the
     scenario of ``tests/acc/test_controller.py``); the MPC's own input weight keeps the
-    jerk low, and :mod:`safeacc.acc.comfort` checks it against ``acc.jerk_*``."""
+    jerk low, and :mod:`safeacc.acc.comfort` checks it against ``acc.jerk_*``.  The
+    arithmetic: :func:`shaped`."""
     if not res.ok:
         return res
-    accel, brake, _ = p.acc.comfort(speed)
-    u = clip(res.u0, -brake, accel)
-    return MPCResult(
-        ok=True,
-        v_mpc=res.v_mpc + p.speed_gain * (u - res.u0),
-        u0=u,
-        status=res.status,
-        iterations=res.iterations,
-        solve_time_s=res.solve_time_s,
-        retried=res.retried,
-    )
+    v_mpc, u0 = shaped(p, res.v_mpc, res.u0, speed)
+    return res._replace(ok=True, v_mpc=v_mpc, u0=u0)
+
+
+def shaped(p: LayerParams, v_mpc: Num, u0: Num, speed: Num, ops: Ops = FLOAT) -> tuple[Num, Num]:
+    """(predicted speed [m/s], first input [m/s^2]) of a proposal ``(v_mpc, u0)`` held
+    inside the comfort limits at ``speed`` [m/s] (:func:`shape`): on floats, or on arrays
+    per scenario."""
+    accel, brake, _ = p.acc.comfort(speed, ops)
+    u = clip(u0, -brake, accel, ops)
+    return v_mpc + p.speed_gain * (u - u0), u
 
 
 def hysteresis(p: LayerParams, res: MPCResult, mode: int, v_safe: float, v_max: float) -> MPCResult:
@@ -390,28 +469,37 @@ def hysteresis(p: LayerParams, res: MPCResult, mode: int, v_safe: float, v_max: 
     v_safe) is taken as the bound itself, so the Switch stays in that mode until the
     proposal has left the band.  The Switch's obligations hold for any proposal, so
     for this one (the request it leads to is the tracking law towards the bound with
-    the proposal's feedforward: continuous at the band's edge)."""
+    the proposal's feedforward: continuous at the band's edge).  The arithmetic:
+    :func:`held`."""
     if not res.ok:
         return res
+    v = held(p, res.v_mpc, mode, v_safe, v_max)
+    return res if v == res.v_mpc else res._replace(v_mpc=v)  # outside the band: res
+
+
+def held(p: LayerParams, v_mpc: Num, mode: Num, v_safe: Num, v_max: Num, ops: Ops = FLOAT) -> Num:
+    """The predicted speed [m/s] of a proposal with :func:`hysteresis` (``mode``: the
+    Switch's mode of the period before, :mod:`safeacc.core.switch` codes; ``v_safe``,
+    ``v_max`` [m/s] its bounds): on floats, or on arrays per scenario."""
     h = p.acc.hysteresis
-    v = res.v_mpc
-    if mode == switch.VMAX and v_max - h < v < v_max:
-        v = v_max
-    elif mode == switch.SAFE and v_safe < v < v_safe + h:
-        v = v_safe
-    else:
-        return res
-    return MPCResult(
-        ok=True, v_mpc=v, u0=res.u0, status=res.status, iterations=res.iterations,
-        solve_time_s=res.solve_time_s, retried=res.retried,
-    )  # fmt: skip
+    to_max = ops.and_(mode == switch.VMAX, v_max - h < v_mpc, v_mpc < v_max)
+    to_safe = ops.and_(mode == switch.SAFE, v_safe < v_mpc, v_mpc < v_safe + h)
+    return ops.ite(to_max, v_max, ops.ite(to_safe, v_safe, v_mpc))
 
 
 def driver_plan(p: LayerParams, inp: DriverInput, speed: float) -> MPCResult:
     """The driver's demand as a plan for ``decide``: ``(v + u_d / k, u_d)`` with u_d the
-    pedals' demand clipped to [-b, a_m]; the tracking law then gives exactly u_d."""
-    u = clip(inp.driver_accel, -p.brake, p.max_accel)
-    return MPCResult(True, speed + u / p.gain, u, "driver", 0, 0.0)
+    pedals' demand clipped to [-b, a_m]; the tracking law then gives exactly u_d
+    (:func:`driver_proposal`)."""
+    v, u = driver_proposal(p, inp.driver_accel, speed)
+    return MPCResult(True, v, u, "driver", 0, 0.0)
+
+
+def driver_proposal(p: LayerParams, demand: Num, speed: Num, ops: Ops = FLOAT) -> tuple[Num, Num]:
+    """(v + u_d / k [m/s], u_d [m/s^2]) of :func:`driver_plan` for the pedals' ``demand``
+    [m/s^2] at ``speed`` [m/s]: on floats, or on arrays per scenario."""
+    u = clip(demand, -p.brake, p.max_accel, ops)
+    return speed + u / p.gain, u
 
 
 @dataclass(frozen=True)
@@ -455,20 +543,47 @@ def select(
     6e), so the ACC may lower the decision's request, never raise it (D1 of
     ``proofs/driving.py``): the Switch's v_safe, a floor for the paper's efficiency,
     never drives the car above the driver's set speed.  OFF, STANDBY, OVERRIDE:
-    :func:`driver_request` (D2).
+    :func:`driver_request` (D2).  The arithmetic: :func:`choose`.
     """
-    brake_c = p.acc.comfort(speed)[1]
-    if mem.state in ACTIVE:
-        cap = proposal.u0 if proposal.ok else float(d.accel)
-        if mem.state == State.HOLD:
-            cap = min(cap, -p.acc.hold_brake)
-        request = float(active_request(float(d.accel), cap, p.brake))
-        own = cap <= float(d.accel) or bool(d.mode == switch.MPC)
-        emergency = bool(d.emergency)
-        hard = request < -brake_c - 1e-9 and speed >= STANDSTILL_SPEED
-        mode = switch.MPC if own and not emergency else int(d.mode)
-        return Selection(request, mode, False, mem.take_over or emergency or hard, emergency)
-    request, ok = driver_request(p, d.bounds, inp.driver_accel, pending, float(d.accel))
-    if ok:
-        return Selection(float(request), switch.MPC, True, mem.take_over, False)
-    return Selection(float(request), int(d.mode), False, True, True)
+    sel = choose(
+        p, mem.state in ACTIVE, mem.state == State.HOLD, mem.take_over, inp.driver_accel,
+        d, proposal.ok, proposal.u0, pending, speed,
+    )  # fmt: skip
+    return Selection(
+        float(sel.request), int(sel.mode), bool(sel.driver), bool(sel.take_over), bool(sel.fcw)
+    )
+
+
+def choose(
+    p: LayerParams,
+    active: Bool,
+    hold: Bool,
+    take_over: Bool,
+    demand: Num,
+    d: Decision,
+    ok: Bool,
+    u0: Num,
+    pending: Sequence[Num],
+    speed: Num,
+    ops: Ops = FLOAT,
+) -> Selection:
+    """:func:`select` on numbers: ``active`` (the state is ACTIVE), ``hold`` (it is HOLD),
+    ``take_over`` (the machine's take-over request), the driver's ``demand`` [m/s^2],
+    the proposal's ``ok`` and first input ``u0`` [m/s^2]; on floats, or on arrays per
+    scenario (a :class:`Selection` of arrays)."""
+    decided = d.accel
+    cap = ops.ite(ok, u0, decided)
+    cap = ops.ite(hold, ops.min(cap, -p.acc.hold_brake), cap)
+    active_req = active_request(decided, cap, p.brake, ops)
+    own = ops.or_(cap <= decided, d.mode == switch.MPC)
+    active_mode = ops.ite(ops.and_(own, ops.not_(d.emergency)), switch.MPC, d.mode)
+    brake_c = p.acc.comfort(speed, ops)[1]
+    hard = ops.and_(active_req < -brake_c - 1e-9, speed >= STANDSTILL_SPEED)
+    driver_req, kept = driver_request(p, d.bounds, demand, pending, decided, ops)
+    return Selection(
+        request=ops.ite(active, active_req, driver_req),
+        mode=ops.ite(active, active_mode, ops.ite(kept, switch.MPC, d.mode)),
+        driver=ops.and_(ops.not_(active), kept),
+        take_over=ops.or_(take_over, ops.ite(active, ops.or_(d.emergency, hard), ops.not_(kept))),
+        fcw=ops.ite(active, d.emergency, ops.not_(kept)),
+    )
