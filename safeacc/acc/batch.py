@@ -13,20 +13,28 @@ same steps as ``ACCController.step``:
 2. the proposal, on arrays: in an ACTIVE state the MPC
    (:class:`safeacc.sim.batch.mpc.BatchMPC` of :func:`safeacc.acc.layer.mpc_config`)
    asked with the driver's references, after the estimate and the latency prediction
-   (:func:`estimate`, :func:`predict`: :func:`~safeacc.acc.layer.estimate`,
-   :func:`~safeacc.acc.layer.predict`), as the virtual target of
-   :func:`~safeacc.acc.layer.advanced_observation` (the envelope gap's bisection too:
-   :func:`envelope_gap`), then :func:`~safeacc.acc.layer.shape` and
-   :func:`~safeacc.acc.layer.hysteresis`; elsewhere the driver's demand
-   (:func:`~safeacc.acc.layer.driver_plan`);
-3. the proved decision :func:`safeacc.core.hybrid.decide` and the request selection of
-   :func:`~safeacc.acc.layer.select` on arrays, with the proved layer functions
-   :func:`~safeacc.acc.layer.active_request` and :func:`~safeacc.acc.layer.driver_request`
-   run on :data:`~safeacc.core.numpy_ops.NUMPY`.
+   (:func:`~safeacc.acc.layer.filtered` for the rows with an estimate, the others
+   start from the measurement; :func:`~safeacc.acc.layer.predicted`), as the virtual
+   target of :func:`~safeacc.acc.layer.advanced_observation`
+   (:func:`~safeacc.acc.layer.virtual_target` for the rows with a target: the gap
+   reference with the envelope gap's fixed-step bisection, the approach speed), then
+   the comfort limits and the hysteresis (:func:`~safeacc.acc.layer.shaped`,
+   :func:`~safeacc.acc.layer.held`); elsewhere the driver's demand
+   (:func:`~safeacc.acc.layer.driver_proposal`);
+3. the proved decision :func:`safeacc.core.hybrid.decide` and the request selection
+   :func:`~safeacc.acc.layer.choose` (:func:`~safeacc.acc.layer.select` on numbers, with
+   the proved :func:`~safeacc.acc.layer.active_request` and
+   :func:`~safeacc.acc.layer.driver_request`).
 
-The array forms repeat the float functions' arithmetic operation for operation, so a row
-gets the one-by-one controller's numbers (``tests/sim/batch/test_acc.py`` compares whole
-runs and the ACC state of every period).
+Every step runs the one-by-one ACC's own functions: the state machine per row, and the
+numbers by the layer's functions, written once over :class:`safeacc.core.numeric.Ops`
+(as ``hybrid.decide`` is) and called here with :data:`~safeacc.core.numpy_ops.NUMPY`,
+where the one-by-one ACC calls them with :data:`~safeacc.core.numeric.FLOAT`; numpy's
+element-wise operations round as Python's,
+so a row gets the one-by-one controller's numbers (``tests/sim/batch/test_acc.py``
+compares the functions element by element, whole runs and the ACC state of every
+period).  This module keeps only the batch's bookkeeping: the rows' memories, estimates,
+pending requests and modes, and which rows each step applies to.
 """
 
 from __future__ import annotations
@@ -39,11 +47,8 @@ from safeacc.acc import layer, machine
 from safeacc.acc.controller import SENSOR_RANGE, Script
 from safeacc.acc.machine import ACTIVE, Conditions, Memory, State
 from safeacc.core import hybrid, safe_controller, switch, vmax
-from safeacc.core.acc_config import HIGH_SPEED, LOW_SPEED, ACCConfig
 from safeacc.core.config import Config, validate
 from safeacc.core.hybrid import state_bounds
-from safeacc.core.model import lag_motion
-from safeacc.core.numeric import clip
 from safeacc.core.numpy_ops import NUMPY
 from safeacc.core.uncertainty import Measured
 from safeacc.sim.batch.mpc import BatchMPC
@@ -54,97 +59,9 @@ NAME = "acc"
 ACTIVE_CODES = np.array(sorted(ACTIVE), dtype=np.int8)
 
 
-def comfort(acc: ACCConfig, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:meth:`ACCConfig.comfort`'s (acceleration, deceleration) [m/s^2] per speed [m/s]."""
-    w = np.minimum(np.maximum((speed - LOW_SPEED) / (HIGH_SPEED - LOW_SPEED), 0.0), 1.0)
-    accel = acc.comfort_accel_low + (acc.comfort_accel_high - acc.comfort_accel_low) * w
-    brake = acc.comfort_brake_low + (acc.comfort_brake_high - acc.comfort_brake_low) * w
-    return accel, brake
-
-
-def envelope_gap(p: layer.LayerParams, speed: np.ndarray) -> np.ndarray:
-    """:func:`safeacc.acc.layer.envelope_gap` of every speed [m/s]: the same bisection,
-    each row halving its own interval while it is wider than the tolerance."""
-    acc = p.acc
-    budget = acc.offset_budget
-    accel = comfort(acc, speed)[0] + p.comfort_rate * budget
-    raised = speed + max(p.max_accel, p.max_brake) * budget
-    want = speed + acc.vmax_margin
-    zero = np.zeros_like(speed)
-
-    def enough(gap: np.ndarray) -> np.ndarray:
-        bnd = state_bounds(p.decision, Measured(gap, raised, accel, zero), ops=NUMPY)
-        v_limit = vmax.v_max(bnd, raised, p.decision.vmax, NUMPY)
-        return np.asarray(v_limit - (raised - speed) >= want)
-
-    lo = np.zeros_like(speed)
-    hi = np.full_like(speed, layer.ENVELOPE_GAP_MAX)
-    at_zero = enough(lo)
-    while (wide := ~at_zero & (hi - lo > layer.ENVELOPE_TOLERANCE)).any():
-        mid = 0.5 * (lo + hi)
-        ok = enough(mid)
-        hi = np.where(wide & ok, mid, hi)
-        lo = np.where(wide & ~ok, mid, lo)
-    return np.where(at_zero, 0.0, hi)
-
-
-def approach_speed(p: layer.LayerParams, error: np.ndarray, lead: np.ndarray) -> np.ndarray:
-    """:func:`safeacc.acc.layer.approach_speed` per row."""
-    acc = p.acc
-    back_off = np.maximum(lead - np.minimum(-acc.approach_gain * error, p.closing_error), 0.0)
-    e = np.maximum(error, 0.0)
-    braking = np.sqrt(2.0 * acc.approach_brake * e)
-    closing = lead + np.minimum(braking, acc.approach_gain * e)
-    stopped = lead < layer.STOPPED_LEAD
-    return np.where((error < 0.0) & ~stopped, back_off, np.where(stopped, braking, closing))
-
-
-OBSERVED = ("gap", "ego_speed", "ego_accel", "lead_speed", "lead_accel")
-"""The columns of an observation on arrays (those of
-:class:`safeacc.control.interface.Observation`)."""
-
-
-def estimate(
-    p: layer.LayerParams,
-    before: np.ndarray,
-    estimated: np.ndarray,
-    obs: np.ndarray,
-    previous: np.ndarray,
-) -> np.ndarray:
-    """:func:`safeacc.acc.layer.estimate` per row: the estimates ``before`` (rows x
-    :data:`OBSERVED`; a row not ``estimated`` starts from its measurement) moved one
-    period under the requests ``previous`` [m/s^2] and corrected towards ``obs``."""
-    before = np.where(estimated[:, None], before, obs)
-    dt = p.period
-    b_gap, b_speed, b_accel, b_lead, b_lead_accel = before.T
-    o_gap, o_speed, o_accel, o_lead, o_lead_accel = obs.T
-    # model.lag_motion's closed form is elementwise (its t and tau are scalars here).
-    travel, v_pred, a_pred = lag_motion(b_speed, b_accel, previous, dt, p.lag)  # type: ignore[arg-type]
-    lead_pred = np.maximum(b_lead + b_lead_accel * dt, 0.0)
-    gap_pred = b_gap + 0.5 * (b_lead + lead_pred) * dt - travel
-    g_v, g_a, g_d, g_l, g_la = layer.ESTIMATE_GAINS
-    v = np.maximum(v_pred + g_v * (o_speed - v_pred), 0.0)
-    a = a_pred + g_a * (o_accel - a_pred)
-    retarget = np.abs(o_gap - gap_pred) > layer.RETARGET_GAP
-    gap = np.where(retarget, o_gap, gap_pred + g_d * (o_gap - gap_pred))
-    lead = np.maximum(lead_pred + g_l * (o_lead - lead_pred), 0.0)
-    lead = np.where(retarget, o_lead, lead)
-    lead_accel = np.where(retarget, 0.0, b_lead_accel + g_la * (o_lead_accel - b_lead_accel))
-    out = np.stack([gap, v, a, lead, lead_accel], axis=1)
-    return np.where(estimated[:, None], out, obs)
-
-
-def predict(p: layer.LayerParams, x: np.ndarray, previous: np.ndarray) -> tuple[np.ndarray, ...]:
-    """:func:`safeacc.acc.layer.predict` per row of ``x`` (rows x :data:`OBSERVED`), as
-    the columns of :data:`OBSERVED`."""
-    gap, speed, accel, lead, lead_accel = x.T
-    lat = p.latency
-    if lat <= 0.0:
-        return gap, speed, accel, lead, lead_accel
-    dp, v, a = lag_motion(speed, accel, previous, lat, p.lag)  # type: ignore[arg-type]
-    lead_v = np.maximum(lead + lead_accel * lat, 0.0)
-    lead_dp = 0.5 * (lead + lead_v) * lat
-    return gap + lead_dp - dp, np.maximum(v, 0.0), np.asarray(a), lead_v, lead_accel
+OBSERVED = layer.Fields._fields
+"""The columns of an observation on arrays (those of :class:`safeacc.acc.layer.Fields`,
+which are :class:`safeacc.control.interface.Observation`'s)."""
 
 
 class BatchACC:
@@ -223,8 +140,9 @@ class BatchACC:
         active = np.isin(state, ACTIVE_CODES)
         demand = np.array([inp.driver_accel for inp in inputs], dtype=float)
         # The proposal: the driver's plan (layer.driver_plan) unless ACTIVE.
-        u0 = clip(demand, -p.brake, p.max_accel, NUMPY)
-        v_mpc = m.ego_speed + u0 / p.gain
+        v_mpc, u0 = (
+            np.array(x, dtype=float) for x in layer.driver_proposal(p, demand, m.ego_speed, NUMPY)
+        )
         ok = np.ones(n, dtype=bool)
         rows = np.flatnonzero(active)
         self.estimated &= active
@@ -236,7 +154,13 @@ class BatchACC:
             p.decision, self.level, pending, m, np.where(use, v_mpc, 0.0),
             np.where(use, u0, 0.0), use, ops=NUMPY,
         )  # fmt: skip
-        request, mode = self._select(state, demand, d, u0, ok, pending, m.ego_speed)
+        take_over = np.array([mem.take_over for mem in self.memory], dtype=bool)
+        sel = layer.choose(
+            p, active, state == State.HOLD, take_over, demand, d, ok, u0, pending, m.ego_speed,
+            NUMPY,
+        )  # fmt: skip
+        request = np.asarray(sel.request, dtype=float)
+        mode = np.asarray(sel.mode)
         self.level = np.asarray(d.level, dtype=np.int64)
         if self.pending.shape[1]:
             self.pending = np.concatenate([request[:, None], self.pending[:, :-1]], axis=1)
@@ -262,91 +186,50 @@ class BatchACC:
         p = self.params
         obs = np.stack([*(x[rows] for x in m), lead_accel[rows]], axis=1)
         last = self.last[rows]
-        filtered = estimate(p, self.estimate[rows], self.estimated[rows], obs, last)
+        # layer.estimate: the rows with an estimate filtered, the others from the measurement.
+        filtered = obs.copy()
+        known = np.flatnonzero(self.estimated[rows])
+        if known.size:
+            before = layer.Fields(*self.estimate[rows][known].T)
+            now = layer.Fields(*obs[known].T)
+            filtered[known] = np.stack(layer.filtered(p, before, now, last[known], NUMPY), axis=1)
         self.estimate[rows], self.estimated[rows] = filtered, True
-        gap, speed, accel, lead, lead_acc = predict(p, filtered, last)
+        ahead = layer.predicted(p, layer.Fields(*filtered.T), last, NUMPY)
         mems = [self.memory[int(r)] for r in rows]
         set_speed = np.array([mem.set_speed for mem in mems], dtype=float)
-        q = self._advanced(mems, set_speed, gap, speed, lead, lead_acc, target[rows])
+        setting = np.array([mem.time_gap_setting for mem in mems], dtype=np.int64)
+        q = self._advanced(set_speed, setting, ahead, target[rows])
         sides = self.sides[rows]
-        ok, v_mpc, u0, stats = self.mpc.solve(q[0], speed, accel, q[1], q[2], sides)
+        ok, v_mpc, u0, stats = self.mpc.solve(
+            q[0], ahead.ego_speed, ahead.ego_accel, q[1], q[2], sides
+        )
         self.sides[rows] = sides
         self.qp.add(stats)
-        # layer.shape at the measured speed.
         measured = Measured(*(x[rows] for x in m))
-        c_accel, c_brake = comfort(p.acc, measured.ego_speed)
-        shaped = np.minimum(np.maximum(u0, -c_brake), c_accel)
-        v_mpc = np.where(ok, v_mpc + p.speed_gain * (shaped - u0), v_mpc)
-        u0 = np.where(ok, shaped, u0)
+        shaped_v, shaped_u = layer.shaped(p, v_mpc, u0, measured.ego_speed, NUMPY)
+        v_mpc, u0 = np.where(ok, shaped_v, v_mpc), np.where(ok, shaped_u, u0)
         # layer.hysteresis around the Switch's bounds of the period before the decision.
         bnd = state_bounds(p.decision, measured, ops=NUMPY)
         v_max = vmax.v_max(bnd, measured.ego_speed, p.decision.vmax, NUMPY)
         _, v_safe = safe_controller.safe_step(
             p.decision.ladder, self.level[rows], bnd.gap, bnd.lead_speed, NUMPY
         )
-        low = np.minimum(v_safe, v_max)
-        h = p.acc.hysteresis
-        mode = self.mode[rows]
-        to_max = ok & (mode == switch.VMAX) & (v_max - h < v_mpc) & (v_mpc < v_max)
-        to_safe = ok & (mode == switch.SAFE) & (low < v_mpc) & (v_mpc < low + h)
-        v_mpc = np.where(to_max, v_max, np.where(to_safe, low, v_mpc))
-        return ok, v_mpc, u0
+        hold = layer.held(p, v_mpc, self.mode[rows], np.minimum(v_safe, v_max), v_max, NUMPY)
+        return ok, np.where(ok, hold, v_mpc), u0
 
     def _advanced(
-        self,
-        mems: list[Memory],
-        set_speed: np.ndarray,
-        gap: np.ndarray,
-        speed: np.ndarray,
-        lead: np.ndarray,
-        lead_accel: np.ndarray,
-        target: np.ndarray,
+        self, set_speed: np.ndarray, setting: np.ndarray, ahead: layer.Fields, target: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gap, lead speed, lead acceleration) of :func:`safeacc.acc.layer.advanced_observation`
-        per row: the virtual target (ego speed and acceleration are the observation's)."""
+        per row: the virtual target (ego speed and acceleration are the observation's);
+        :func:`safeacc.acc.layer.virtual_target` for the rows with a target."""
         p = self.params
-        out_gap = np.full(gap.size, p.mpc_gap_target)
+        out_gap = np.full(set_speed.size, p.mpc_gap_target)
         out_lead = set_speed.copy()
-        out_accel = np.zeros(gap.size)
+        out_accel = np.zeros(set_speed.size)
         rows = np.flatnonzero(target)
         if rows.size:
-            v = speed[rows]
-            time_gap = np.array([p.acc.time_gap(mems[int(r)].time_gap_setting) for r in rows])
-            timed = p.acc.standstill_gap + time_gap * np.maximum(v, 0.0)
-            reference = np.maximum(timed, envelope_gap(p, v) + layer.tracking_deficit(p))
-            error = gap[rows] - reference
-            approach = approach_speed(p, error, lead[rows])
-            top = set_speed[rows]
-            follow = (error <= 0.0) & (approach <= top)
-            out_gap[rows] = p.mpc_gap_target + np.minimum(error, 0.0)
-            out_lead[rows] = np.minimum(approach, top)
-            out_accel[rows] = np.where(follow, lead_accel[rows], 0.0)
+            seen = layer.Fields(*(np.asarray(x)[rows] for x in ahead))
+            virtual = layer.virtual_target(p, setting[rows], set_speed[rows], seen, NUMPY)
+            out_gap[rows], out_lead[rows], out_accel[rows] = virtual
         return out_gap, out_lead, out_accel
-
-    def _select(
-        self,
-        state: np.ndarray,
-        demand: np.ndarray,
-        d: hybrid.Decision,
-        u0: np.ndarray,
-        ok: np.ndarray,
-        pending: tuple[np.ndarray, ...],
-        speed: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(request [m/s^2], mode reported) of :func:`safeacc.acc.layer.select` per row."""
-        p = self.params
-        decided = np.asarray(d.accel, dtype=float)
-        dmode = np.asarray(d.mode, dtype=np.int64)
-        emergency = np.asarray(d.emergency, dtype=bool)
-        active = np.isin(state, ACTIVE_CODES)
-        # ACTIVE: the decision's request lowered to the proposal (D1).
-        cap = np.where(ok, u0, decided)
-        cap = np.where(state == State.HOLD, np.minimum(cap, -p.acc.hold_brake), cap)
-        own = (cap <= decided) | (dmode == switch.MPC)
-        active_req = np.asarray(layer.active_request(decided, cap, p.brake, NUMPY), dtype=float)
-        active_mode = np.where(own & ~emergency, switch.MPC, dmode)
-        # OFF, STANDBY, OVERRIDE: the driver's demand while admissible (D2).
-        driver_req, kept = layer.driver_request(p, d.bounds, demand, pending, decided, NUMPY)
-        driver_mode = np.where(kept, switch.MPC, dmode)
-        request = np.where(active, active_req, np.asarray(driver_req, dtype=float))
-        return request, np.where(active, active_mode, driver_mode)

@@ -2,8 +2,9 @@
 each scenario with the falsifier's scripted driver (safeacc.falsify.drivers) in the
 declared world it draws: the Agreement criteria of safeacc.sim.batch.compare (same
 collisions, min gaps within 1 cm, every request within 1e-3 m/s^2 outside ties until the
-states separate) and the ACC state of every period before the separation.  The array
-forms of the layer functions against the float ones, element by element."""
+states separate) and the ACC state of every period before the separation.  The
+layer functions (written once over safeacc.core.numeric.Ops) on NUMPY against FLOAT,
+element by element."""
 
 from __future__ import annotations
 
@@ -13,10 +14,12 @@ import numpy as np
 import pytest
 
 from safeacc.acc import layer
-from safeacc.acc.batch import BatchACC, approach_speed, envelope_gap, estimate, predict
+from safeacc.acc.batch import BatchACC
 from safeacc.acc.controller import ACCController, Script
-from safeacc.control.interface import Observation
+from safeacc.acc.machine import DriverInput
+from safeacc.control.interface import MPCResult, Observation
 from safeacc.core.config import Config
+from safeacc.core.numpy_ops import NUMPY
 from safeacc.falsify import drivers, worlds
 from safeacc.falsify.families import PARAMETRIC, Context, sample
 from safeacc.sim.batch.compare import STATE_TOL, Agreement
@@ -33,15 +36,38 @@ PARAMS = layer.LayerParams.from_config(CONFIG)
 def test_envelope_gap_and_approach_speed_on_arrays_are_the_float_ones() -> None:
     rng = np.random.default_rng(2)
     speed = np.concatenate([[0.0, 5.0, 20.0, 32.0], rng.uniform(0.0, 40.0, 300)])
-    env = envelope_gap(PARAMS, speed)
+    env = layer.envelope_gap(PARAMS, speed, NUMPY)
     assert [float(x) for x in env] == [layer.envelope_gap(PARAMS, float(v)) for v in speed]
+    setting = rng.integers(-1, len(CONFIG.acc.time_gaps) + 1, speed.size)
+    ref = layer.gap_reference(PARAMS, setting, speed, NUMPY)
+    want_ref = [
+        layer.gap_reference(PARAMS, int(k), float(v)) for k, v in zip(setting, speed, strict=True)
+    ]
+    assert [float(x) for x in ref] == want_ref
     error = rng.uniform(-30.0, 100.0, 400) * (rng.random(400) > 0.05)
     lead = rng.uniform(0.0, 30.0, 400) * (rng.random(400) > 0.2)
-    got = approach_speed(PARAMS, error, lead)
+    got = layer.approach_speed(PARAMS, error, lead, NUMPY)
     want = [
         layer.approach_speed(PARAMS, float(e), float(v)) for e, v in zip(error, lead, strict=True)
     ]
     assert [float(x) for x in got] == want
+
+
+def test_the_envelope_bisection_takes_its_fixed_steps() -> None:
+    """ENVELOPE_STEPS halvings take [0, ENVELOPE_GAP_MAX] to the tolerance, one fewer not."""
+    width = layer.ENVELOPE_GAP_MAX / 2**layer.ENVELOPE_STEPS
+    assert width <= layer.ENVELOPE_TOLERANCE < 2 * width
+
+
+def test_comfort_and_time_gap_on_arrays_are_the_float_ones() -> None:
+    acc = CONFIG.acc
+    speed = np.concatenate([[-1.0, 0.0, 5.0, 12.5, 20.0, 40.0], np.linspace(0.0, 40.0, 97)])
+    limits = acc.comfort(speed, NUMPY)
+    for i, v in enumerate(speed):
+        assert tuple(float(x[i]) for x in limits) == acc.comfort(float(v))
+    setting = np.arange(-2, len(acc.time_gaps) + 2)
+    gaps = acc.time_gap(setting, NUMPY)
+    assert [float(x) for x in gaps] == [acc.time_gap(int(k)) for k in setting]
 
 
 def test_estimate_and_predict_on_arrays_are_the_float_ones() -> None:
@@ -50,19 +76,42 @@ def test_estimate_and_predict_on_arrays_are_the_float_ones() -> None:
     low, high = [0.0, 0.0, -8.0, 0.0, -8.0], [150.0, 35.0, 3.0, 35.0, 3.0]
     obs = rng.uniform(low, high, (n, 5))
     before = np.maximum(obs + rng.normal(0.0, [4.0, 0.5, 0.5, 0.5, 0.5], (n, 5)), low)
-    estimated = rng.random(n) > 0.2
     previous = rng.uniform(-8.0, 3.0, n)
-    got = estimate(PARAMS, before, estimated, obs, previous)
-    ahead = predict(PARAMS, got, previous)
+    got = layer.filtered(PARAMS, layer.Fields(*before.T), layer.Fields(*obs.T), previous, NUMPY)
+    ahead = layer.predicted(PARAMS, got, previous, NUMPY)
     retargets = 0
     for i in range(n):
-        prior = Observation(*before[i]) if estimated[i] else None
-        want = layer.estimate(PARAMS, prior, Observation(*obs[i]), float(previous[i]))
-        assert tuple(float(x) for x in got[i]) == astuple(want), i
+        want = layer.estimate(
+            PARAMS, Observation(*before[i]), Observation(*obs[i]), float(previous[i])
+        )
+        assert tuple(float(c[i]) for c in got) == astuple(want), i
         moved = layer.predict(PARAMS, want, float(previous[i]))
         assert tuple(float(c[i]) for c in ahead) == astuple(moved), i
-        retargets += bool(estimated[i] and want.lead_accel == 0.0)
+        retargets += want.lead_accel == 0.0
     assert retargets > 10  # both branches of the retarget test
+
+
+def test_shape_hysteresis_and_the_driver_plan_on_arrays_are_the_float_ones() -> None:
+    rng = np.random.default_rng(6)
+    n = 400
+    v_mpc, u0 = rng.uniform(0.0, 35.0, n), rng.uniform(-10.0, 5.0, n)
+    speed, mode = rng.uniform(0.0, 35.0, n), rng.integers(0, 3, n)
+    v_max = v_mpc + rng.uniform(-1.0, 1.0, n)
+    v_safe = np.minimum(v_mpc + rng.uniform(-1.0, 1.0, n), v_max)
+    got_v, got_u = layer.shaped(PARAMS, v_mpc, u0, speed, NUMPY)
+    got_held = layer.held(PARAMS, v_mpc, mode, v_safe, v_max, NUMPY)
+    plan_v, plan_u = layer.driver_proposal(PARAMS, u0, speed, NUMPY)
+    changed = 0
+    for i in range(n):
+        res = MPCResult(True, float(v_mpc[i]), float(u0[i]), "solved", 1, 0.0)
+        shaped = layer.shape(PARAMS, res, float(speed[i]))
+        assert (float(got_v[i]), float(got_u[i])) == (shaped.v_mpc, shaped.u0), i
+        kept = layer.hysteresis(PARAMS, res, int(mode[i]), float(v_safe[i]), float(v_max[i]))
+        assert float(got_held[i]) == kept.v_mpc, i
+        changed += kept.v_mpc != res.v_mpc
+        plan = layer.driver_plan(PARAMS, DriverInput(driver_accel=float(u0[i])), float(speed[i]))
+        assert (float(plan_v[i]), float(plan_u[i])) == (plan.v_mpc, plan.u0), i
+    assert changed > 10  # both sides of the hysteresis band
 
 
 def _compare(n: int, seed: int) -> tuple[Agreement, int]:
