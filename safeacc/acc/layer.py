@@ -2,7 +2,8 @@
 request out, the proved decision unchanged in between.
 
 Per period (the simulator's :class:`safeacc.acc.controller.ACCController` and the
-monitor's :mod:`safeacc.monitor.driver` run the same functions):
+monitor's :mod:`safeacc.monitor.driver` run the same functions, and the batched
+simulator's :class:`safeacc.acc.batch.BatchACC` too, on arrays):
 
 1. :func:`conditions`: what the state machine needs, among it whether the state is
    inside the proved invariant (:func:`inside`: the proved check
@@ -43,6 +44,19 @@ inside the reference steady following may settle when the measured closing speed
 by its declared bound.  Asking for no less keeps steady following inside v_max with a
 margin: the Switch does not fall to v_max every period (the chatter of issue 14) and a
 sampling offset within the budget does not reach the emergency rule.
+
+The arithmetic is written once over :class:`safeacc.core.numeric.Ops` (its rules: no
+Python ``if``, ``min``, ``max`` or ``abs`` on a number, ``ops.ite`` instead, loops of a
+fixed length), as :func:`safeacc.core.hybrid.decide` is: the functions taking ``ops``
+run on floats (:data:`~safeacc.core.numeric.FLOAT`, the default) and on numpy arrays
+with one element per scenario (:data:`~safeacc.core.numpy_ops.NUMPY`, the batched ACC).
+Those working on the float API's types (:func:`estimate`, :func:`predict`,
+:func:`advanced_observation`, :func:`shape`, :func:`hysteresis`, :func:`driver_plan`,
+:func:`select`: an :class:`~safeacc.control.interface.Observation`, an
+:class:`~safeacc.control.interface.MPCResult`, the machine's
+:class:`~safeacc.acc.machine.Memory`) unpack them and call their number forms
+(:func:`filtered`, :func:`predicted`, :func:`virtual_target`, :func:`shaped`,
+:func:`held`, :func:`driver_proposal`, :func:`choose`).
 """
 
 from __future__ import annotations
