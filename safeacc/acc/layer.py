@@ -56,7 +56,8 @@ Those working on the float API's types (:func:`estimate`, :func:`predict`,
 :class:`~safeacc.control.interface.MPCResult`, the machine's
 :class:`~safeacc.acc.machine.Memory`) unpack them and call their number forms
 (:func:`filtered`, :func:`predicted`, :func:`virtual_target`, :func:`shaped`,
-:func:`held`, :func:`driver_proposal`, :func:`choose`).
+:func:`held`, :func:`driver_proposal`, :func:`active_selection` and
+:func:`driver_selection`; :func:`choose` is both, per row).
 """
 
 from __future__ import annotations
@@ -557,14 +558,69 @@ def select(
     6e), so the ACC may lower the decision's request, never raise it (D1 of
     ``proofs/driving.py``): the Switch's v_safe, a floor for the paper's efficiency,
     never drives the car above the driver's set speed.  OFF, STANDBY, OVERRIDE:
-    :func:`driver_request` (D2).  The arithmetic: :func:`choose`.
+    :func:`driver_request` (D2).  The arithmetic: :func:`active_selection`,
+    :func:`driver_selection`.
     """
-    sel = choose(
-        p, mem.state in ACTIVE, mem.state == State.HOLD, mem.take_over, inp.driver_accel,
-        d, proposal.ok, proposal.u0, pending, speed,
-    )  # fmt: skip
+    if mem.state in ACTIVE:
+        sel = active_selection(
+            p, mem.state == State.HOLD, mem.take_over, d, proposal.ok, proposal.u0, speed
+        )
+    else:
+        sel = driver_selection(p, mem.take_over, inp.driver_accel, d, pending)
     return Selection(
         float(sel.request), int(sel.mode), bool(sel.driver), bool(sel.take_over), bool(sel.fcw)
+    )
+
+
+def active_selection(
+    p: LayerParams,
+    hold: Bool,
+    take_over: Bool,
+    d: Decision,
+    ok: Bool,
+    u0: Num,
+    speed: Num,
+    ops: Ops = FLOAT,
+) -> Selection:
+    """:func:`select` in an ACTIVE state, on numbers: ``hold`` (the state is HOLD),
+    ``take_over`` (the machine's take-over request), the proposal's ``ok`` and first
+    input ``u0`` [m/s^2], the measured ``speed`` [m/s]; on floats, or on arrays per
+    scenario (a :class:`Selection` of arrays)."""
+    decided = d.accel
+    cap = ops.ite(ok, u0, decided)
+    cap = ops.ite(hold, ops.min(cap, -p.acc.hold_brake), cap)
+    request = active_request(decided, cap, p.brake, ops)
+    own = ops.or_(cap <= decided, d.mode == switch.MPC)
+    brake_c = p.acc.comfort(speed, ops)[1]
+    hard = ops.and_(request < -brake_c - 1e-9, speed >= STANDSTILL_SPEED)
+    return Selection(
+        request=request,
+        mode=ops.ite(ops.and_(own, ops.not_(d.emergency)), switch.MPC, d.mode),
+        driver=False,
+        take_over=ops.or_(take_over, d.emergency, hard),
+        fcw=d.emergency,
+    )
+
+
+def driver_selection(
+    p: LayerParams,
+    take_over: Bool,
+    demand: Num,
+    d: Decision,
+    pending: Sequence[Num],
+    ops: Ops = FLOAT,
+) -> Selection:
+    """:func:`select` in OFF, STANDBY and OVERRIDE, on numbers: ``take_over`` (the
+    machine's take-over request), the driver's ``demand`` [m/s^2], the requests
+    ``pending`` before this period's (the latest first); on floats, or on arrays per
+    scenario."""
+    request, kept = driver_request(p, d.bounds, demand, pending, d.accel, ops)
+    return Selection(
+        request=request,
+        mode=ops.ite(kept, switch.MPC, d.mode),
+        driver=kept,
+        take_over=ops.or_(take_over, ops.not_(kept)),
+        fcw=ops.not_(kept),
     )
 
 
@@ -581,23 +637,15 @@ def choose(
     speed: Num,
     ops: Ops = FLOAT,
 ) -> Selection:
-    """:func:`select` on numbers: ``active`` (the state is ACTIVE), ``hold`` (it is HOLD),
-    ``take_over`` (the machine's take-over request), the driver's ``demand`` [m/s^2],
-    the proposal's ``ok`` and first input ``u0`` [m/s^2]; on floats, or on arrays per
-    scenario (a :class:`Selection` of arrays)."""
-    decided = d.accel
-    cap = ops.ite(ok, u0, decided)
-    cap = ops.ite(hold, ops.min(cap, -p.acc.hold_brake), cap)
-    active_req = active_request(decided, cap, p.brake, ops)
-    own = ops.or_(cap <= decided, d.mode == switch.MPC)
-    active_mode = ops.ite(ops.and_(own, ops.not_(d.emergency)), switch.MPC, d.mode)
-    brake_c = p.acc.comfort(speed, ops)[1]
-    hard = ops.and_(active_req < -brake_c - 1e-9, speed >= STANDSTILL_SPEED)
-    driver_req, kept = driver_request(p, d.bounds, demand, pending, decided, ops)
+    """:func:`select` on numbers, for a state ACTIVE or not (``active``): the
+    :func:`active_selection` or the :func:`driver_selection` (both are computed; the
+    batched ACC's rows differ in their states)."""
+    a = active_selection(p, hold, take_over, d, ok, u0, speed, ops)
+    b = driver_selection(p, take_over, demand, d, pending, ops)
     return Selection(
-        request=ops.ite(active, active_req, driver_req),
-        mode=ops.ite(active, active_mode, ops.ite(kept, switch.MPC, d.mode)),
-        driver=ops.and_(ops.not_(active), kept),
-        take_over=ops.or_(take_over, ops.ite(active, ops.or_(d.emergency, hard), ops.not_(kept))),
-        fcw=ops.ite(active, d.emergency, ops.not_(kept)),
+        request=ops.ite(active, a.request, b.request),
+        mode=ops.ite(active, a.mode, b.mode),
+        driver=ops.ite(active, a.driver, b.driver),
+        take_over=ops.ite(active, a.take_over, b.take_over),
+        fcw=ops.ite(active, a.fcw, b.fcw),
     )
