@@ -16,10 +16,12 @@ import pytest
 from safeacc.acc import layer
 from safeacc.acc.batch import BatchACC
 from safeacc.acc.controller import ACCController, Script
-from safeacc.acc.machine import DriverInput
+from safeacc.acc.machine import ACTIVE, DriverInput, Memory, State
 from safeacc.control.interface import MPCResult, Observation
+from safeacc.core import hybrid
 from safeacc.core.config import Config
 from safeacc.core.numpy_ops import NUMPY
+from safeacc.core.uncertainty import Measured
 from safeacc.falsify import drivers, worlds
 from safeacc.falsify.families import PARAMETRIC, Context, sample
 from safeacc.sim.batch.compare import STATE_TOL, Agreement
@@ -112,6 +114,48 @@ def test_shape_hysteresis_and_the_driver_plan_on_arrays_are_the_float_ones() -> 
         plan = layer.driver_plan(PARAMS, DriverInput(driver_accel=float(u0[i])), float(speed[i]))
         assert (float(plan_v[i]), float(plan_u[i])) == (plan.v_mpc, plan.u0), i
     assert changed > 10  # both sides of the hysteresis band
+
+
+def test_choose_on_arrays_is_select_per_row() -> None:
+    """layer.choose on NUMPY (both branches, picked per row) against layer.select on
+    FLOAT (the state's branch only), for decisions of random measurements in every
+    state, with and without a take-over request, an MPC answer and a HOLD cap."""
+    rng = np.random.default_rng(8)
+    n = 600
+    p = PARAMS.decision
+    m = Measured(
+        rng.uniform(0.0, 120.0, n), rng.uniform(0.0, 35.0, n), rng.uniform(-6.0, 3.0, n),
+        rng.uniform(0.0, 35.0, n),
+    )  # fmt: skip
+    level = rng.integers(0, len(p.ladder.levels), n)
+    pending = tuple(rng.uniform(-6.0, 3.0, n) for _ in p.initial_pending())
+    v_mpc, u0 = m.ego_speed + rng.uniform(-3.0, 3.0, n), rng.uniform(-8.0, 4.0, n)
+    ok = rng.random(n) > 0.2
+    state = rng.integers(0, len(State), n)
+    take_over, demand = rng.random(n) > 0.7, rng.uniform(-10.0, 4.0, n)
+    d = hybrid.decide(p, level, pending, m, v_mpc, u0, ok, ops=NUMPY)
+    active = np.isin(state, sorted(ACTIVE))
+    got = layer.choose(
+        PARAMS, active, state == State.HOLD, take_over, demand, d, ok, u0, pending,
+        m.ego_speed, NUMPY,
+    )  # fmt: skip
+    seen = set()
+    for i in range(n):
+        row = Measured(*(float(x[i]) for x in m))
+        before = tuple(float(x[i]) for x in pending)
+        di = hybrid.decide(
+            p, int(level[i]), before, row, float(v_mpc[i]), float(u0[i]), bool(ok[i])
+        )
+        mem = Memory(state=State(int(state[i])), set_speed=20.0, take_over=bool(take_over[i]))
+        proposal = MPCResult(bool(ok[i]), float(v_mpc[i]), float(u0[i]), "solved", 1, 0.0)
+        inp = DriverInput(driver_accel=float(demand[i]))
+        want = layer.select(PARAMS, mem, inp, di, proposal, before, row.ego_speed)
+        assert (
+            float(got.request[i]), int(got.mode[i]), bool(got.driver[i]),
+            bool(got.take_over[i]), bool(got.fcw[i]),
+        ) == astuple(want), i  # fmt: skip
+        seen.add((bool(active[i]), want.driver, want.fcw, want.take_over))
+    assert len(seen) >= 6  # the branches: ACTIVE or not, the demand kept or not, ...
 
 
 def _compare(n: int, seed: int) -> tuple[Agreement, int]:
