@@ -5,12 +5,14 @@ The ACC (:mod:`safeacc.acc.layer`) sits on top of the proved decision
 obligation runs the very function the simulator and the monitor run, on z3 terms:
 
 * D1 (ACTIVE states: speed control, following, standstill hold): the request
-  :func:`safeacc.acc.layer.active_request` sends, for ANY ACC proposal (the comfort
-  proposal, the hold braking), is -b or lies in [-b, a_m] at most the decision's request.
-  With 5c (the decision's request is -b or admissible) and 6d/6e (a smaller request in
-  [-b, a_m] is admissible when a larger one is), the request sent is -b or admissible:
-  5d applies to it as to the decision's, so the ACC keeps the invariant and never
-  commands more than v_max allows in any active state.
+  :func:`safeacc.acc.layer.active_selection` sends, for ANY ACC proposal (the comfort
+  proposal, the hold braking) and ANY decision, is -b, or lies in [-b, a_m] at most the
+  decision's request, or is the ACC's own request clipped to [-b, a_m] that passes the
+  admissibility test (when the emergency rule did not fire).  With 5c (the decision's
+  request is -b or admissible) and 6d/6e (a smaller request in [-b, a_m] is admissible
+  when a larger one is), the request sent is -b or admissible: 5d applies to it as to
+  the decision's, so the ACC keeps the invariant and never commands more than v_max
+  allows in any active state.
 * D2 (OFF, STANDBY, OVERRIDE: the driver drives): :func:`safeacc.acc.layer.driver_request`
   sends the driver's demand (clipped to [-b, a_m]) exactly when it passes the
   admissibility test, and the decision's request otherwise.  So the system never brakes
@@ -69,15 +71,33 @@ def _state(config: Config, ops: Z3Ops) -> tuple[Any, ...]:
 
 
 def active_lowers(config: Config) -> Query:
-    """Assume the decision's request u in [-b, a_m] (5c's range) and ANY ACC cap c.
-    Claim: the ACC's request is -b, or it lies in [-b, a_m] and is at most u."""
+    """Assume any measurements, age >= 0, pending requests in [-b, a_m], the decision's
+    request u in [-b, a_m] (5c's range), ANY emergency flag and Switch mode, and ANY
+    ACC proposal (its flag and first input), hold state and speed.  Claim: the request
+    :func:`safeacc.acc.layer.active_selection` sends is -b; or it lies in [-b, a_m] and
+    is at most u; or it is the ACC's own request (the proposal, with the hold braking)
+    clipped to [-b, a_m], it passes the admissibility test, and the emergency rule did
+    not fire."""
     ops = fresh_ops()
-    p = _params(config)
-    u, cap = reals("decided cap")
+    p, _, bnd, pending, domain, show, _ = _state(config, ops)
+    u, u0, speed = reals("decided u0 speed")
+    ok, hold, emergency, take_over = z3.Bools("ok hold emergency take_over")
+    d = SimpleNamespace(accel=u, emergency=emergency, mode=z3.Int("mode"), bounds=bnd)
+    sel = layer.active_selection(p, hold, take_over, d, ok, u0, speed, pending, ops)
+    req = real(sel.request)
+    # the ACC's own request, built as the code builds it (the same terms)
+    cap = ops.ite(ok, u0, u)
+    cap = ops.ite(hold, ops.min(cap, -p.acc.hold_brake), cap)
+    own = clip(cap, -p.brake, p.max_accel, ops)
+    admissible = vmax.admissible(bnd, own, pending, p.decision.vmax, ops)
     b, top = real(p.brake), real(p.max_accel)
-    req = real(layer.active_request(u, cap, p.brake, ops))
-    claim = z3.Or(req == -b, z3.And(req >= -b, req <= top, req <= u))
-    return Query(ops, [u >= -b, u <= top], claim, {"decided": u, "cap": cap, "request": req})
+    claim = z3.Or(
+        req == -b,
+        z3.And(req >= -b, req <= top, req <= u),
+        z3.And(z3.Not(emergency), req == real(own), admissible, req >= -b, req <= top),
+    )
+    show = {**show, "decided": u, "u0": u0, "request": req}
+    return Query(ops, [*domain, u >= -b, u <= top], claim, show)
 
 
 def driver_kept(config: Config) -> Query:
@@ -117,7 +137,11 @@ def engage_inside(config: Config) -> Query:
 
 
 OBLIGATIONS = (
-    Obligation("D1", "ACC active: request is -b or at most the decision's", active_lowers),
+    Obligation(
+        "D1",
+        "ACC active: request -b, at most the decision's, or its own admissible",
+        active_lowers,
+    ),
     Obligation("D2", "ACC off/standby/override: driver's demand iff admissible", driver_kept),
     Obligation("D3", "ACC engages only inside the invariant", engage_inside),
 )

@@ -551,20 +551,24 @@ def select(
     shaped MPC proposal in an ACTIVE state), ``pending`` the requests before it (the
     latest first), ``speed`` [m/s] the measured ego speed.
 
-    ACTIVE: the smaller of the decision's request and the ACC's proposal (at a
-    standstill in HOLD at most -``acc.hold_brake``), never below -b.  The decision's
-    request is -b or admissible (obligation 5c), and a smaller request in [-b, a_m] is
-    admissible when a larger one is (the reach bound grows with the request, 6d and
-    6e), so the ACC may lower the decision's request, never raise it (D1 of
-    ``proofs/driving.py``): the Switch's v_safe, a floor for the paper's efficiency,
-    never drives the car above the driver's set speed.  OFF, STANDBY, OVERRIDE:
+    ACTIVE: in SAFE mode the ACC's proposal (at a standstill in HOLD at most
+    -``acc.hold_brake``) clipped to [-b, a_m] when it passes the admissibility test and
+    the emergency rule did not fire, else the smaller of the decision's request and the
+    proposal, never below -b.  The decision's request is -b or admissible (obligation
+    5c), and a smaller request in [-b, a_m] is admissible when a larger one is (the reach
+    bound grows with the request, 6d and 6e), so the ACC may lower the decision's
+    request, and raise it only to an admissible request (D1 of ``proofs/driving.py``):
+    the Switch's v_safe, a floor for the paper's efficiency, never drives the car above
+    the driver's set speed, and SAFE mode's nominal braking does not reach the bus while
+    the ACC's own request keeps the invariant.  OFF, STANDBY, OVERRIDE:
     :func:`driver_request` (D2).  The arithmetic: :func:`active_selection`,
     :func:`driver_selection`.
     """
     if mem.state in ACTIVE:
         sel = active_selection(
-            p, mem.state == State.HOLD, mem.take_over, d, proposal.ok, proposal.u0, speed
-        )
+            p, mem.state == State.HOLD, mem.take_over, d, proposal.ok, proposal.u0, speed,
+            pending,
+        )  # fmt: skip
     else:
         sel = driver_selection(p, mem.take_over, inp.driver_accel, d, pending)
     return Selection(
@@ -580,17 +584,32 @@ def active_selection(
     ok: Bool,
     u0: Num,
     speed: Num,
+    pending: Sequence[Num],
     ops: Ops = FLOAT,
 ) -> Selection:
     """:func:`select` in an ACTIVE state, on numbers: ``hold`` (the state is HOLD),
     ``take_over`` (the machine's take-over request), the proposal's ``ok`` and first
-    input ``u0`` [m/s^2], the measured ``speed`` [m/s]; on floats, or on arrays per
-    scenario (a :class:`Selection` of arrays)."""
+    input ``u0`` [m/s^2], the measured ``speed`` [m/s], the requests ``pending`` before
+    this period's (the latest first); on floats, or on arrays per scenario (a
+    :class:`Selection` of arrays).
+
+    In SAFE mode (and the emergency rule not fired) the ACC's own request (its proposal,
+    or the hold braking) passes when it is admissible, as the driver's demand does
+    (:func:`driver_request`, D2); otherwise the decision's request lowered to it
+    (:func:`active_request`, D1).  Without the first branch SAFE mode's nominal braking
+    -b_n reached the bus whenever the tracking request towards v_safe left the nominal
+    reach bound, though the ACC's lower proposal kept the invariant: -3 and +3 m/s^2 in
+    turn every period while following (issue 14, chatter).  In VMAX mode the decision's
+    tracking of v_max stays the ceiling (passing an admissible +3 there alternates with
+    that tracking every other period at the v_max edge)."""
     decided = d.accel
     cap = ops.ite(ok, u0, decided)
     cap = ops.ite(hold, ops.min(cap, -p.acc.hold_brake), cap)
-    request = active_request(decided, cap, p.brake, ops)
-    own = ops.or_(cap <= decided, d.mode == switch.MPC)
+    lowered = active_request(decided, cap, p.brake, ops)
+    passed, kept = driver_request(p, d.bounds, cap, pending, lowered, ops)
+    raise_ok = ops.and_(d.mode == switch.SAFE, ops.not_(d.emergency))
+    request = ops.ite(raise_ok, passed, lowered)
+    own = ops.or_(ops.or_(cap <= decided, d.mode == switch.MPC), ops.and_(kept, raise_ok))
     brake_c = p.acc.comfort(speed, ops)[1]
     hard = ops.and_(request < -brake_c - 1e-9, speed >= STANDSTILL_SPEED)
     return Selection(
@@ -640,7 +659,7 @@ def choose(
     """:func:`select` on numbers, for a state ACTIVE or not (``active``): the
     :func:`active_selection` or the :func:`driver_selection` (both are computed; the
     batched ACC's rows differ in their states)."""
-    a = active_selection(p, hold, take_over, d, ok, u0, speed, ops)
+    a = active_selection(p, hold, take_over, d, ok, u0, speed, pending, ops)
     b = driver_selection(p, take_over, demand, d, pending, ops)
     return Selection(
         request=ops.ite(active, a.request, b.request),

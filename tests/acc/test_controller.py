@@ -17,7 +17,7 @@ from safeacc.core import vmax
 from safeacc.core.config import Config
 from safeacc.core.hybrid import state_bounds
 from safeacc.core.uncertainty import Measured
-from safeacc.sim.scenarios import Scenario, from_profile
+from safeacc.sim.scenarios import Scenario, from_profile, sinusoid
 from safeacc.sim.simulation import Trace, simulate
 from safeacc.sim.world import World
 from tests.conftest import PAPER_BRAKES
@@ -258,6 +258,19 @@ def test_cut_in_and_cut_out_are_target_changes(kind: str) -> None:
         assert trace.ego_speed[-1] == pytest.approx(25.0, abs=0.3)
         after = [(r, v) for r, v in zip(recs, trace.ego_speed, strict=False) if r.time > 20.0]
         assert all(r.request <= CONFIG.acc.comfort(v)[0] + 1e-9 for r, v in after)
+
+
+def test_safe_modes_nominal_braking_does_not_chatter_on_the_bus() -> None:
+    """Issue 14: the paper's sinusoid A = 3 m/s, T = 20 s from its start (10 m, at rest).
+    Following, SAFE mode's request alternated between the tracking towards v_safe (+3
+    m/s^2) and the nominal braking (-3) each period, and the ACC sent it: 387 request
+    jumps of 2 m/s^2 or more in 100 s.  Now the ACC's own admissible proposal passes in
+    SAFE mode (D1): 9 such jumps."""
+    drive = script((0.0, "main_on"), (0.5, "set"), *ups(1.0, 10))
+    trace, recs = run(sinusoid(3.0, 20.0), drive)
+    jumps = np.abs(np.diff([r.request for r in recs])) >= 2.0
+    assert not trace.collided and not any(r.emergency for r in recs)
+    assert int(jumps.sum()) <= 10
 
 
 def test_the_acc_never_sends_more_than_the_decision_or_than_v_max_allows() -> None:

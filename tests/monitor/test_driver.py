@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import can
 import pytest
 
+from safeacc.acc import layer
 from safeacc.acc.comfort import figures
 from safeacc.acc.controller import Action, Script, script
 from safeacc.acc.machine import State
@@ -102,7 +103,11 @@ def run(
 
 
 def following(duration: float = 40.0) -> Scenario:
-    return from_profile([0.0, duration], [20.0, 20.0], 50.0, 20.0)
+    """Both at 20 m/s, 50 m apart or, when the ACC's gap reference is longer (the
+    defaults' 8 m/s^2 brakes: 56.5 m), 2 m beyond it: steady following from the start."""
+    p = layer.LayerParams.from_config(CONFIG)
+    gap = max(50.0, layer.gap_reference(p, CONFIG.acc.time_gap_default, 20.0) + 2.0)
+    return from_profile([0.0, duration], [20.0, 20.0], gap, 20.0)
 
 
 def engaged(ups: int = 5) -> Script:
