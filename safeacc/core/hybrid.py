@@ -17,7 +17,9 @@ the controller's memory (automaton level, its last ``pending_count`` requests):
 3. v_max for the bounds (:mod:`safeacc.core.vmax`), a bound on the *measured* speed;
 4. the Switch picks the target speed from v_mpc, v_safe, v_max (:mod:`safeacc.core.switch`);
    if the MPC failed (or missed its deadline), v_mpc is replaced by v_safe, so the
-   Switch picks the Safe Controller;
+   Switch picks the Safe Controller; while the measured speed is above v_max the MPC's
+   plan is not taken (its input need not be admissible there even with v_mpc below
+   v_max): mode VMAX, target v_max;
 5. the acceleration request realises the chosen policy: the MPC's own first input, or
    the speed-tracking law towards v_safe at the nominal rates, or towards v_max at the
    vehicle's full rates, capped so the braking-equivalent speed stays below W(d);
@@ -252,6 +254,10 @@ def decide(
     new_level, v_safe = safe_controller.safe_step(p.ladder, level, bnd.gap, bnd.lead_speed, ops)
     v_limit = vmax.v_max(bnd, m.ego_speed, p.vmax, ops)
     target, mode = switch.switch(ops.ite(mpc_ok, v_mpc, v_safe), v_safe, v_limit, ops)
+    # Above v_max the MPC's plan is not taken (its input may not be admissible there,
+    # even with v_mpc below v_max): the v_max policy brings the speed back under v_max.
+    leave = ops.and_(mode == switch.MPC, m.ego_speed > v_limit)
+    target, mode = ops.ite(leave, v_limit, target), ops.ite(leave, switch.VMAX, mode)
     brake, top = p.vmax.brake, p.vmax.max_accel
     speed = m.ego_speed
     # Feedforward from the MPC's plan when there is one (see safeacc.core.tracking).

@@ -15,6 +15,8 @@ import can
 import pytest
 
 from safeacc.can_bridge import database
+from safeacc.core import hybrid
+from safeacc.core.uncertainty import Measured
 from safeacc.monitor import MonitorOptions
 from safeacc.monitor import faults as F
 from safeacc.sim.scenarios import sudden_brake
@@ -141,6 +143,53 @@ def test_a_monitor_started_mid_drive_brakes_only_as_the_invariant_needs() -> Non
     outside = start(30.0)
     assert outside.stats.engaged_inside is False
     assert outside.records[0].mode == "EMERGENCY"
+
+
+def first_inside_gap(speed: float) -> float:
+    """[m]: the least whole gap at which ``engage_check`` takes a car at ``speed`` behind a
+    lead at that speed (nothing measured to accelerate) inside the invariant."""
+    p = hybrid.DecisionParams.from_config(CONFIG)
+    gap = 1.0
+    while not hybrid.engage_check(p, Measured(gap, speed, 0.0, speed)):
+        gap += 1.0
+    return gap
+
+
+@pytest.mark.parametrize(
+    ("speed", "below", "above"), [(25.0, None, None), (15.0, 4.0, 12.0), (30.0, 4.0, 12.0)]
+)
+def test_a_monitor_engaged_inside_the_invariant_never_brakes_at_the_emergency_rate(
+    speed: float, below: float | None, above: float | None
+) -> None:
+    """A monitor started mid-drive at ``speed``, behind a lead at the same constant speed,
+    over a sweep of the initial gap (25 m/s: 30-80 m; 15 and 30 m/s: around where
+    ``engage_check`` starts to take the state inside), 1 m apart.  Old: at 48 m (25 m/s,
+    b = 12 m/s^2) the first two periods braked towards v_max, and in the third the
+    measured speed was still above v_max while the MPC's v_mpc (its plan one period
+    ahead, slowed by the lag) was below it: the Switch chose MPC mode, its input (+3
+    m/s^2) failed the admissibility test, and the emergency rule sent -b, without a
+    cause (0 m/s^2 was admissible).  Now above v_max the MPC's plan is not taken: the
+    v_max policy brings the speed back under v_max.  Whenever the monitor engaged
+    inside: no EMERGENCY period, no collision, no command above v_max."""
+    if below is None or above is None:
+        gaps = range(30, 81)
+    else:
+        start = first_inside_gap(speed)
+        gaps = range(int(start - below), int(start + above) + 1)
+    engaged = 0
+    for gap in gaps:
+        scenario = sudden_brake(0.0, 30.0, 12.0, base_speed=speed, duration=3.0,
+                                initial_gap=float(gap), initial_ego_speed=speed)  # fmt: skip
+        r = run(scenario)
+        check_invariants(r)
+        if not r.stats.engaged_inside:
+            continue
+        engaged += 1
+        modes = [(x.mode, x.accel_request) for x in r.records]
+        assert all(x.mode != "EMERGENCY" for x in r.records), (gap, modes)
+        assert r.stats.emergency_periods == 0, (gap, modes)
+    assert engaged > 5  # the sweep reaches inside the invariant
+    assert engaged < len(gaps)  # and starts outside it
 
 
 @pytest.fixture(scope="module")
