@@ -82,7 +82,9 @@ def active_lowers(config: Config) -> Query:
     p, _, bnd, pending, domain, show, _ = _state(config, ops)
     u, u0, speed = reals("decided u0 speed")
     ok, hold, emergency, take_over = z3.Bools("ok hold emergency take_over")
-    d = SimpleNamespace(accel=u, emergency=emergency, mode=z3.Int("mode"), bounds=bnd)
+    level, v_safe, v_max, target, proposal = reals("level v_safe v_max target proposal")
+    d = hybrid.Decision(level, v_safe, v_max, target, z3.Int("mode"), emergency, u, bnd,
+                        z3.Bool("inside"), proposal)  # fmt: skip
     sel = layer.active_selection(p, hold, take_over, d, ok, u0, speed, pending, ops)
     req = real(sel.request)
     # the ACC's own request, built as the code builds it (the same terms)
