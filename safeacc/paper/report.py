@@ -562,8 +562,9 @@ def robustness_lines(records: Sequence[Record]) -> list[str]:
 
     lines = [
         "The Safe and Hybrid controllers (the MPC ignores `[uncertainty]`) on the 9 nominal "
-        "scenarios under the paper's idealisation, the default declared bounds "
-        "(`UncertaintyConfig()`) and each default bound alone on top of the idealisation "
+        "scenarios under the paper's idealisation, the default declared measurement, "
+        "latency and lag bounds (`UncertaintyConfig()`'s; the car's brakes stay the "
+        "configuration's) and each default bound alone on top of the idealisation "
         "(`safeacc.paper.robustness`); means over the 9 scenarios, change against the idealisation in "
         "brackets; out-of-nominal collisions of 27 where run.",
         "",
