@@ -43,6 +43,28 @@ def test_decide_sends_safe_request_in_safe_mode(level, gap, speed, accel, lead, 
     assert d.accel == expect
 
 
+def test_above_v_max_the_mpc_plan_is_not_taken_and_the_safe_controllers_is_kept() -> None:
+    """Above v_max (the measured speed), a Switch choice of the MPC becomes VMAX with
+    target v_max (its input need not be admissible there, and the emergency rule would
+    fire: a monitor engaged inside the invariant braked at -b); a choice of the Safe
+    Controller stays SAFE.  Below v_max the MPC's plan is taken."""
+    config = Config()
+    p = hybrid.DecisionParams.from_config(config)
+    pending = [0.0] * p.vmax.pending_count
+    m = Measured(30.0, 14.5, 0.0, 14.5)  # 30 m behind at 14.5 m/s: just above v_max
+    v_limit = float(vmax.v_max(hybrid.state_bounds(p, m), m.ego_speed, p.vmax))
+    level = config.safe.levels.index(12.0)
+    assert m.ego_speed > v_limit > 12.0 and hybrid.engage_check(p, m)  # inside
+    d = hybrid.decide(p, level, pending, m, v_limit - 0.5, 0.0, True)
+    assert int(d.mode) == switch.VMAX and d.target == v_limit and not d.emergency
+    d = hybrid.decide(p, level, pending, m, 0.0, 0.0, False)  # no plan: v_safe
+    assert int(d.mode) == switch.SAFE and d.target <= v_limit
+    slow = Measured(30.0, 10.0, 0.0, 20.0)
+    v_slow = float(vmax.v_max(hybrid.state_bounds(p, slow), slow.ego_speed, p.vmax))
+    d = hybrid.decide(p, level, pending, slow, v_slow - 0.5, 0.5, True)
+    assert int(d.mode) == switch.MPC and d.accel == 0.5
+
+
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_safe_controller_keeps_the_nominal_invariant_and_never_emergency_brakes(name) -> None:
     """In every nominal scenario whose lead stays within the nominal rate, the Safe
