@@ -56,6 +56,7 @@ import pytest
 
 from safeacc import can_bridge
 from safeacc.can_bridge import Codec, FrameError, Reason, database
+from safeacc.core.config import Config, config_from_dict
 from tests.can_bridge.test_can_bridge import SAMPLES as CODEC_SAMPLES
 from tests.conftest import REPO_ROOT
 
@@ -363,20 +364,19 @@ def _real_time_run(
 def reference() -> dict:
     """``safeacc simulate --controller hybrid`` metrics of the scenario (in-process)."""
     from safeacc import simulate
-    from safeacc.core.config import config_from_dict
     from safeacc.sim import scenarios
 
-    data = read_toml_text(GUEST_CONFIG)
-    data.pop("monitor")
-    config = config_from_dict(data)
+    config = guest_config()
     return simulate("hybrid", scenarios.sudden_brake(12.0, 30.0, 12.0), config).metrics()
 
 
-def read_toml_text(text: str) -> dict:
-    """The tables of a TOML text."""
+def guest_config() -> Config:
+    """:data:`GUEST_CONFIG` without its ``[monitor]`` table, as a configuration."""
     import tomllib
 
-    return tomllib.loads(text)
+    data = tomllib.loads(GUEST_CONFIG)
+    data.pop("monitor")
+    return config_from_dict(data)
 
 
 def _check_commands_capped(decoded: Decoded) -> None:
@@ -398,7 +398,7 @@ def _check_stop(run: RealTimeRun) -> None:
     assert status is None  # the final command comes alone, after the loop has stopped
     assert last["Mode"] == "EMERGENCY", last
     assert last["TargetSpeed"] == 0.0
-    assert last["AccelRequest"] == -12.0  # -safe.emergency_brake of the default config
+    assert last["AccelRequest"] == -guest_config().safe.emergency_brake
 
 
 def test_monitor_and_bus_sim_as_two_processes_sudden_brake(tmp_path, reference) -> None:
