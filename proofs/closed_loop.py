@@ -1,4 +1,5 @@
-"""Obligations 5j, 5d, 5e, 5m, 5n: the sampled closed loop is safe for the car as it runs.
+"""Obligations 5j, 5d, 5e, 5m, 5n, 5o, 5p: the sampled closed loop is safe for the car as
+it runs.
 
 The safety invariant
 --------------------
@@ -21,6 +22,15 @@ plant contract (5a, 5b, 5f behind it, :mod:`safeacc.proofs.plant`) and the lemma
 and the gap stays positive in between, for any MPC output, any lead in the class, any
 lag that changes inside its range, any grade down to the declared one, the brakes the
 road delivers.
+
+A car ahead whose braking is bounded (``uncertainty.lead_brake_max`` = b_L): d is then
+the *room* before the point where it would stop, gap + v_l^2 / (2 b_L) (the code's
+:func:`safeacc.core.vmax.room` is below the true one: 5g, 7a, 9a).  5o shows that point
+never moves back, so 5d's and 5n's lead travel l >= 0 is that point's, and the argument
+above holds word for word for the room.  The room being above the ego's stopping bound
+does not by itself keep the gap positive; 5p does: where the gap would reach 0, the room
+exceeding U(w) >= v^2 / (2 b_e) >= v^2 / (2 b_L) makes the car ahead the faster, so the
+gap (positive where the loop starts: 5m asks for a positive gap bound) grows there.
 
 Where the loop starts: 5m shows that every measured state the engage check passes
 (:func:`safeacc.core.hybrid.engage_check`: braking from now on is admissible whatever is
@@ -45,7 +55,7 @@ from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
 from safeacc.core.uncertainty import Measured
 from safeacc.proofs.core import Obligation, Query
-from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
+from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, q, reals
 from safeacc.proofs.world import Loop, Period, World, observation, shifted
 from safeacc.proofs.z3ops import Z3Ops, real
 from safeacc.sim.scenarios import INITIAL_GAP
@@ -186,6 +196,7 @@ def engage_sound(config: Config) -> Query:
     w, start = vmax.starting_speeds(bnd.speed, bnd.accel, low, lp.vp, ops)
     w2, start2 = vmax.starting_speeds(bnd.speed, bnd.accel, high, lp.vp, ops)
     claim = z3.And(
+        real(bnd.gap) > 0,
         vmax.admissible(bnd, -lp.b, worst, lp.vp, ops),
         *[real(x) <= real(y) for (x, _), (y, _) in zip(low, high, strict=True)],
         *[real(x) >= -lp.b for x, _ in low],
@@ -197,6 +208,50 @@ def engage_sound(config: Config) -> Query:
     assume = [obs.ego_speed >= 0, obs.lead_speed >= 0, *in_flight_ok]
     show = {k: getattr(obs, k) for k in vars(obs)}
     return Query(ops, assume, z3.Implies(passes, claim), show)
+
+
+def lead_stop_point(config: Config, world: World | None = None) -> Query:
+    """Assume the car ahead's speed L >= 0 and acceleration a_l >= -b_L (the world's
+    ``lead_brake_max``; any a_l when it may stop dead), never reversing (a_l >= 0 at L =
+    0).  Claim: the point where it would stop, x_l + L^2 / (2 b_L) (x_l itself when it may
+    stop dead), never moves back: its derivative L + (L / b_L) a_l (L) is >= 0.  So the
+    room before that point gains at least what the ego loses to it, as the gap does when
+    the car ahead may stop dead: 5d's and 5n's lead travel l >= 0 is this point's."""
+    lp = Loop(config, world)
+    lead, accel = reals("lead_speed lead_accel")
+    b_lead = q(lp.world.lead_brake)
+    bounded = lp.world.lead_brake > 0
+    rate = lead + lead / b_lead * accel if bounded else lead
+    assume = [lead >= 0, z3.Implies(lead == 0, accel >= 0)]
+    if bounded:
+        assume.append(accel >= -b_lead)
+    return Query(fresh_ops(), assume, rate >= 0, {"lead_speed": lead, "lead_accel": accel})
+
+
+def gap_barrier(config: Config, world: World | None = None) -> Query:
+    """Assume a true state (v >= 0, a in [-b, a_m], an envelope bound u_bar in [-b, a_m],
+    its braking-equivalent speed w in the world) and the car ahead at speed L >= 0, with
+    the room before its stopping point above the ego's stopping bound: g + L^2 / (2 b_L) -
+    U(w) > 0 for the true gap g (5d keeps this at every instant of every period: the ego's
+    G = p + U(w) stays below the code's reach, the stopping point only moves forward).
+    Claim: g > 0, or the car ahead is the faster (L > v).  So the gap, positive at the
+    start (5m), can never reach 0: where it would, it grows.  With b_L below the world's
+    braking rate b_e a harder-braking ego closes a gap before both stop, and this fails."""
+    lp = Loop(config, world)
+    ops = fresh_ops()
+    v, a, ubar, lead, g = reals("v a u_bar lead_speed gap")
+    w = lp.w(v, a, ubar, ops)
+    assume = [
+        v >= 0,
+        a >= -lp.b,
+        a <= lp.a_m,
+        ubar >= -lp.b,
+        ubar <= lp.a_m,
+        lead >= 0,
+        g + lp.lead_credit(lead) - lp.stop_bound(w) > 0,
+    ]
+    claim = z3.Or(g > 0, lead > v)
+    return Query(ops, assume, claim, {"v": v, "a": a, "u_bar": ubar, "lead": lead, "gap": g})
 
 
 def initial_condition(config: Config) -> Query:
@@ -218,4 +273,6 @@ OBLIGATIONS = (
         "5e", "the paper's start (gap 10 m, at rest) passes the engage check", initial_condition
     ),
     Obligation("5n", "recovery: braking at -b never shrinks Inv's margin", recovery),
+    Obligation("5o", "the car ahead's stopping point never moves back", lead_stop_point),
+    Obligation("5p", "the gap stays positive: where it would reach 0 it grows", gap_barrier),
 )

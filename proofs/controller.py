@@ -60,25 +60,28 @@ def controller_request(config: Config) -> Query:
 
 
 def bounds_sound(config: Config, world: World | None = None) -> Query:
-    """Assume a true state (gap d, speed v >= 0, actuator state a in [-b, a_m]) and
-    measurements within the world's errors (:mod:`safeacc.proofs.world`).  Claim: the
-    bounds the glue computes (``measured``, ``hybrid.state_bounds``) hold: d >= gap bound,
-    v <= speed bound, a <= acceleration bound, the acceleration bound in [-b, a_m]."""
+    """Assume a true state (gap d, speed v >= 0, actuator state a in [-b, a_m], lead speed
+    l >= 0) and measurements within the world's errors (:mod:`safeacc.proofs.world`).
+    Claim: the bounds the glue computes (``measured``, ``hybrid.state_bounds``) hold: d >=
+    gap bound, v <= speed bound, a <= acceleration bound, the acceleration bound in [-b,
+    a_m], and the true room before the car ahead's stopping point, d + l^2 / (2 b_L) in the
+    world (d when it may stop dead), >= the code's room (``vmax.room``)."""
     lp = Loop(config, world)
     ops = fresh_ops()
-    d, v, a = reals("d v a")
+    d, v, a, lead = reals("d v a lead")
     obs = observation()
     bnd = hybrid.state_bounds(lp.params, uncertainty.measured(obs, ops), 0.0, ops)
     claim = z3.And(
         d >= real(bnd.gap),
+        d + lp.lead_credit(lead) >= real(vmax.room(bnd, lp.vp, ops)),
         v <= real(bnd.speed),
         a <= real(bnd.accel),
         real(bnd.accel) >= -lp.b,
         real(bnd.accel) <= lp.a_m,
         real(bnd.speed) >= 0,
     )
-    assume = [v >= 0, a >= -lp.b, a <= lp.a_m, *lp.measurement(obs, d, v, a)]
-    show = {"d": d, "v": v, "a": a, **{k: getattr(obs, k) for k in vars(obs)}}
+    assume = [v >= 0, a >= -lp.b, a <= lp.a_m, *lp.measurement(obs, d, v, a, lead)]
+    show = {"d": d, "v": v, "a": a, "lead": lead, **{k: getattr(obs, k) for k in vars(obs)}}
     return Query(ops, assume, claim, show)
 
 
@@ -125,21 +128,23 @@ def speeds_sound(config: Config, world: World | None = None) -> Query:
 
 
 def test_is_reach(config: Config) -> Query:
-    """Assume bounds (gap g, speed v_b >= 0, acceleration a_b in [-b, a_m]), pending
-    requests and a request u in [-b, a_m].  Claim: when the code's admissibility test
-    passes, the code's reach from the bounds under the controller's envelope is below the
-    gap bound (the test is the reach bound, not some other rule)."""
+    """Assume bounds (gap g, speed v_b >= 0, acceleration a_b in [-b, a_m], lead speed
+    l_b >= 0), pending requests and a request u in [-b, a_m].  Claim: when the code's
+    admissibility test passes, the code's reach from the bounds under the controller's
+    envelope is below the code's room (``vmax.room``: the gap bound, plus k l_b^2 when the
+    car ahead's braking is bounded): the test is the reach bound, not some other rule."""
     lp = Loop(config)
     ops = fresh_ops()
-    g, vb, ab, u = reals("g v_b a_b u")
+    g, vb, ab, lb, u = reals("g v_b a_b l_b u")
     pending, pending_ok = pending_vars(lp.vp)
-    bnd = Bounds(g, vb, ab, real(0))
+    bnd = Bounds(g, vb, ab, lb)
     passes = vmax.admissible(bnd, u, pending, lp.vp, ops)
     r = real(vmax.reach(vb, ab, vmax.envelope(u, pending, lp.vp, ops), lp.vp, ops))
-    assume = [vb >= 0, ab >= -lp.b, ab <= lp.a_m, *pending_ok, u >= -lp.b, u <= lp.a_m]
+    room = real(vmax.room(bnd, lp.vp, ops))
+    assume = [vb >= 0, ab >= -lp.b, ab <= lp.a_m, lb >= 0, *pending_ok, u >= -lp.b, u <= lp.a_m]
     show = {"d0": g, "v0": vb, "a0": ab, "u": u, "reach": r}
     hints = [vb >= 15, u == lp.a_m, ab >= 0, vb * vb >= 2 * lp.b * g * 0.98]
-    return Query(ops, assume, z3.Implies(passes, r < g), show, hints)
+    return Query(ops, assume, z3.Implies(passes, r < room), show, hints)
 
 
 def reach_monotone(config: Config, world: World | None = None) -> Query:

@@ -25,7 +25,7 @@ from types import SimpleNamespace
 
 import z3
 
-from safeacc.core import hybrid, uncertainty
+from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
 from safeacc.monitor.glue import GlueParams, Margins, age_excess, align, offset_bounds
 from safeacc.monitor.options import MonitorOptions
@@ -40,13 +40,16 @@ def propagated(config: Config, world: World | None = None) -> Query:
     measurements within the declared errors, and its evolution over t >= 0 seconds: the
     ego's actuator is at most a_m and the grade adds at most push, so its speed v_t <= v +
     (a_m + push) t and its travel s <= v t + (a_m + push) t^2 / 2 (s >= 0, v_t >= 0, a_t in
-    [-b, a_m]; at t = 0 the state itself); the lead travels l >= 0.
+    [-b, a_m]; at t = 0 the state itself); the lead travels l >= 0, its speed L >= 0 at
+    the measurement and L_t >= 0 at t (L at t = 0).
     Claim: the bounds ``hybrid.state_bounds`` computes from the measurements with
     ``age = t`` hold for the state at t: d + l - s >= gap bound, v_t <= speed bound,
-    a_t <= acceleration bound."""
+    a_t <= acceleration bound, and the room d + l - s + L_t^2 / (2 b_L) before the car
+    ahead's stopping point (the gap when it may stop dead) >= the code's room."""
     lp = Loop(config, world)
     ops = fresh_ops()
     d, v, a, t, s, vt, at, lead = reals("d v a t travel v_t a_t lead_travel")
+    speed0, speed_t = reals("lead_speed lead_speed_t")
     gap, vm, am, lm = reals("gap_m v_m a_m lead_m")
     obs = SimpleNamespace(gap=gap, ego_speed=vm, ego_accel=am, lead_speed=lm)
     bnd = hybrid.state_bounds(lp.params, uncertainty.measured(obs, ops), t, ops)
@@ -56,7 +59,9 @@ def propagated(config: Config, world: World | None = None) -> Query:
         v >= 0,
         a >= -b,
         a <= a_m,
-        *lp.measurement(obs, d, v, a),
+        *lp.measurement(obs, d, v, a, speed0),
+        speed_t >= 0,
+        z3.Implies(t == 0, speed_t == speed0),
         t >= 0,
         s >= 0,
         s <= v * t + rise * t * t / 2,
@@ -67,7 +72,13 @@ def propagated(config: Config, world: World | None = None) -> Query:
         lead >= 0,
         z3.Implies(t == 0, z3.And(s == 0, vt == v, at == a)),
     ]
-    claim = z3.And(d + lead - s >= real(bnd.gap), vt <= real(bnd.speed), at <= real(bnd.accel))
+    room = real(vmax.room(bnd, lp.vp, ops))
+    claim = z3.And(
+        d + lead - s >= real(bnd.gap),
+        vt <= real(bnd.speed),
+        at <= real(bnd.accel),
+        d + lead - s + lp.lead_credit(speed_t) >= room,
+    )
     show = {"d": d, "v": v, "a": a, "t": t, "travel": s, "v_t": vt, "a_t": at}
     return Query(ops, assume, claim, show)
 
@@ -103,7 +114,8 @@ def aligned_sound(config: Config) -> Query:
     >= RelativeSpeed - e_r with 0 <= e_r <= lead_speed_error - ego_speed_error; any
     margins >= 0.
     Claim: the bounds ``hybrid.state_bounds`` computes from ``align(...)`` hold at t_l:
-    d >= gap bound, v_l <= speed bound, a_l <= acceleration bound, L >= lead speed bound."""
+    d >= gap bound, v_l <= speed bound, a_l <= acceleration bound, L >= lead speed bound,
+    and the room d + L^2 / (2 b_L) (d when the car ahead may stop dead) >= the code's."""
     lp = Loop(config)
     ops = fresh_ops()
     g = _params(config)
@@ -149,6 +161,7 @@ def aligned_sound(config: Config) -> Query:
         v_l <= real(bnd.speed),
         a_l <= real(bnd.accel),
         lead >= real(bnd.lead_speed),
+        d + lp.lead_credit(lead) >= real(vmax.room(bnd, lp.vp, ops)),
     )
     show = {"lo": lo, "hi": hi, "t": t, "Speed": speed, "v_e": v_e, "v_l": v_l,
             "Accel": accel, "a_e": a_e, "a_l": a_l, "RelativeSpeed": rel, "lead": lead}  # fmt: skip

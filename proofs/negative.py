@@ -45,6 +45,8 @@ WORLD_OBLIGATIONS = (
     ("5j", closed_loop.reach_split),
     ("5d", closed_loop.one_period),
     ("5n", closed_loop.recovery),
+    ("5o", closed_loop.lead_stop_point),
+    ("5p", closed_loop.gap_barrier),
     ("7a", glue.propagated),
 )
 """The obligations whose assumptions describe the world."""
@@ -76,7 +78,9 @@ def proof_world(config: Config, bound: str, amount: float) -> World:
         "gap_error": {"gap_error": world.gap_error + x},
         "ego_speed_error": {"speed_error": world.speed_error + x},
         "ego_accel_error": {"accel_error": world.accel_error + x},
-        "lead_speed_error": {},  # no obligation's world mentions the lead's speed
+        # enters only the room before the car ahead's stopping point (5g, 7a): refuted only
+        # when uncertainty.lead_brake_max bounds the car ahead's braking
+        "lead_speed_error": {"lead_speed_error": world.lead_speed_error + x},
         "actuator_lag": {"lag_max": world.lag_max + x},
         "actuator_lag_min": {"lag_min": max(world.lag_min - x, Fraction(1, 1000))},
         "grade": {"push": world.push + exact(GRAVITY) * x},

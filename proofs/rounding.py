@@ -197,6 +197,8 @@ def _approx_params(config: Config, tape: Tape) -> hybrid.DecisionParams:
     fields = ("brake", "max_accel", "tau", "lag_spread", "push", "period", "latency")
     # Approx constants where the dataclasses declare floats: the Ops duck typing
     exact: dict[str, Any] = {f: anchor.const(getattr(v, f)) for f in fields}
+    if v.lead_stop:  # a bound on the car ahead's braking: its credit is rounded too
+        exact["lead_stop"] = anchor.const(v.lead_stop)
     vp = dataclasses.replace(v, **exact)
     u = p.uncertainty
     up = UncertaintyParams(
@@ -210,7 +212,8 @@ def margin(config: Config) -> Query:
     request and pending requests in [-b, a_m], all doubles, and the float admissibility
     test (``vmax.admissible`` evaluated in floats, its compared values within the error
     bounds the analysis computes) passing.  Claim: the exact test passes without margin:
-    exact R < exact gap bound."""
+    exact R < exact gap bound (the exact room, :func:`safeacc.core.vmax.room`, when the
+    car ahead's braking is bounded: its credit k v_l^2 is rounded too)."""
     tape = Tape()
     ops = ApproxOps()
     p = _approx_params(config, tape)
@@ -240,7 +243,7 @@ def margin(config: Config) -> Query:
     assume += [z3.substitute(c, (r.e, reach_var)) for c in (*tape.assumptions, passes)]
     assume += [reach_var >= q(r.lo), reach_var <= q(r.hi)]
     show["R"] = reach_var
-    return Query(fresh_ops(), assume, reach_var < bnd.gap.e, show)
+    return Query(fresh_ops(), assume, reach_var < vmax.room(bnd, p.vmax, ops).e, show)
 
 
 OBLIGATIONS = (Obligation("6c", "rounding: the float test implies the exact one", margin),)

@@ -90,6 +90,9 @@ def exact_vmax(p: vmax.VmaxParams) -> vmax.VmaxParams:
             name: z3.RealVal(repr(float(getattr(p, name))))
             for name in ("brake", "max_accel", "tau", "lag_spread", "push", "period", "latency")
         },
+        # a bound on the car ahead's braking as an exact rational; none stays the plain 0
+        # that makes vmax.room the gap itself
+        **({"lead_stop": z3.RealVal(repr(float(p.lead_stop)))} if p.lead_stop else {}),
     )
 
 

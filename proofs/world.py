@@ -2,7 +2,9 @@
 
 The world (:class:`World`, by default what ``[uncertainty]`` declares)
 -----------------------------------------------------------------------
-* The car ahead never reverses; it may stop instantly at any moment (an accident).
+* The car ahead never reverses; it may stop instantly at any moment (an accident), or,
+  when ``lead_brake_max`` declares b_L > 0, it brakes at most at b_L (then the point
+  where it would stop, x_l + v_l^2 / (2 b_L), never moves back: 5o).
 * The ego is the lag model a' = (u - a) / tau(t) (paper eq. 3) with a lag tau(t) that
   may change at any time inside [actuator_lag_min, actuator_lag_max] (any measurable
   function: faster when the actuator applies than when it releases, switching every
@@ -18,7 +20,8 @@ The world (:class:`World`, by default what ``[uncertainty]`` declares)
 * Measurements err by at most the declared bounds: |gap_m - d| <= gap_error,
   |v_m - v| <= ego_speed_error with v_m >= 0, |a_m - a_seen| <= ego_accel_error where
   a_seen is the actuator state a, or 0 for a car standing still with a <= 0 (what
-  :class:`safeacc.core.model.Plant` reports).
+  :class:`safeacc.core.model.Plant` reports).  The lead speed: |lead_m - v_l| <=
+  lead_speed_error with lead_m >= 0.
 
 :class:`Loop` holds the symbolic constants of one configuration and world, the world's
 envelope of the applied input and its reach, the invariant and the plant contract the
@@ -74,6 +77,10 @@ class World:
     """[m/s^2]: the most the grade adds to the acceleration, g |grade_min|."""
     friction: Fraction
     """[m/s^2]: the least deceleration the road delivers of a braking request."""
+    lead_speed_error: Fraction = Fraction(0)
+    """[m/s]: bound on |measured lead speed - true lead speed|."""
+    lead_brake: Fraction = Fraction(0)
+    """b_L [m/s^2]: the car ahead's hardest braking; 0: no bound (it may stop dead)."""
 
     @classmethod
     def declared(cls, config: Config) -> World:
@@ -87,6 +94,8 @@ class World:
             lag_max=exact(u.actuator_lag_max),
             push=exact(GRAVITY) * exact(max(-u.grade_min, 0.0)),
             friction=exact(u.brake_min),
+            lead_speed_error=exact(u.lead_speed_error),
+            lead_brake=exact(u.lead_brake_max),
         )
 
 
@@ -178,6 +187,13 @@ class Loop:
         """U(w) = w^2 / (2 b_e) [m]."""
         return w * w / (2 * self.rate)
 
+    def lead_credit(self, lead: Z) -> z3.ArithRef:
+        """The car ahead's stopping distance in the world, v_l^2 / (2 b_L) [m] (0 when it
+        may stop dead): the true room before its stopping point is the gap plus this."""
+        if not self.world.lead_brake:
+            return real(0)
+        return lead * lead / (2 * q(self.world.lead_brake))
+
     def reach(self, v: Z, a: Z, segments: Segments, ops: Z3Ops) -> z3.ArithRef:
         """The true state's reach under the world's envelope ``segments``."""
         return real(vmax.reach(v, a, segments, self.world_vp, ops))
@@ -254,8 +270,11 @@ class Loop:
         ]
         return facts, {"head": integral, "w_hat": w_hat, "w0": w0, "w1": w1, "start": start}
 
-    def measurement(self, obs: SimpleNamespace, d: Z, v: Z, a: Z) -> list[z3.BoolRef]:
-        """The world's measurement model (module docstring) for true (d, v, a)."""
+    def measurement(
+        self, obs: SimpleNamespace, d: Z, v: Z, a: Z, lead: Z = None
+    ) -> list[z3.BoolRef]:
+        """The world's measurement model (module docstring) for true (d, v, a) and, when
+        given, the true lead speed ``lead`` >= 0."""
         w = self.world
         standing = z3.And(v == 0, a <= 0)
         seen = z3.If(standing, real(0), a)
@@ -268,6 +287,15 @@ class Loop:
             obs.ego_accel - seen <= q(w.accel_error),
             seen - obs.ego_accel <= q(w.accel_error),
             obs.lead_speed >= 0,
+            *(
+                []
+                if lead is None
+                else [
+                    lead >= 0,
+                    obs.lead_speed - lead <= q(w.lead_speed_error),
+                    lead - obs.lead_speed <= q(w.lead_speed_error),
+                ]
+            ),
         ]
 
 

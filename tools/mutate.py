@@ -74,6 +74,7 @@ SKIP_FUNCTIONS = {
     "__post_init__",
     "decimal",
     "at_least",
+    "at_most",
 }
 """Configuration plumbing, not proved logic (its validation is tested elsewhere)."""
 READING_FUNCTIONS = {
@@ -152,13 +153,19 @@ declared world (every family, a world drawn per scenario).  It prints a summary
 rounded to 1e-6) and the SHA-256 of every array of every trace: a survivor with the same
 digest as the unmutated code is *equivalent*; one whose summary differs drives
 differently."""
-EXAMPLES = [ROOT / "examples" / "paper.toml", ROOT / "examples" / "realistic_brakes.toml"]
+EXAMPLES = [
+    ROOT / "examples" / "paper.toml",
+    ROOT / "examples" / "realistic_brakes.toml",
+    ROOT / "examples" / "bounded_lead.toml",
+]
 """Configurations a surviving mutant is also proved on: the idealisation (no latency, a
 point lag, the out-of-nominal reach without lag terms) and the declared passenger car
 (brakes of 8 m/s^2, a 6 % downhill: the grade's terms, which the flat defaults do not
-reach).  ``examples/relative_reading.toml``
-(the relative reading, a two-request latency) takes 60-100 s to prove, too long for every
-survivor in CI: ``--examples all`` adds it and every other example."""
+reach) and the defaults with the car ahead's braking bounded (the room's credit for its
+stopping distance, ``vmax.room``, which the others do not reach).
+``examples/relative_reading.toml`` (the relative reading, a two-request latency) takes
+60-100 s to prove, too long for every survivor in CI: ``--examples all`` adds it and
+every other example."""
 
 
 @dataclass(frozen=True)

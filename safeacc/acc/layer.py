@@ -259,7 +259,9 @@ def envelope_gap(p: LayerParams, speed: Num, ops: Ops = FLOAT) -> Num:
     want = speed + acc.vmax_margin
 
     def enough(gap: Num) -> Bool:
-        bnd = state_bounds(p.decision, Measured(gap, raised, accel, 0.0), ops=ops)
+        # steady following: the car ahead at the ego's speed (its stopping distance counts
+        # when uncertainty.lead_brake_max bounds its braking; vmax.room)
+        bnd = state_bounds(p.decision, Measured(gap, raised, accel, speed), ops=ops)
         return vmax.v_max(bnd, raised, p.decision.vmax, ops) - (raised - speed) >= want
 
     lo: Num = 0.0

@@ -52,6 +52,9 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
                             # with ABS on a dry road (the paper's vehicle: 12); declare yours
     grade_min = 0.0         # the road's grade range, rise over run (+ uphill): a downhill of
     grade_max = 0.0         # x adds up to g x to the acceleration (realistic_brakes: +-0.06)
+    lead_brake_max = 0.0    # m/s^2, the hardest the car ahead brakes; 0: no bound, it may
+                            # stop dead (the paper); a bound >= safe.emergency_brake - the
+                            # downhill's push credits its stopping distance (bounded_lead)
 
     [acc]                   # the driver-facing ACC: safeacc.core.acc_config lists its keys
 
@@ -216,6 +219,16 @@ class UncertaintyConfig:
     g * |grade_min| [m/s^2] to the car's acceleration (an upper bound: g sin(atan x) <= g x)."""
     grade_max: float = 0.0
     """[1]: the steepest uphill, as rise over run."""
+    lead_brake_max: float = 0.0
+    """[m/s^2]: the hardest the car ahead can brake, b_L; 0 (the default, the paper's
+    world): no bound, the car ahead may stop dead at any moment (an accident ahead).  A
+    bound credits the invariant with the car ahead's own stopping distance v_l^2 / (2
+    b_L): while it brakes at most b_L, the point where it would stop never moves back
+    (RSS's argument; obligation 5o), so the ego need only stop before that point.  It
+    must be at least the ego's guaranteed braking rate ``safe.emergency_brake`` - g
+    |grade_min|: a car ahead that brakes more gently than the ego lets a gap close before
+    both stop, and the stopping points no longer tell (obligation 5p).  With a bound, the
+    lead speed's error enters the safety decision (``examples/bounded_lead.toml``)."""
 
 
 @dataclass(frozen=True)
@@ -406,6 +419,15 @@ def _validate_uncertainty(config: Config) -> None:
                 f"a downhill of {-down:g} adds up to {push:.3g} m/s^2, as much as {key} = "
                 f"{rate} m/s^2 brakes: the car could not stop",
             )
+    lead = _non_negative("uncertainty.lead_brake_max", u.lead_brake_max)
+    if 0.0 < lead < b - push:
+        raise ConfigError(
+            "uncertainty.lead_brake_max",
+            f"{lead} m/s^2 is below the ego's guaranteed braking rate (safe.emergency_brake "
+            f"{b} m/s^2 less the downhill's {push:.3g}): a car ahead braking more gently "
+            "than the ego could still be caught up before both stop; declare at least "
+            f"{b - push:.3g}, or 0 (the car ahead may stop dead)",
+        )
     lo = _positive("uncertainty.actuator_lag_min", u.actuator_lag_min)
     hi = _positive("uncertainty.actuator_lag_max", u.actuator_lag_max)
     tau = config.vehicle.actuator_lag

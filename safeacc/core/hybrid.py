@@ -65,6 +65,23 @@ def at_least(x: Fraction) -> float:
     return f
 
 
+def at_most(x: Fraction) -> float:
+    """The float nearest below or at ``x`` in the same sense as :func:`at_least`: its
+    shortest decimal form is <= ``x``."""
+    f = float(x)
+    while decimal(f) > x:
+        f = math.nextafter(f, -math.inf)
+    return f
+
+
+def lead_stop(lead_brake: float) -> float:
+    """k = 1 / (2 b_L) [s^2/m] rounded down (:func:`safeacc.core.vmax.room`), 0 for no
+    bound (``uncertainty.lead_brake_max`` = 0: the car ahead may stop dead)."""
+    if lead_brake == 0.0:
+        return 0.0
+    return at_most(Fraction(1, 2) / decimal(lead_brake))
+
+
 START_GAP = 10.0
 """[m]: the paper's initial gap (section 2.3), where a configuration must let the car move
 off (:meth:`DecisionParams.from_config`)."""
@@ -108,6 +125,7 @@ class DecisionParams:
             latency=u.latency,
             model=s.vmax_model,
             pending_count=vmax.pending_requests(u.latency, config.control.period),
+            lead_stop=lead_stop(u.lead_brake_max),
         )
         p = cls(
             ladder=safe_controller.Ladder(
@@ -182,16 +200,25 @@ def engage_check(p: DecisionParams, m: Measured, age: Num = 0.0, ops: Ops = FLOA
     """True when the controller may take over in the measured state ``m``: inside the
     invariant for every true state consistent with ``m``, whatever requests are still in
     flight from before (each at most a_m): braking at -b from now on stops the car before
-    where the car ahead is now (obligation 5m; from there on every period keeps it, 5d).
-    The paper's start passes it (5e)."""
+    where the car ahead is now (or, when its braking is bounded, before where it would
+    stop: :func:`safeacc.core.vmax.room`), and the gap is positive (obligation 5m; from
+    there on every period keeps both, 5d and 5p).  The paper's start passes it (5e)."""
     bnd = state_bounds(p, m, age, ops)
-    return vmax.admissible(bnd, -p.vmax.brake, p.initial_pending(), p.vmax, ops)
+    # the gap test only matters with a credit for the car ahead's stopping distance:
+    # without one, the admissibility test already asks for a gap above the reach (>= 0)
+    return ops.and_(
+        bnd.gap > 0.0, vmax.admissible(bnd, -p.vmax.brake, p.initial_pending(), p.vmax, ops)
+    )
 
 
-def measured_vmax(p: DecisionParams, gap: float, speed: float, accel: float) -> float:
-    """v_max [m/s] (a bound on the measured speed) for measured gap [m], speed [m/s] and
-    acceleration [m/s^2]: what ``decide`` computes in step 3, for reports and start states."""
-    bounds = state_bounds(p, Measured(gap, speed, accel, 0.0))
+def measured_vmax(
+    p: DecisionParams, gap: float, speed: float, accel: float, lead_speed: float = 0.0
+) -> float:
+    """v_max [m/s] (a bound on the measured speed) for measured gap [m], speed [m/s],
+    acceleration [m/s^2] and lead speed [m/s] (0 by default: no credit for the car
+    ahead's stopping distance, :func:`safeacc.core.vmax.room`): what ``decide`` computes
+    in step 3, for reports and start states."""
+    bounds = state_bounds(p, Measured(gap, speed, accel, lead_speed))
     return float(vmax.v_max(bounds, speed, p.vmax))
 
 
@@ -268,7 +295,7 @@ def decide(
     # credit for a rise to a_m included; see safeacc.core.vmax) below W(d) one period
     # ahead, so the request stays admissible.
     w = vmax.braking_speed(bnd.speed, ops.max(bnd.accel, -brake), top, p.vmax, ops)
-    to_cap = (vmax.w_limit(bnd.gap, p.vmax, ops) - w) / p.vmax.period
+    to_cap = (vmax.w_limit(vmax.room(bnd, p.vmax, ops), p.vmax, ops) - w) / p.vmax.period
     to_vmax = ops.min(tracking.track(target, ref, ff, p.gain, brake, top, ops), to_cap)
     policy = ops.ite(mode == switch.MPC, u_mpc, ops.ite(mode == switch.SAFE, to_safe, to_vmax))
     chosen = clip(policy, -brake, top, ops)

@@ -15,7 +15,9 @@ computes, so it holds for *every* true state consistent with the measurements:
   bound is clipped to that range [m/s^2].  A car standing still reads 0 while its
   actuator may still brake (a <= 0): the upper bound holds there too;
 * lead speed: the true lead speed is at least ``max(measured - lead_speed_error, 0)``
-  [m/s] (only the nominal Safe Controller uses it; v_max assumes the lead may stop dead).
+  [m/s] (the Safe Controller's relative readings use it, and v_max and the admissibility
+  test when the car ahead's braking is bounded, ``uncertainty.lead_brake_max``:
+  :func:`safeacc.core.vmax.room`; otherwise v_max assumes the lead may stop dead).
 
 :func:`measured` is *the* glue from an :class:`safeacc.control.interface.Observation` (or any
 object with its four attributes) to the decision's inputs; the controllers, the
@@ -131,8 +133,9 @@ def propagate(
     The ego's actuator is at most a_m = ``max_accel`` [m/s^2] and the road's grade adds at
     most ``push`` [m/s^2], so its speed grows by at most ``(a_m + push) t`` and it covers at
     most ``v t + (a_m + push) t^2 / 2``; the lead never reverses but may stop at once, so
-    the gap shrinks by at most that and the lead speed bound is 0.  With ``elapsed`` = 0
-    the bounds are unchanged.
+    the gap shrinks by at most that and the lead speed bound is 0 (so an old measurement
+    earns no credit for the car ahead's stopping distance: the room is the gap's bound).
+    With ``elapsed`` = 0 the bounds are unchanged.
     """
     if isinstance(elapsed, int | float) and elapsed == 0.0:
         return b  # a plain number, not a symbol: nothing to move (the common case)

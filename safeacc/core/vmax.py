@@ -136,6 +136,10 @@ class VmaxParams:
     """"sampled" or "ideal"."""
     pending_count: int
     """n = ceil(L / Delta): earlier requests that can still act after a sample."""
+    lead_stop: Num = 0.0
+    """k [s^2/m], at most 1 / (2 b_L) for the car ahead's hardest braking b_L
+    (uncertainty.lead_brake_max), 0 when it may stop dead: the room before the car ahead's
+    stopping point is the gap plus k v_l^2 (:func:`room`)."""
 
     @property
     def rate(self) -> Num:
@@ -258,18 +262,38 @@ def segment_reach(
     return distance, w_hat + rise * duration
 
 
+def room(bounds: Bounds, p: VmaxParams, ops: Ops = FLOAT) -> Num:
+    """d_L = d + k v_l^2 [m]: a lower bound on the distance from the ego to where the car
+    ahead would stop, for the gap bound d and the lead speed bound v_l of ``bounds``.
+
+    The car ahead of the paper may stop dead (k = 0: the room is the gap).  When it
+    brakes at most b_L (``uncertainty.lead_brake_max``), its stopping point x_l + v_l^2 /
+    (2 b_L) never moves back (its derivative v_l (1 + a_l / b_L) >= 0 for a_l >= -b_L;
+    obligation 5o), so every argument that the car ahead never reverses makes for its
+    position makes for that point: the invariant and the admissibility test take the
+    room in place of the gap, and with b_L at least the ego's braking rate b_e the gap
+    itself stays positive (obligation 5p: where it would reach 0, the room exceeding the
+    ego's stopping bound w^2 / (2 b_e) means the car ahead is the faster).  RSS's safe
+    distance (Shalev-Shwartz et al., 2017) in the reach form of this module.  k rounds
+    1 / (2 b_L) down, so the credit never exceeds the car ahead's stopping distance."""
+    if isinstance(p.lead_stop, float) and p.lead_stop == 0.0:
+        return bounds.gap  # no bound declared (a plain number): the gap, as the paper's
+    return bounds.gap + p.lead_stop * bounds.lead_speed * bounds.lead_speed
+
+
 def admissible(
     bounds: Bounds, u: Num, pending: Sequence[Num], p: VmaxParams, ops: Ops = FLOAT
 ) -> Bool:
     """True when request ``u`` [m/s^2] (in [-b, a_m]) is safe until the next request can
-    take effect: R + mu < gap, for every true state within ``bounds``.
+    take effect: R + mu < the room before the car ahead's stopping point (:func:`room`:
+    the gap when it may stop dead), for every true state within ``bounds``.
 
     With ``vmax_model = "ideal"`` the paper's rule: the speed is below sqrt(2 b d).
     """
     if p.model == "ideal":
         return bounds.speed < ops.sqrt(2.0 * p.brake * ops.max(bounds.gap, 0.0))
     r = reach(bounds.speed, bounds.accel, envelope(u, pending, p, ops), p, ops)
-    return r + ROUNDING_MARGIN < bounds.gap
+    return r + ROUNDING_MARGIN < room(bounds, p, ops)
 
 
 def effective_gap(gap: Num, ops: Ops = FLOAT) -> Num:
@@ -279,7 +303,8 @@ def effective_gap(gap: Num, ops: Ops = FLOAT) -> Num:
 
 def w_limit(gap: Num, p: VmaxParams, ops: Ops = FLOAT) -> Num:
     """W(d) [m/s]: the largest braking-equivalent speed from which every request up to a_m
-    is admissible, for a gap bound [m] (``sampled`` model; module docstring)."""
+    is admissible, for a room d [m] before the car ahead's stopping point (:func:`room`;
+    ``sampled`` model; module docstring)."""
     rate, t = p.rate, p.horizon
     d = effective_gap(gap, ops)
     k = p.max_accel + p.brake
@@ -295,7 +320,8 @@ def credit(accel: Num, ubar: Num, p: VmaxParams, ops: Ops = FLOAT) -> Num:
 
 
 def v_max(bounds: Bounds, speed: Num, p: VmaxParams, ops: Ops = FLOAT) -> Num:
-    """The maximal safe *measured* speed [m/s] for the state ``bounds``.
+    """The maximal safe *measured* speed [m/s] for the state ``bounds`` (its gap, and its
+    lead speed when the car ahead's braking is bounded: :func:`room`).
 
     ``speed`` [m/s] is the measured speed the bounds were computed from; ``bounds.speed -
     speed`` is the margin between them (the speed error, plus what an old measurement
@@ -308,4 +334,4 @@ def v_max(bounds: Bounds, speed: Num, p: VmaxParams, ops: Ops = FLOAT) -> Num:
         return ops.sqrt(2.0 * p.brake * ops.max(bounds.gap, 0.0))
     a = ops.max(bounds.accel, -p.brake)
     shift = (a + p.brake) * p.tau + credit(a, p.max_accel, p, ops) + (bounds.speed - speed)
-    return ops.max(w_limit(bounds.gap, p, ops) - shift, 0.0)
+    return ops.max(w_limit(room(bounds, p, ops), p, ops) - shift, 0.0)

@@ -41,7 +41,7 @@ from safeacc.acc.batch import BatchACC
 from safeacc.core import hybrid
 from safeacc.core.config import Config
 from safeacc.falsify import drivers
-from safeacc.falsify.families import Context, ScenarioSpec, sample
+from safeacc.falsify.families import Context, ScenarioSpec, lead_brakes_beyond, sample
 from safeacc.falsify.worlds import world
 from safeacc.sim.batch.controllers import CONTROLLERS, Batched
 from safeacc.sim.batch.simulation import simulate_batch
@@ -239,17 +239,47 @@ class SampledSpecs(Sequence[ScenarioSpec]):
 
 
 def outside_invariant(
-    config: Config, gap: np.ndarray, speed: np.ndarray, accel: np.ndarray
+    config: Config,
+    gap: np.ndarray,
+    speed: np.ndarray,
+    accel: np.ndarray,
+    lead: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`safeacc.falsify.campaign.outside_invariant` on the states at the cut-in samples: the
     gap [m] is not positive or the ego speed [m/s] is at or above v_max(gap, speed,
-    acceleration [m/s^2]); False where the run ended before (nan gap)."""
+    acceleration [m/s^2], the lead speed [m/s] there, 0 when not given); False where the
+    run ended before (nan gap)."""
     params = hybrid.DecisionParams.from_config(config)
     out = gap <= 0.0
     for i in np.flatnonzero(gap > 0.0):  # a sixth of the scenarios at most: the cut-ins
         g, v = float(gap[i]), float(speed[i])
-        out[i] = v >= hybrid.measured_vmax(params, g, v, float(accel[i]))
+        lead_i = 0.0 if lead is None else float(lead[i])
+        out[i] = v >= hybrid.measured_vmax(params, g, v, float(accel[i]), lead_i)
     return out
+
+
+def cut_lead_speeds(specs: Sequence[ScenarioSpec], config: Config) -> np.ndarray | None:
+    """The new car's speed [m/s] at each cut-in (0 for the other families), which the
+    invariant's room counts when ``uncertainty.lead_brake_max`` bounds the car ahead's
+    braking; None without a bound (nothing to compute: the room is the gap)."""
+    if config.uncertainty.lead_brake_max <= 0.0:
+        return None
+    return np.array(
+        [
+            s.scenario().lead(float(s.params["cut_time"]))[1] if s.family == "cut_in" else 0.0
+            for s in specs
+        ]
+    )
+
+
+def beyond(specs: Sequence[ScenarioSpec], config: Config) -> np.ndarray:
+    """Per spec, whether its car ahead brakes harder than a declared
+    ``uncertainty.lead_brake_max`` (:func:`safeacc.falsify.families.lead_brakes_beyond`);
+    all False without a bound (the defaults: nothing computed)."""
+    bound, period = config.uncertainty.lead_brake_max, config.control.period
+    if bound <= 0.0:
+        return np.zeros(len(specs), dtype=bool)
+    return np.array([lead_brakes_beyond(s, bound, period) for s in specs], dtype=bool)
 
 
 def simulate_specs(
@@ -285,8 +315,13 @@ def simulate_specs(
         min_gap=r.min_gap,
         min_ttc=r.min_ttc,
         outside_invariant=outside_invariant(
-            config, r.probe_gap, r.probe_ego_speed, r.probe_ego_accel
-        ),
+            config,
+            r.probe_gap,
+            r.probe_ego_speed,
+            r.probe_ego_accel,
+            cut_lead_speeds(specs, config),
+        )
+        | beyond(specs, config),
         duration=r.duration,
     )
 

@@ -51,7 +51,14 @@ from safeacc.falsify import batch as falsify_batch
 from safeacc.falsify import drivers
 from safeacc.falsify.batch import BATCH_CHUNK, Records, SampledSpecs
 from safeacc.falsify.checkpoint import Checkpoint, campaign_key
-from safeacc.falsify.families import Context, ScenarioSpec, decode, parameters, sample
+from safeacc.falsify.families import (
+    Context,
+    ScenarioSpec,
+    decode,
+    lead_brakes_beyond,
+    parameters,
+    sample,
+)
 from safeacc.falsify.worlds import world
 from safeacc.sim.executors import Executor
 from safeacc.sim.simulation import CONTROLLERS as SIMULATED
@@ -78,11 +85,16 @@ class Job:
 
 
 def outside_invariant(trace: Trace, spec: ScenarioSpec) -> bool:
-    """True when a cut-in left the ego at or above v_max (or behind the new car).
+    """True when a cut-in left the ego at or above v_max (or behind the new car), or the
+    car ahead brakes harder than a declared ``uncertainty.lead_brake_max``
+    (:func:`safeacc.falsify.families.lead_brakes_beyond`: outside the declared class).
 
     The start state is inside the invariant by construction (:mod:`safeacc.falsify.families`);
     only a cut-in can move the ego outside, at the cut-in sample.
     """
+    config = trace.config
+    if lead_brakes_beyond(spec, config.uncertainty.lead_brake_max, config.control.period):
+        return True
     if spec.family != "cut_in":
         return False
     cut = float(spec.params["cut_time"])
@@ -93,9 +105,9 @@ def outside_invariant(trace: Trace, spec: ScenarioSpec) -> bool:
     gap = float(trace.gap[k])
     if gap <= 0.0:
         return True
-    speed = float(trace.ego_speed[k])
+    speed, lead = float(trace.ego_speed[k]), float(trace.lead_speed[k])
     params = hybrid.DecisionParams.from_config(trace.config)
-    return speed >= hybrid.measured_vmax(params, gap, speed, float(trace.ego_accel[k]))
+    return speed >= hybrid.measured_vmax(params, gap, speed, float(trace.ego_accel[k]), lead)
 
 
 def run_job(job: Job) -> dict[str, Any]:

@@ -681,3 +681,27 @@ def sample(seed: int, index: int, ctx: Context, names: Sequence[str] = PARAMETRI
     name = names[index % len(names)]
     rng = np.random.default_rng([seed, index])
     return decode(name, rng.random(len(parameters(name, ctx))).tolist(), ctx, seed, index)
+
+
+def lead_brakes_beyond(spec: ScenarioSpec, bound: float, period: float) -> bool:
+    """True when the car ahead of ``spec``'s scenario brakes harder than ``bound`` [m/s^2]
+    (``uncertainty.lead_brake_max``; 0: no bound, never beyond) somewhere in the run: its
+    speed falls by more than ``bound`` x ``period`` between two samples ``period`` [s]
+    apart.  That is an average over the period, so a run is counted beyond the bound only
+    when it certainly is (a campaign then never hides a collision inside the declared
+    class behind it); an instant stop always is.  For ``cut_in`` the period across the
+    cut (another car, not a brake) is skipped: the invariant check at the cut sample
+    (:func:`safeacc.falsify.campaign.outside_invariant`) covers it."""
+    if bound <= 0.0:
+        return False
+    scenario = spec.scenario()
+    # the cut-in instant is on the sample grid (CutInFamily): the step onto it is the jump
+    cut = round(float(spec.params["cut_time"]) / period) if spec.family == "cut_in" else -1
+    steps = int(scenario.duration / period)
+    before = scenario.lead(0.0)[1]
+    for k in range(1, steps + 1):
+        now = scenario.lead(k * period)[1]
+        if k != cut and before - now > bound * period * (1.0 + 1e-9):
+            return True
+        before = now
+    return False

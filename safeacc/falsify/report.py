@@ -7,7 +7,8 @@
   Clopper-Pearson interval of the collision probability, random mode only), ``min_gap``
   (the smallest over the campaign [m]; <= 0 after a collision), min-gap quantiles,
   the same counts ``inside_invariant`` and ``outside_invariant`` (cut-ins that put the
-  ego at or above v_max), per-family counts, and the worst-case files;
+  ego at or above v_max, and leads braking beyond a declared ``lead_brake_max``),
+  per-family counts, and the worst-case files;
 * ``records.npz``: every run's record as columns, per controller
   (:func:`safeacc.falsify.batch.save_records`, read back by
   :func:`~safeacc.falsify.batch.load_records`; identical whatever the executor);
@@ -160,7 +161,7 @@ def read_scenario_file(path: str | Path) -> ScenarioFile:
 
 def plot_min_gaps(records: Mapping[str, Records], path: Path) -> None:
     """Histograms of the smallest gap per controller (shared x axis, log counts), runs
-    inside the invariant stacked under those a cut-in put outside it."""
+    inside the invariant stacked under those outside it (a cut-in, a lead beyond b_L)."""
     names = list(records)
     fig, axes = plt.subplots(
         len(names), 1, figsize=(8, 1.3 + 1.3 * len(names)), sharex=True, squeeze=False
@@ -175,7 +176,7 @@ def plot_min_gaps(records: Mapping[str, Records], path: Path) -> None:
             bins=bins,
             stacked=True,
             color=["tab:blue", "0.7"],
-            label=["inside the invariant", "cut-in outside it"],
+            label=["inside the invariant", "outside it (a cut-in, a lead beyond b_L)"],
             log=True,
         )
         ax.axvline(0.0, color="tab:red", lw=0.8)

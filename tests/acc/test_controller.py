@@ -89,13 +89,21 @@ def test_empty_road_at_the_speed_bound_no_phantom_braking(world: str) -> None:
         assert hybrid["requests_below"] > 0  # the fault the ACC removes
 
 
-def test_following_keeps_the_time_gap_and_the_gap_button_changes_it() -> None:
-    """With the paper's brakes (12 m/s^2): with the defaults' 8 m/s^2 the proved envelope
-    (the lead may stop dead, the absolute reading) asks for more than every time-gap
-    setting at 20 m/s (:func:`test_the_envelope_overrides_the_time_gap_with_a_cars_brakes`)."""
+BOUNDED_LEAD = Config().replace(uncertainty={"lead_brake_max": 10.0})
+"""The defaults with the car ahead's braking bounded at 10 m/s^2 (examples/bounded_lead.toml)."""
+
+
+@pytest.mark.parametrize(
+    "config", [PAPER_BRAKES, BOUNDED_LEAD], ids=["paper-brakes", "bounded-lead"]
+)
+def test_following_keeps_the_time_gap_and_the_gap_button_changes_it(config: Config) -> None:
+    """With the paper's brakes (12 m/s^2), or with the defaults' 8 m/s^2 and the car
+    ahead's braking bounded at 10 m/s^2: with the defaults alone the proved envelope (the
+    lead may stop dead, the absolute reading) asks for more than every time-gap setting at
+    20 m/s (:func:`test_the_envelope_overrides_the_time_gap_with_a_cars_brakes`)."""
     drive = script((0.0, "main_on"), (0.5, "set"), *ups(1.0, 5), Action(40.0, "gap_button"))
-    trace, recs = run(constant_lead(20.0, 80.0, 20.0, 80.0), drive, config=PAPER_BRAKES)
-    p = layer.LayerParams.from_config(PAPER_BRAKES)
+    trace, recs = run(constant_lead(20.0, 80.0, 20.0, 80.0), drive, config=config)
+    p = layer.LayerParams.from_config(config)
     first = layer.gap_reference(p, CONFIG.acc.time_gap_default, 20.0)
     after = layer.gap_reference(p, (CONFIG.acc.time_gap_default + 1) % 4, 20.0)
     assert after > first
@@ -121,6 +129,19 @@ def test_the_envelope_overrides_the_time_gap_with_a_cars_brakes() -> None:
         longest = CONFIG.acc.standstill_gap + max(CONFIG.acc.time_gaps) * v
         assert layer.envelope_gap(P, v) > longest
     assert len({layer.gap_reference(paper, s, 20.0) for s in range(4)}) > 1
+
+
+def test_a_bounded_lead_brake_shortens_the_envelope_and_the_settings_take_effect() -> None:
+    """With the car ahead's braking bounded at 10 m/s^2 (its stopping distance credited,
+    vmax.room) the envelope at 20 and 30 m/s falls by a third or more, and the two
+    longest time-gap settings differ from it at every speed."""
+    bounded = layer.LayerParams.from_config(BOUNDED_LEAD)
+    for v in (10.0, 20.0, 30.0):
+        assert layer.envelope_gap(bounded, v) < layer.envelope_gap(P, v)
+        refs = [layer.gap_reference(bounded, s, v) for s in range(4)]
+        assert refs[1] < refs[2] < refs[3]
+    for v in (20.0, 30.0):
+        assert layer.envelope_gap(bounded, v) < 0.7 * layer.envelope_gap(P, v)
 
 
 def test_time_gap_reference_is_iso_and_at_least_the_envelope() -> None:

@@ -151,6 +151,10 @@ BAD: list[tuple[str, str]] = [
     ("[mpc]\nmax_iter = 0\n", "mpc.max_iter"),
     ("[mpc]\neps_abs = 0\n", "mpc.eps_abs"),
     ("[mpc]\nrho_interval = 0\n", "mpc.rho_interval"),
+    ("[uncertainty]\nlead_brake_max = 7.9\n", "uncertainty.lead_brake_max"),
+    ("[uncertainty]\nlead_brake_max = -10.0\n", "uncertainty.lead_brake_max"),
+    ("[uncertainty]\nlead_brake_max = inf\n", "uncertainty.lead_brake_max"),
+    ("[uncertainty]\nlead_brake_max = 7.4\ngrade_min = -0.06\n", "uncertainty.lead_brake_max"),
     ("[vehicles]\nmax_brake = 12.0\n", "vehicles"),
     ("[vehicle]\nmax_break = 12.0\n", "vehicle.max_break"),
     ("[mpc]\nhorizon_steps = 10\n", "mpc.horizon_steps"),
@@ -198,3 +202,13 @@ def test_config_is_frozen() -> None:
     c = Config()
     with pytest.raises(dataclasses.FrozenInstanceError):
         c.vehicle.max_brake = 1.0  # type: ignore[misc]
+
+
+def test_a_lead_brake_bound_must_cover_the_egos_braking_rate() -> None:
+    """b_L >= b - g |grade_min| (obligation 5p), or 0 for a car ahead that may stop dead."""
+    assert Config().uncertainty.lead_brake_max == 0.0
+    assert Config().replace(uncertainty={"lead_brake_max": 8.0}).uncertainty.lead_brake_max == 8.0
+    downhill = {"grade_min": -0.06, "lead_brake_max": 7.5}  # 8 - 9.80665 * 0.06 = 7.41
+    assert Config().replace(uncertainty=downhill).uncertainty.lead_brake_max == 7.5
+    with pytest.raises(ConfigError, match=r"below the ego's guaranteed braking rate"):
+        Config().replace(uncertainty={"lead_brake_max": 7.99})

@@ -15,6 +15,8 @@ from safeacc.core import hybrid, switch, vmax
 from safeacc.core.config import load_config
 from safeacc.core.uncertainty import Measured
 from safeacc.paper.evaluate import paper_grid
+from safeacc.sim import scenarios
+from safeacc.sim.world import World
 from tests.conftest import REPO_ROOT
 
 CONFIGS = {"default": Config(), "paper": load_config(REPO_ROOT / "examples" / "paper.toml")}
@@ -127,3 +129,30 @@ def test_state_bounds_are_tight(
     assert b.speed == max(speed + u.speed_error, 0.0)
     assert b.accel == min(max(accel + u.accel_error, -v.brake), v.max_accel)
     assert b.lead_speed == max(lead - u.lead_speed_error, 0.0)
+
+
+@pytest.mark.parametrize("speed", [20.0, 30.0])
+def test_with_a_bounded_lead_brake_the_hybrid_follows_closer_and_never_collides_inside_it(
+    speed: float,
+) -> None:
+    """examples/bounded_lead.toml (the car ahead brakes at most at 10 m/s^2): behind a car
+    at ``speed`` that brakes to a stop at 10 m/s^2 after 20 s, in the declared world at its
+    bounds (every sensor error biased, the lag direction-dependent, full latency), the
+    Hybrid follows at under 1.5 s where the defaults need over 2.2 s, and stops without a
+    collision; a car ahead braking at 20 m/s^2 (outside the declared class) is hit: the
+    bound is an assumption the proofs rest on, not a margin."""
+    bounded = load_config(REPO_ROOT / "examples" / "bounded_lead.toml")
+
+    def lead(rate: float) -> scenarios.Scenario:
+        times = [0.0, 20.0, 20.0 + speed / rate, 60.0]
+        return scenarios.from_profile(
+            times, [speed, speed, 0.0, 0.0], initial_gap=60.0, initial_ego_speed=speed
+        )
+
+    k = round(20.0 / bounded.control.period)
+    inside = simulate("hybrid", lead(10.0), bounded, World.inside(bounded))
+    assert not inside.collided and inside.gap.min() > 2.0
+    assert inside.gap[k] < 1.5 * speed
+    free = simulate("hybrid", lead(10.0), Config(), World.inside(Config()))
+    assert not free.collided and free.gap[k] > 2.2 * speed
+    assert simulate("hybrid", lead(20.0), bounded, World.inside(bounded)).collided

@@ -11,7 +11,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from safeacc import Config
-from safeacc.core.hybrid import DecisionParams, state_bounds
+from safeacc.core.hybrid import DecisionParams, decimal, engage_check, lead_stop, state_bounds
 from safeacc.core.model import Plant
 from safeacc.core.uncertainty import Bounds, Measured
 from safeacc.core.vmax import (
@@ -20,6 +20,7 @@ from safeacc.core.vmax import (
     envelope,
     pending_requests,
     reach,
+    room,
     starting_speeds,
     v_max,
     w_limit,
@@ -212,3 +213,60 @@ def test_ideal_vmax_is_unsafe_for_the_lagged_plant() -> None:
     gap = 30.0
     speed = 0.999 * math.sqrt(2 * B * gap)
     assert _stopping_distance(speed, 0.0, -B, 0.0, 0.3, 0.0) > gap
+
+
+BOUNDED = CFG.replace(uncertainty={"lead_brake_max": 10.0})
+BOUNDED_P = DecisionParams.from_config(BOUNDED)
+
+
+def test_lead_stop_rounds_one_over_twice_the_lead_brake_down() -> None:
+    from fractions import Fraction
+
+    assert lead_stop(0.0) == 0.0 and SAMPLED.lead_stop == 0.0
+    assert BOUNDED_P.vmax.lead_stop == 0.05 == BOUNDED_P.nominal.lead_stop
+    for b_lead in (8.0, 9.0, 11.0, 12.3):
+        k = lead_stop(b_lead)
+        assert decimal(k) <= Fraction(1, 2) / decimal(b_lead)
+        assert k == pytest.approx(0.5 / b_lead, rel=1e-15)
+
+
+@given(GAPS, SPEEDS, st.floats(0.0, 45.0))
+def test_room_is_the_gap_plus_the_lead_stopping_distance(gap, speed, lead) -> None:
+    """vmax.room: the gap when the car ahead may stop dead (the defaults, exactly), the gap
+    plus k v_l^2 for the lead speed bound when its braking is bounded."""
+    m = Measured(gap, speed, 0.0, lead)
+    b0, b1 = state_bounds(PARAMS, m), state_bounds(BOUNDED_P, m)
+    assert room(b0, SAMPLED) == b0.gap
+    lead_low = max(lead - U.lead_speed_error, 0.0)
+    assert b1.lead_speed == lead_low
+    assert room(b1, BOUNDED_P.vmax) == b1.gap + 0.05 * lead_low * lead_low
+    # an old measurement earns no credit: the lead may have braked since
+    old = state_bounds(BOUNDED_P, m, 0.3)
+    assert room(old, BOUNDED_P.vmax) == old.gap
+
+
+def test_a_bounded_lead_brake_raises_vmax_by_its_stopping_distance() -> None:
+    """At 20 m/s behind a car at 20 m/s: v_max is W(room) less the same shift as without
+    the bound, and admissibility is the reach below the room."""
+    m = Measured(30.0, 20.0, 0.0, 20.0)
+    free, bounded = state_bounds(PARAMS, m), state_bounds(BOUNDED_P, m)
+    v0, v1 = v_max(free, 20.0, SAMPLED), v_max(bounded, 20.0, BOUNDED_P.vmax)
+    credit = 0.05 * 19.5 * 19.5
+    shift = w_limit(free.gap, SAMPLED) - v0
+    assert v1 == pytest.approx(w_limit(free.gap + credit, SAMPLED) - shift, abs=1e-12)
+    assert v0 < 20.0 < v1  # 30 m at 20 m/s: outside the stop-dead envelope, inside this one
+    assert not admissible(free, AM, [AM], SAMPLED)
+    assert admissible(bounded, AM, [AM], BOUNDED_P.vmax)
+    r = reach(bounded.speed, bounded.accel, envelope(AM, [AM], BOUNDED_P.vmax), BOUNDED_P.vmax)
+    assert r < room(bounded, BOUNDED_P.vmax) < r + 30.0
+
+
+def test_engaging_needs_a_positive_gap_even_behind_a_car_pulling_away() -> None:
+    """With the credit the reach test alone would pass at a gap bound <= 0 behind a fast
+    car ahead; the engage check also asks for a positive gap bound (5m, 5p)."""
+    away = 10.0
+    assert engage_check(BOUNDED_P, Measured(0.55, 0.0, 0.0, away))  # gap bound 0.05 m
+    assert not engage_check(BOUNDED_P, Measured(0.5, 0.0, 0.0, away))  # gap bound 0
+    assert admissible(state_bounds(BOUNDED_P, Measured(0.5, 0.0, 0.0, away)), -B, [AM],
+                      BOUNDED_P.vmax)  # fmt: skip
+    assert not engage_check(PARAMS, Measured(0.55, 0.0, 0.0, away))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from safeacc.falsify.families import (
     Context,
     ScenarioSpec,
     decode,
+    lead_brakes_beyond,
     load_cycles,
     parameters,
     sample,
@@ -152,3 +154,36 @@ def test_bad_input_is_refused_with_the_reason() -> None:
     with pytest.raises(ScenarioError, match="missing or malformed"):
         ScenarioSpec.from_json({"family": "sinusoid"})
     assert set(FAMILIES) == {*PARAMETRIC, "drive_cycle"}
+
+
+def test_a_lead_braking_beyond_a_declared_bound_is_outside_the_class() -> None:
+    """lead_brakes_beyond: the sinusoid's instant stop and a 12 m/s^2 brake are beyond 10
+    m/s^2, a 4 m/s^2 brake is not, and without a bound nothing is; a cut-in's jump to a
+    slower car is not a brake."""
+    x = [0.5] * len(parameters("sinusoid", CTX))
+    names = [p.name for p in parameters("sinusoid", CTX)]
+    x[names.index("amplitude_fraction")] = 0.0  # steady lead at 16 m/s
+    x[names.index("event_time")] = 20.0 / 45.0
+    period = CONFIG.control.period
+    x[names.index("event")] = 0.9  # stop
+    stop = decode("sinusoid", x, CTX)
+    assert lead_brakes_beyond(stop, 10.0, period)
+    assert not lead_brakes_beyond(stop, 0.0, period)
+    x[names.index("event")] = 0.5  # brake
+    for rate, beyond in ((4.0, False), (9.9, False), (12.0, True)):
+        x[names.index("brake_rate")] = (rate - 1.0) / 29.0
+        assert lead_brakes_beyond(decode("sinusoid", x, CTX), 10.0, period) == beyond, rate
+    for i in range(20):
+        spec = sample(4, i, CTX, ("cut_in",))
+        if spec.params["event"] == "none":  # the new car brakes at 6 m/s^2 at most
+            assert not lead_brakes_beyond(spec, 10.0, period), spec.params
+    # found by a campaign: the new car stops dead 0.033 s after its cut-in, in the period
+    # right after the jump, which must not be skipped with it
+    cut_stop = {"lead_speed": 9.9, "cut_time": 19.7, "cut_back": 32.7, "cut_speed": 34.7,
+                "cut_accel": 0.77, "event": "stop", "event_time": 0.033,
+                "brake_rate": 25.5}  # fmt: skip
+    spec = sample(4, 0, CTX, ("cut_in",))
+    spec = dataclasses.replace(spec, params={**spec.params, **cut_stop})
+    assert lead_brakes_beyond(spec, 10.0, period)
+    spec = dataclasses.replace(spec, params={**spec.params, "event": "none"})
+    assert not lead_brakes_beyond(spec, 10.0, period)

@@ -21,6 +21,9 @@ from safeacc.proofs import (
     PROVED,
     UNKNOWN,
     Obligation,
+    closed_loop,
+    controller,
+    glue,
     negative,
     prove,
     run_all,
@@ -139,6 +142,50 @@ def test_negative_control_lead_speed_error_does_not_matter_to_safety():
     c = negative.control(load_config(IDEAL), "lead_speed_error", 2.0)
     assert not c.refuted and all(r.status == PROVED for r in c.results)
     assert not c.collided
+
+
+BOUNDED_LEAD = ROOT / "examples" / "bounded_lead.toml"
+
+
+@pytest.mark.parametrize(
+    ("number", "change"),
+    [
+        ("5g", {"lead_speed_error": Fraction(1)}),  # the lead speed read 1 m/s too high
+        ("5g", {"lead_brake": Fraction(11)}),  # the car ahead brakes harder than declared
+        ("7a", {"lead_brake": Fraction(11)}),
+        ("5p", {"lead_brake": Fraction(7)}),  # more gently than the ego's 8 m/s^2
+    ],
+)
+def test_a_world_beyond_the_declared_lead_brake_is_refuted(number, change):
+    """examples/bounded_lead.toml credits the car ahead's stopping distance at 10 m/s^2:
+    each obligation that rests on that bound (or on the lead speed's error, which it
+    makes matter) has a counterexample in a world beyond it, and proves in the declared."""
+    cfg = load_config(BOUNDED_LEAD)
+    declared = proof_world_module.World.declared(cfg)
+    build = {
+        "5g": controller.bounds_sound,
+        "7a": glue.propagated,
+        "5p": closed_loop.gap_barrier,
+    }[number]
+    for world, status in ((declared, PROVED), (dataclasses.replace(declared, **change), None)):
+        ob = Obligation(number, "lead", lambda c, w=world: build(c, w))
+        result = prove(ob, cfg)
+        assert result.status == (status or COUNTEREXAMPLE), result.reason
+
+
+def test_a_lead_brake_below_the_egos_rate_fails_the_gap_barrier():
+    """Declared past the configuration's check (b_L = 6 m/s^2 below b = 8): obligation 5p
+    has its counterexample (a harder-braking ego closes the gap before both stop)."""
+    cfg = load_config(BOUNDED_LEAD)
+    weak = dataclasses.replace(cfg.uncertainty, lead_brake_max=6.0)
+    bad = dataclasses.replace(cfg, uncertainty=weak)
+    results = _by_number(run_all(bad, only="5p"))
+    assert results["5p"].status == COUNTEREXAMPLE
+
+
+def test_the_lead_speed_error_matters_once_the_lead_brake_is_bounded():
+    c = negative.control(load_config(BOUNDED_LEAD), "lead_speed_error", 1.0)
+    assert c.refuted, [(r.number, r.status) for r in c.results]
 
 
 def test_vacuous_assumptions_are_a_failure(monkeypatch):
