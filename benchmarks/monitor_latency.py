@@ -44,11 +44,21 @@ Two wall-clock figures (real time on the machine as it is; never asserted by a t
   reports the time from the process's spawn to its first SpeedCommand and to its first
   decided one (not FAULT), and the import time;
 * ``--flood RATE``: the monitor on the wall clock for ``--seconds`` with the sensor frames
-  every period, first without a flood, then with RATE frames/s of other ids on the same
-  virtual bus (sent from a thread of the same process, so the flood's own cost competes
-  for the interpreter too): the intervals between SpeedCommands (p50, p99, p99.9, max),
-  the flood rate achieved, the CPU time of the process per second of run, and the load
-  average.
+  every period, first without a flood, then with RATE frames/s of other ids (0x700-0x7FF,
+  8 zero bytes) on the same bus: the intervals between SpeedCommands (p50, p99, p99.9,
+  max; from the SpeedCommands' bus timestamps, the kernel's receive timestamp on
+  socketcan and the send instant on virtual, so the benchmark's own reading is not
+  measured), the flood rate achieved, the CPU time of the process per second of run, the
+  share of the window's periods with an MPC answer, the deadline misses, and the load
+  average.  The window starts once the MPC has answered (``mpc_ready_s`` after the
+  start).  On the virtual bus (the default) the flood is sent from a thread of the same
+  process (a virtual channel exists in one process only), so its own cost competes for
+  the interpreter too.  With ``--interface socketcan`` (``--channel``, default vcan0) it
+  is sent by a separate process on a raw CAN socket (the standard library's, paced like
+  the thread; its CPU is ``flooder_cpu_s_per_s``), and the benchmark's own receiving
+  socket passes SpeedCommand only, so the kernel's ``can_filters`` keep the flood from
+  the monitor's process altogether: that path is what is measured.  Other interfaces
+  flood from a thread as on the virtual bus.
 
 Not included: the wait of a wall-clock loop for its next tick.  With the monitor on its
 fixed-rate clock that wait is set by when the sensor frames are scheduled relative to
@@ -316,15 +326,48 @@ def start_times(runs: int) -> dict[str, object]:
     }  # fmt: skip
 
 
-def flood(rate: float, seconds: float) -> dict[str, object]:
-    """``--flood``: SpeedCommand intervals under ``rate`` frames/s of other ids."""
+FLOOD_CHILD = """
+import json, signal, socket, struct, sys, time
+channel, rate = sys.argv[1], float(sys.argv[2])
+s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, b"")  # it receives nothing
+s.bind((channel,))
+frames = [struct.pack("=IB3x8s", 0x700 + i % 0x100, 8, bytes(8)) for i in range(256)]
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+sent, begin = 0, time.perf_counter()
+print("ready", flush=True)
+while not stop:
+    delay = begin + sent / rate - time.perf_counter()
+    if delay > 0.0:
+        time.sleep(delay)
+    try:
+        s.send(frames[sent % len(frames)])
+    except OSError:  # ENOBUFS: try again
+        continue
+    sent += 1
+print(json.dumps({"sent": sent, "seconds": time.perf_counter() - begin,
+                  "cpu_s": time.process_time()}))
+"""
+
+
+def flood(
+    rate: float, seconds: float, interface: str = "virtual", channel: str | None = None
+) -> dict[str, object]:
+    """``--flood``: SpeedCommand intervals under ``rate`` frames/s of other ids.
+
+    Raises :class:`can_bridge.BusError` when the bus cannot be opened.
+    """
     import os
+    import subprocess
     import threading
 
-    ch = uuid.uuid4().hex
-    mon_bus = can.Bus(interface="virtual", channel=ch)
-    peer = can.Bus(interface="virtual", channel=ch)
-    flood_bus = can.Bus(interface="virtual", channel=ch)
+    kernel = interface == "socketcan"  # the flood from another process (module docstring)
+    ch = channel or ("vcan0" if kernel else uuid.uuid4().hex)
+    commands_only = [{"can_id": 0x200, "can_mask": 0x7FF, "extended": False}]
+    mon_bus = open_bus(interface, ch)
+    peer = open_bus(interface, ch, can_filters=commands_only if kernel else None)
+    flood_bus = None if kernel else open_bus(interface, ch)
     stop = threading.Event()
     junk = [can.Message(arbitration_id=0x700 + i % 0x100, is_extended_id=False, data=bytes(8))
             for i in range(256)]  # fmt: skip
@@ -333,7 +376,7 @@ def flood(rate: float, seconds: float) -> dict[str, object]:
 
     def flooder() -> None:
         begin = time.perf_counter()
-        while rate > 0.0 and not stop.is_set():
+        while rate > 0.0 and flood_bus is not None and not stop.is_set():
             due = begin + flooded[0] / rate
             delay = due - time.perf_counter()
             if delay > 0.0:
@@ -356,25 +399,56 @@ def flood(rate: float, seconds: float) -> dict[str, object]:
             stop.wait(0.1)
 
     arrivals: list[float] = []
-    with Monitor(mon_bus, Config()):
-        for target in (sensors, flooder):
-            threading.Thread(target=target, daemon=True).start()
-        cpu0, end = time.process_time(), time.monotonic() + seconds
+    child: dict[str, float] = {}
+    started = time.monotonic()
+    with Monitor(mon_bus, Config()) as monitor:
+        threading.Thread(target=sensors, daemon=True).start()
+        while time.monotonic() < started + 300.0:  # the MPC answers (its worker is up)
+            history = monitor.records
+            if history and history[-1].mpc_time is not None:
+                break
+            time.sleep(0.1)
+        ready = time.monotonic() - started
+        proc = None
+        if kernel and rate > 0.0:
+            proc = subprocess.Popen(
+                [sys.executable, "-c", FLOOD_CHILD, ch, repr(rate)],
+                stdout=subprocess.PIPE, text=True,
+            )  # fmt: skip
+            assert proc.stdout is not None
+            proc.stdout.readline()  # "ready": flooding
+        elif not kernel:
+            threading.Thread(target=flooder, daemon=True).start()
+        before = monitor.stats
+        cpu0, begin, end = time.process_time(), time.time(), time.monotonic() + seconds
         while time.monotonic() < end:
             msg = peer.recv(0.5)
-            if msg is not None and msg.arbitration_id == 0x200:
-                arrivals.append(time.monotonic())
+            if msg is not None and msg.arbitration_id == 0x200 and msg.timestamp >= begin:
+                arrivals.append(msg.timestamp)  # the bus's: not when this thread reads it
         cpu = time.process_time() - cpu0
+        after = monitor.stats
+        n = after.periods - before.periods
+        answered = [r.mpc_time is not None for r in (monitor.records[-n:] if n else [])]
         stop.set()
+        if proc is not None:
+            proc.terminate()
+            child = json.loads(proc.communicate(timeout=60)[0].strip().splitlines()[-1])
     for bus in (mon_bus, peer, flood_bus):
-        bus.shutdown()
+        if bus is not None:
+            bus.shutdown()
     gaps = np.diff(np.asarray(arrivals[10:])) * 1e3  # after the start-up
+    achieved = child["sent"] / child["seconds"] if child else flooded[0] / seconds
     return {
-        "rate_per_s": rate, "achieved_per_s": flooded[0] / seconds, "seconds": seconds,
-        "commands": len(arrivals),
+        "interface": interface, "channel": ch, "flood_from": "process" if kernel else "thread",
+        "rate_per_s": rate, "achieved_per_s": achieved, "seconds": seconds,
+        "mpc_ready_s": ready, "commands": len(arrivals),
         "interval_ms": {q: float(np.percentile(gaps, p)) for q, p in
                         (("p50", 50), ("p99", 99), ("p99.9", 99.9), ("max", 100))},
-        "cpu_s_per_s": cpu / seconds, "load_average": os.getloadavg(),
+        "mpc_answered_share": float(np.mean(answered)) if answered else None,
+        "deadline_misses": after.deadline_misses - before.deadline_misses,
+        "cpu_s_per_s": cpu / seconds,
+        "flooder_cpu_s_per_s": child["cpu_s"] / child["seconds"] if child else None,
+        "load_average": os.getloadavg(),
     }  # fmt: skip
 
 
@@ -407,8 +481,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(start_times(args.start)))
         return 0
     if args.flood is not None:
-        for rate in (0.0, args.flood):  # the same run without the flood first
-            print(json.dumps(flood(rate, args.seconds)))
+        try:
+            for rate in (0.0, args.flood):  # the same run without the flood first
+                print(json.dumps(flood(rate, args.seconds, args.interface, args.channel)))
+        except BusError as exc:
+            print(f"benchmarks.monitor_latency: error: {exc}", file=sys.stderr)
+            return 1
         return 0
     channel = args.channel or ("vcan0" if args.interface == "socketcan" else uuid.uuid4().hex)
     try:
