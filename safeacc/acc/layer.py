@@ -77,7 +77,8 @@ from safeacc.core.numeric import FLOAT, Bool, Num, Ops, clip
 from safeacc.core.uncertainty import Bounds, Measured
 
 STOPPED_LEAD = 0.5
-"""[m/s]: a lead slower than this is treated as stopped by :func:`approach_speed`."""
+"""[m/s]: below this :func:`approach_speed` fades from the moving lead's law to the
+stopped lead's (linearly in the lead speed, all stopped at 0)."""
 ENVELOPE_GAP_MAX = 2000.0
 """[m]: the largest envelope gap searched (far beyond any sensor range)."""
 ENVELOPE_TOLERANCE = 0.01
@@ -315,17 +316,23 @@ def approach_speed(p: LayerParams, gap_error: Num, lead_speed: Num, ops: Ops = F
     lead's speed less the back-off -k e, at most ``p.closing_error``: enough to take up a
     bias of the measured closing speed (:func:`tracking_deficit`), and no more, so a
     cut-in is still taken up by the MPC's gap cost as before (never below 0: the lead
-    does not reverse).  Behind a stopped lead
-    (below :data:`STOPPED_LEAD`) the braking curve alone (0 inside the reference), so
-    the car comes to a stop at the reference instead of creeping towards it."""
+    does not reverse).  Behind a stopped lead the braking curve alone (0 inside the
+    reference), so the car comes to a stop at the reference instead of creeping towards
+    it; below :data:`STOPPED_LEAD` the two laws are blended by the lead's speed, so the
+    target speed is continuous in both the gap error and the lead speed."""
     acc = p.acc
-    stopped = lead_speed < STOPPED_LEAD
     back_off = ops.max(lead_speed - ops.min(-acc.approach_gain * gap_error, p.closing_error), 0.0)
     e = ops.max(gap_error, 0.0)
     braking = ops.sqrt(2.0 * acc.approach_brake * e)
-    # behind a stopped lead: stop at the reference in finite time, not creep
-    closing = ops.ite(stopped, braking, lead_speed + ops.min(braking, acc.approach_gain * e))
-    return ops.ite(ops.and_(gap_error < 0.0, ops.not_(stopped)), back_off, closing)
+    # behind a stopped lead: stop at the reference in finite time, not creep.  "Stopped"
+    # fades in below STOPPED_LEAD (the weight of the moving lead's law falls linearly to
+    # 0 at standstill): a switch at the threshold made the target speed jump by up to
+    # sqrt(2 b_a e) - k e, and the request with it (-1.1 -> -4.7 m/s^2 in one period on
+    # the sinusoid A = 12 m/s, T = 20 s, as the lead slowed through 0.5 m/s)
+    moving = clip(lead_speed / STOPPED_LEAD, 0.0, 1.0, ops)
+    closing = moving * (lead_speed + ops.min(braking, acc.approach_gain * e))
+    closing = closing + (1.0 - moving) * braking
+    return ops.ite(gap_error < 0.0, moving * back_off, closing)
 
 
 ESTIMATE_GAINS = (0.3, 0.2, 0.3, 0.3, 0.2)
@@ -427,14 +434,22 @@ def virtual_target(
 ) -> tuple[Num, Num, Num]:
     """(gap [m], speed [m/s], acceleration [m/s^2]) of the virtual target the MPC is
     asked about while a lead is detected (:func:`advanced_observation`), for the
-    driver's time-gap ``setting`` (an index) and ``set_speed`` [m/s]."""
+    driver's time-gap ``setting`` (an index) and ``set_speed`` [m/s].
+
+    The target's acceleration is the lead's inside the reference, none beyond it, and
+    in between it fades linearly over the :func:`tracking_deficit` (2.3 m on the
+    defaults), where steady following settles: a switch at the reference itself turned
+    the measured gap's noise there into the MPC's feedforward of the lead's braking on
+    one period and none on the next (requests alternating +2.4 / -4.0 m/s^2 on the
+    paper's sinusoid A = 6 m/s, T = 20 s, while the lead braked).  Above the set speed
+    the target moves at the set speed, without acceleration."""
     error = obs.gap - gap_reference(p, setting, obs.ego_speed, ops)
     speed = approach_speed(p, error, obs.lead_speed, ops)
-    follow = ops.and_(error <= 0.0, speed <= set_speed)
+    share = clip(1.0 - error / tracking_deficit(p), 0.0, 1.0, ops)
     return (
         p.mpc_gap_target + ops.min(error, 0.0),
         ops.min(speed, set_speed),
-        ops.ite(follow, obs.lead_accel, 0.0),
+        ops.ite(speed <= set_speed, share * obs.lead_accel, 0.0),
     )
 
 

@@ -281,17 +281,21 @@ def test_cut_in_and_cut_out_are_target_changes(kind: str) -> None:
         assert all(r.request <= CONFIG.acc.comfort(v)[0] + 1e-9 for r, v in after)
 
 
-def test_safe_modes_nominal_braking_does_not_chatter_on_the_bus() -> None:
-    """Issue 14: the paper's sinusoid A = 3 m/s, T = 20 s from its start (10 m, at rest).
-    Following, SAFE mode's request alternated between the tracking towards v_safe (+3
-    m/s^2) and the nominal braking (-3) each period, and the ACC sent it: 387 request
-    jumps of 2 m/s^2 or more in 100 s.  Now the ACC's own admissible proposal passes in
-    SAFE mode (D1): 9 such jumps."""
+@pytest.mark.parametrize("amplitude", [3.0, 6.0, 12.0])
+def test_safe_modes_nominal_braking_does_not_chatter_on_the_bus(amplitude: float) -> None:
+    """Issue 14: the paper's sinusoids A = 3, 6, 12 m/s, T = 20 s from its start (10 m, at
+    rest).  Following, SAFE mode's request alternated between the tracking towards v_safe
+    (+3 m/s^2) and the nominal braking (-3) each period, and the ACC sent it: 387 request
+    jumps of 2 m/s^2 or more in 100 s at A = 3.  With the ACC's own admissible proposal
+    passed in SAFE mode (D1) 9, 19 and 18 were left: the virtual target's acceleration
+    switched at the gap reference (A = 3, 6) and its speed at the stopped-lead threshold
+    (A = 12).  Both are continuous now: the one jump left is the engagement at rest (0 to
+    +3 m/s^2)."""
     drive = script((0.0, "main_on"), (0.5, "set"), *ups(1.0, 10))
-    trace, recs = run(sinusoid(3.0, 20.0), drive)
+    trace, recs = run(sinusoid(amplitude, 20.0), drive)
     jumps = np.abs(np.diff([r.request for r in recs])) >= 2.0
     assert not trace.collided and not any(r.emergency for r in recs)
-    assert int(jumps.sum()) <= 10
+    assert int(jumps.sum()) <= 1
 
 
 def test_the_acc_never_sends_more_than_the_decision_or_than_v_max_allows() -> None:

@@ -70,6 +70,37 @@ def test_approach_speed_is_continuous_and_zero_at_the_reference() -> None:
     assert layer.approach_speed(P, 1.0, 0.0) == pytest.approx(
         math.sqrt(2 * CONFIG.acc.approach_brake)
     )
+    # ... faded in below STOPPED_LEAD: continuous in the lead speed, on both sides of
+    # the reference (a switch there made the request jump by 3.6 m/s^2 in one period)
+    slow = layer.STOPPED_LEAD
+    for error in (-3.0, -0.5, 0.0, 1.0, 10.0, 100.0):
+        below = layer.approach_speed(P, error, slow - 1e-9)
+        assert below == pytest.approx(layer.approach_speed(P, error, slow + 1e-9), abs=1e-6)
+        half = layer.approach_speed(P, error, slow / 2)
+        ends = (layer.approach_speed(P, error, 0.0), layer.approach_speed(P, error, slow))
+        assert min(ends) - 1e-9 <= half <= max(ends) + 1e-9
+    assert layer.approach_speed(P, 10.0, 0.0) == pytest.approx(math.sqrt(2 * 1.5 * 10.0))
+
+
+def test_the_virtual_targets_acceleration_fades_beyond_the_reference() -> None:
+    """The lead's acceleration inside the gap reference, none a tracking deficit beyond
+    it, linear in between: no step at the reference, where steady following settles."""
+    v = 20.0
+    ref = layer.gap_reference(P, 2, v)
+    deficit = layer.tracking_deficit(P)
+
+    def accel(error: float) -> float:
+        obs = layer.Fields(ref + error, v, 0.0, v, -2.0)
+        return float(layer.virtual_target(P, 2, 30.0, obs)[2])
+
+    assert accel(-1.0) == accel(0.0) == -2.0
+    assert accel(deficit) == accel(10.0) == 0.0
+    assert accel(deficit / 2) == pytest.approx(-1.0)
+    assert accel(1e-9) == pytest.approx(-2.0)
+    # above the set speed the target moves at the set speed, without acceleration
+    assert (
+        float(layer.virtual_target(P, 2, 15.0, layer.Fields(ref - 1.0, v, 0.0, v, -2.0))[2]) == 0.0
+    )
 
 
 def test_advanced_observation_targets() -> None:
