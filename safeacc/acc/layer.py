@@ -436,16 +436,20 @@ def virtual_target(
     asked about while a lead is detected (:func:`advanced_observation`), for the
     driver's time-gap ``setting`` (an index) and ``set_speed`` [m/s].
 
-    The target's acceleration is the lead's inside the reference, none beyond it, and
-    in between it fades linearly over the :func:`tracking_deficit` (2.3 m on the
-    defaults), where steady following settles: a switch at the reference itself turned
-    the measured gap's noise there into the MPC's feedforward of the lead's braking on
-    one period and none on the next (requests alternating +2.4 / -4.0 m/s^2 on the
-    paper's sinusoid A = 6 m/s, T = 20 s, while the lead braked).  Above the set speed
-    the target moves at the set speed, without acceleration."""
+    The target's acceleration is the lead's a :func:`tracking_deficit` (2.3 m on the
+    defaults) or more inside the reference, none at or beyond it, and in between a
+    share growing linearly: a switch at the reference itself turned the measured gap's
+    noise there, where steady following settles, into the MPC's feedforward of the
+    lead's braking on one period and none on the next (requests alternating +2.4 / -4.0
+    m/s^2 on the paper's sinusoid A = 6 m/s, T = 20 s, while the lead braked).  The
+    fade lies inside the reference: fading beyond it instead left the sinusoids as
+    smooth but raised the RMS jerk of steady following under adversarial sensor errors
+    on the bus by 12-19 % (``python -m safeacc.acc.study --part bus``), where inside it
+    lowered it by 25-28 %.  Above the set speed the target moves at the set speed, without
+    acceleration."""
     error = obs.gap - gap_reference(p, setting, obs.ego_speed, ops)
     speed = approach_speed(p, error, obs.lead_speed, ops)
-    share = clip(1.0 - error / tracking_deficit(p), 0.0, 1.0, ops)
+    share = clip(-error / tracking_deficit(p), 0.0, 1.0, ops)
     return (
         p.mpc_gap_target + ops.min(error, 0.0),
         ops.min(speed, set_speed),

@@ -82,9 +82,10 @@ def test_approach_speed_is_continuous_and_zero_at_the_reference() -> None:
     assert layer.approach_speed(P, 10.0, 0.0) == pytest.approx(math.sqrt(2 * 1.5 * 10.0))
 
 
-def test_the_virtual_targets_acceleration_fades_beyond_the_reference() -> None:
-    """The lead's acceleration inside the gap reference, none a tracking deficit beyond
-    it, linear in between: no step at the reference, where steady following settles."""
+def test_the_virtual_targets_acceleration_fades_in_inside_the_reference() -> None:
+    """The lead's acceleration a tracking deficit or more inside the gap reference, none
+    at or beyond it, linear in between: no step at the reference, where steady following
+    settles."""
     v = 20.0
     ref = layer.gap_reference(P, 2, v)
     deficit = layer.tracking_deficit(P)
@@ -93,10 +94,10 @@ def test_the_virtual_targets_acceleration_fades_beyond_the_reference() -> None:
         obs = layer.Fields(ref + error, v, 0.0, v, -2.0)
         return float(layer.virtual_target(P, 2, 30.0, obs)[2])
 
-    assert accel(-1.0) == accel(0.0) == -2.0
-    assert accel(deficit) == accel(10.0) == 0.0
-    assert accel(deficit / 2) == pytest.approx(-1.0)
-    assert accel(1e-9) == pytest.approx(-2.0)
+    assert accel(-deficit) == accel(-10.0) == -2.0
+    assert accel(0.0) == accel(1.0) == 0.0
+    assert accel(-deficit / 2) == pytest.approx(-1.0)
+    assert accel(-1e-9) == pytest.approx(0.0, abs=1e-8)
     # above the set speed the target moves at the set speed, without acceleration
     assert (
         float(layer.virtual_target(P, 2, 15.0, layer.Fields(ref - 1.0, v, 0.0, v, -2.0))[2]) == 0.0
