@@ -270,3 +270,53 @@ def test_engaging_needs_a_positive_gap_even_behind_a_car_pulling_away() -> None:
     assert admissible(state_bounds(BOUNDED_P, Measured(0.5, 0.0, 0.0, away)), -B, [AM],
                       BOUNDED_P.vmax)  # fmt: skip
     assert not engage_check(PARAMS, Measured(0.55, 0.0, 0.0, away))
+
+
+def _gap_history(speed, actuator, u, pending, tau, gap, lead, lead_brake) -> float:
+    """The smallest gap [m] at the ends of the plant's steps: the ego as in
+    :func:`_stopping_distance`, the car ahead from ``gap`` ahead at ``lead`` m/s braking
+    at ``lead_brake`` m/s^2 (the hardest its declared class allows) until it stops."""
+    p = Plant(tau=tau, max_accel=AM, max_brake=B, speed=speed, actuator=actuator)
+    act = Actuation(World(latency=U.latency), DT, pending)
+    t, smallest = 0.0, gap
+    for request in [u, *[-B] * 600]:
+        for ui, step in act.period(request):
+            p.step(ui, step)
+            t += step
+            moving = min(t, lead / lead_brake)
+            ahead = gap + lead * moving - 0.5 * lead_brake * moving * moving
+            smallest = min(smallest, ahead - p.position)
+    assert p.speed == 0.0
+    return smallest
+
+
+@given(
+    gap=st.floats(0.6, 300.0),
+    lead=st.floats(0.0, 45.0),
+    frac=st.floats(0.9, 1.0),  # near the boundary, where a wrong credit would show
+    accel=ACCELS,
+    u=REQUESTS,
+    pending=REQUESTS,
+    lag=st.sampled_from((U.actuator_lag_min, 0.3, U.actuator_lag_max)),
+    errs=st.tuples(*[st.floats(-1, 1)] * 4),
+)
+def test_below_vmax_with_a_bounded_lead_the_gap_stays_positive(
+    gap, lead, frac, accel, u, pending, lag, errs
+) -> None:
+    """5o and 5p on the exact plant: below the credited v_max (the car ahead's braking
+    bounded at 10 m/s^2), with any true state consistent with the measurements, the car
+    ahead braking at 10 m/s^2 from now on and the ego braking at b after the request,
+    the gap stays positive at every step, not only where both have stopped."""
+    e_gap, e_speed, e_accel, e_lead = errs
+    m = Measured(gap, 0.0, accel, lead)
+    vm = v_max(state_bounds(BOUNDED_P, m), 0.0, BOUNDED_P.vmax)
+    speed_m = frac * vm
+    measured = state_bounds(BOUNDED_P, m._replace(ego_speed=speed_m))
+    assert admissible(measured, u, [pending], BOUNDED_P.vmax) or vm == 0.0
+    assume(vm > 0.0 and measured.gap > 0.0)
+    true_gap = gap - e_gap * U.gap_error
+    true_speed = max(speed_m - e_speed * U.ego_speed_error, 0.0)
+    true_accel = min(max(accel - e_accel * U.ego_accel_error, -B), AM)
+    true_lead = max(lead - e_lead * U.lead_speed_error, 0.0)
+    smallest = _gap_history(true_speed, true_accel, u, pending, lag, true_gap, true_lead, 10.0)
+    assert smallest > 0.0
