@@ -810,6 +810,11 @@ class Monitor:
         speed_margin += self._ego.compensation(speed_bound, accel_bound)
         lead_speed = max(speed + rel, 0.0)
         cap = verdict.lead_cap
+        if int(ls["Valid"]) != 1:
+            # nothing seen within the range: an object standing just beyond it is possible,
+            # so the virtual one earns no credit for a stopping distance (vmax.room, when
+            # uncertainty.lead_brake_max is declared; without it the lead speed is unused)
+            cap = 0.0
         margins = glue.Margins(
             gap=max(verdict.gap_margin, gap_extra),
             speed=speed_margin,

@@ -80,7 +80,14 @@ allows b (Accel - ego_accel_error <= -b) clears the brake latch.
     even the largest lead speed the frames allow (Speed + RelativeSpeed with their errors
     and the instants' offset) is below 0;
 ``lead_accel`` (FaultLead)
-    the lead speed rose faster than ``lead_max_accel`` allows.
+    the lead speed rose faster than ``lead_max_accel`` allows;
+``lead_brake`` (FaultLead)
+    only with ``uncertainty.lead_brake_max`` = b_L declared (the proofs then credit the
+    car ahead's stopping distance, ``safeacc.core.vmax.room``): on one track, with the gap
+    consistent with the relative speed (no cut-in, cut-out or drift in the frame), the
+    least lead speed of the previous frame less the most of this one exceeds b_L times
+    the interval: the car ahead braked harder than the proofs' class allows (it hit
+    something), a model monitor's verdict in ModelPlex's sense.
 
 Reactions, on the safe side and for as long as the evidence lasts: after ``gap_drift`` or
 ``gap_rate`` a correction c >= 0 is subtracted from every later Distance: the excess over
@@ -92,7 +99,9 @@ shrink of the Distance takes it back, or the track ends (Valid = 0).  While froz
 lead is unmeasured since the run began: the gap is its first Distance less the most the
 ego can have travelled since, and the lead speed 0.  ``lead_speed_negative`` makes the
 lead speed 0; ``lead_accel`` caps it at the last plausible one plus ``lead_max_accel``
-times the time since, until the readings are below that cap again.
+times the time since, until the readings are below that cap again; ``lead_brake`` caps it
+at 0 (the decision falls back to the car ahead that may stop dead: no credit) until
+``recovery`` seconds after the last such frame.
 
 Valid = 0 means no object within ``sensor_range``: the true gap is at least the range.
 The observer restarts there (a new track), without a fault.
@@ -132,6 +141,7 @@ FAULT_OF = {
     "gap_shrink": "FaultLead",
     "lead_speed_negative": "FaultLead",
     "lead_accel": "FaultLead",
+    "lead_brake": "FaultLead",
     "second_disagree": "FaultLead",
 }
 """The MonitorStatus fault bit of each check."""
@@ -506,6 +516,11 @@ class GapObserver:
         self._lead_cap: float | None = None
         self._lead_negative = False
         self.cut_ins = 0
+        self._b_class = config.uncertainty.lead_brake_max  # 0: no class to check
+        self._recovery = options.recovery
+        self._lead_lo: float | None = None  # lower bound on the lead speed at the last frame
+        self._same_object = False  # this frame's gap follows from the last one's
+        self._beyond_until = -math.inf  # [s]: the credit withheld until then (lead_brake)
 
     def update(
         self, t: float, valid: bool, distance: float, relative_speed: float
@@ -524,6 +539,7 @@ class GapObserver:
             self._run_start = (distance, self._ego.state)
             self._run_violated = False
             self._frozen = False
+        self._same_object = False
         if prev_t is None or t <= prev_t:
             if prev_t is None:
                 self._lo, self._hi = m_lo, m_hi
@@ -595,6 +611,7 @@ class GapObserver:
             self._start_window(t, corrected)
         else:
             self._lo, self._hi = max(lo_p, m_lo), min(hi_p, m_hi)
+            self._same_object = prev_rel is not None and not out
         if same and self._run_violated:
             self._frozen = True
             if not any(v.check == "gap_frozen" for v in out):
@@ -619,6 +636,8 @@ class GapObserver:
         self._lead_hi = None
         self._lead_cap = None
         self._lead_negative = False
+        self._lead_lo = None
+        self._beyond_until = -math.inf
 
     def _start_window(self, t: float, corrected: float) -> None:
         self._window.clear()
@@ -658,6 +677,27 @@ class GapObserver:
         drop = self._lead_hi - max(lead_lo, 0.0)
         return max(drop - self._b_l * dt, 0.0) * dt / 2.0
 
+    def _braked_beyond_the_class(
+        self, t: float, prev_t: float | None, lead_hi: float, out: list[Violation]
+    ) -> bool:
+        """``lead_brake`` (module docstring): True, and the violation added, when the lead
+        speed fell by more than ``uncertainty.lead_brake_max`` allows since the last frame
+        of the same object."""
+        if not (self._b_class > 0.0 and self._same_object and self._lead_lo is not None):
+            return False
+        assert prev_t is not None  # a same-object frame follows one
+        fell, allowed = self._lead_lo - max(lead_hi, 0.0), self._b_class * (t - prev_t)
+        if fell <= allowed + _EPS:
+            return False
+        out.append(
+            Violation(
+                "lead_brake",
+                f"lead speed fell by at least {fell:.2f} m/s in {t - prev_t:.3f} s, more than "
+                f"lead_brake_max = {self._b_class:g} m/s^2 allows",
+            )
+        )
+        return True
+
     def _growth_cap(self, t0: float, t1: float) -> float:
         """[m]: the most the gap can grow in [t0, t1]: the lead's most travel from its
         speed bound at t0, less the ego's least travel."""
@@ -691,6 +731,11 @@ class GapObserver:
                 cap = limit if cap is None else min(cap, limit)
             else:
                 self._lead_cap = None
+        if self._braked_beyond_the_class(t, prev_t, lead_hi, out):
+            self._beyond_until = t + self._recovery
+        if t <= self._beyond_until:
+            cap = 0.0
+        self._lead_lo = max(lead_lo, 0.0)
         self._lead_hi = max(lead_hi, 0.0) if cap is None else max(min(lead_hi, cap), 0.0)
         verdict = LeadVerdict(gap_margin=self.correction, lead_cap=cap)
         if self._frozen and self._run_start is not None:
@@ -700,7 +745,8 @@ class GapObserver:
             verdict.lead_cap = 0.0
             verdict.frozen = True
         faults = {FAULT_OF[v.check] for v in out}
-        if self.correction > _EPS or verdict.frozen or self._lead_cap is not None:
+        held = self._lead_cap is not None or t <= self._beyond_until
+        if self.correction > _EPS or verdict.frozen or held:
             faults.add("FaultLead")
         verdict.faults = faults
         return verdict, out

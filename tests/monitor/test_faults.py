@@ -316,3 +316,61 @@ def test_a_brake_weaker_than_the_emergency_rate() -> None:
     assert all("TakeOverRequest" in x.faults for x in r.records[first:])
     estimate = r.monitor._ego.brake_estimate
     assert estimate is not None and rate - 2.0 < estimate <= rate + 0.01
+
+
+BOUNDED_LEAD = CONFIG.replace(uncertainty={"lead_brake_max": 10.0})
+"""The defaults with the car ahead's braking bounded at 10 m/s^2 (the room's credit)."""
+
+
+def _following_then(brake_rate: float | None) -> Run:
+    """Lock-step, examples/bounded_lead.toml's world: behind a car at 20 m/s that brakes
+    to a stop at ``brake_rate`` m/s^2 after 20 s (None: it stops dead)."""
+    if brake_rate is None:
+        lead = with_instant_stop(from_profile([0.0, 40.0], [20.0, 20.0], 40.0, 20.0), 20.0)
+    else:
+        times = [0.0, 20.0, 20.0 + 20.0 / brake_rate, 40.0]
+        lead = from_profile(times, [20.0, 20.0, 0.0, 0.0], 40.0, 20.0)
+    return run(lead, config=BOUNDED_LEAD)
+
+
+def test_a_lead_braking_inside_the_declared_class_is_no_fault() -> None:
+    """The car ahead braking at 9.5 m/s^2 (b_L = 10 declared): no ``lead_brake``, the
+    car stops behind it, every command at or below v_max."""
+    r = _following_then(9.5)
+    check_invariants(r)
+    assert "lead_brake" not in r.stats.violations_by_check
+
+
+def test_a_lead_that_stops_dead_leaves_the_declared_class_and_the_credit_is_withdrawn() -> None:
+    """The car ahead stops dead (an accident), outside what b_L = 10 m/s^2 declares: the
+    model monitor finds ``lead_brake`` (FaultLead) in the frame that shows it, and from
+    then on the decision takes the car ahead that may stop dead (no credit for its
+    stopping distance: v_max is the defaults' for that gap and speed)."""
+    r = _following_then(None)
+    assert r.stats.violations_by_check.get("lead_brake", 0) >= 1
+    k = next(i for i, x in enumerate(r.records) if any(
+        v.check == "lead_brake" for v in x.violations))  # fmt: skip
+    assert r.records[k].index * CONFIG.control.period >= 20.0
+    assert "FaultLead" in r.records[k].faults
+    assert r.records[k].mode == "EMERGENCY"  # no credit, far inside the stop-dead envelope
+
+
+def test_a_lead_braking_beyond_the_class_withdraws_the_credit_while_it_still_moves() -> None:
+    """The car ahead brakes at 20 m/s^2 (b_L = 10 declared): ``lead_brake`` in the first
+    frame that shows it, and v_max from then on is the one without the credit for the
+    car ahead's stopping distance (the defaults' world), while its speed would still earn
+    one; the emergency rule brakes."""
+    from safeacc.core import hybrid
+
+    r = _following_then(20.0)
+    p = hybrid.DecisionParams.from_config(BOUNDED_LEAD)
+    k = next(i for i, x in enumerate(r.records) if any(
+        v.check == "lead_brake" for v in x.violations))  # fmt: skip
+    assert 20.0 <= r.records[k].index * CONFIG.control.period <= 20.3
+    for rec in r.records[k : k + 5]:
+        i = rec.index
+        state = (r.trace.gap[i], r.trace.ego_speed[i], r.trace.ego_accel[i])
+        credited = hybrid.measured_vmax(p, *state, r.trace.lead_speed[i])
+        assert r.trace.lead_speed[i] > 5.0 and rec.v_max < credited - 1.0
+        assert rec.v_max <= hybrid.measured_vmax(p, *state, 0.0) + 0.5
+        assert "FaultLead" in rec.faults and rec.mode == "EMERGENCY"
