@@ -519,7 +519,6 @@ class GapObserver:
         self._b_class = config.uncertainty.lead_brake_max  # 0: no class to check
         self._recovery = options.recovery
         self._lead_lo: float | None = None  # lower bound on the lead speed at the last frame
-        self._same_object = False  # this frame's gap follows from the last one's
         self._beyond_until = -math.inf  # [s]: the credit withheld until then (lead_brake)
 
     def update(
@@ -539,7 +538,7 @@ class GapObserver:
             self._run_start = (distance, self._ego.state)
             self._run_violated = False
             self._frozen = False
-        self._same_object = False
+        same_object = False  # this frame's gap follows from the last one's (lead_brake)
         if prev_t is None or t <= prev_t:
             if prev_t is None:
                 self._lo, self._hi = m_lo, m_hi
@@ -611,7 +610,7 @@ class GapObserver:
             self._start_window(t, corrected)
         else:
             self._lo, self._hi = max(lo_p, m_lo), min(hi_p, m_hi)
-            self._same_object = prev_rel is not None and not out
+            same_object = prev_rel is not None and not out
         if same and self._run_violated:
             self._frozen = True
             if not any(v.check == "gap_frozen" for v in out):
@@ -620,7 +619,7 @@ class GapObserver:
         while self._window and self._window[0].t < t - DRIFT_WINDOW:
             self._window.popleft()
         self._raw, self._rel, self._t = raw, relative_speed, t
-        return self._verdict(t, relative_speed, out, prev_t)
+        return self._verdict(t, relative_speed, out, prev_t, same_object)
 
     # -- pieces ---------------------------------------------------------------------
 
@@ -678,12 +677,17 @@ class GapObserver:
         return max(drop - self._b_l * dt, 0.0) * dt / 2.0
 
     def _braked_beyond_the_class(
-        self, t: float, prev_t: float | None, lead_hi: float, out: list[Violation]
+        self,
+        t: float,
+        prev_t: float | None,
+        lead_hi: float,
+        out: list[Violation],
+        same_object: bool,
     ) -> bool:
         """``lead_brake`` (module docstring): True, and the violation added, when the lead
         speed fell by more than ``uncertainty.lead_brake_max`` allows since the last frame
-        of the same object."""
-        if not (self._b_class > 0.0 and self._same_object and self._lead_lo is not None):
+        of the same object (``same_object``: this frame's gap follows from the last's)."""
+        if not (self._b_class > 0.0 and same_object and self._lead_lo is not None):
             return False
         assert prev_t is not None  # a same-object frame follows one
         fell, allowed = self._lead_lo - max(lead_hi, 0.0), self._b_class * (t - prev_t)
@@ -707,7 +711,12 @@ class GapObserver:
         return lead_travel - self._ego_travel(t0, t1)[0]
 
     def _verdict(
-        self, t: float, rel: float, out: list[Violation], prev_t: float | None = None
+        self,
+        t: float,
+        rel: float,
+        out: list[Violation],
+        prev_t: float | None = None,
+        same_object: bool = False,
     ) -> tuple[LeadVerdict, list[Violation]]:
         v_lo, v_hi = self._ego.speed_at(t)
         lead_lo, lead_hi = v_lo + rel - self._e_r, v_hi + rel + self._e_r
@@ -731,7 +740,7 @@ class GapObserver:
                 cap = limit if cap is None else min(cap, limit)
             else:
                 self._lead_cap = None
-        if self._braked_beyond_the_class(t, prev_t, lead_hi, out):
+        if self._braked_beyond_the_class(t, prev_t, lead_hi, out, same_object):
             self._beyond_until = t + self._recovery
         if t <= self._beyond_until:
             cap = 0.0

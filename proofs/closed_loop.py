@@ -242,11 +242,7 @@ def gap_barrier(config: Config, world: World | None = None) -> Query:
     v, a, ubar, lead, g = reals("v a u_bar lead_speed gap")
     w = lp.w(v, a, ubar, ops)
     assume = [
-        v >= 0,
-        a >= -lp.b,
-        a <= lp.a_m,
-        ubar >= -lp.b,
-        ubar <= lp.a_m,
+        *lp.state_domain(v, a, ubar),
         lead >= 0,
         g + lp.lead_credit(lead) - lp.stop_bound(w) > 0,
     ]

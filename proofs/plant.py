@@ -80,11 +80,7 @@ def discretised_contract(config: Config, world: World | None = None) -> Query:
         travel + lp.stop_bound(parts["w1"]) <= lp.reach(v0, a0, segments, ops),
     )
     assume = [
-        v0 >= 0,
-        a0 >= -lp.b,
-        a0 <= lp.a_m,
-        u >= -lp.b,
-        u <= lp.a_m,
+        *lp.state_domain(v0, a0, u),
         v1 >= 0,
         nxt >= -lp.b,
         nxt <= u,

@@ -207,6 +207,14 @@ class Loop:
         low, high = q(self.applied_low), q(self.applied_high)
         return [(ops.min(ops.max(ubar, low), high), t) for ubar, t in segments]
 
+    def state_domain(self, v: Z, a: Z, *inputs: Z) -> list[z3.BoolRef]:
+        """v >= 0, a in [-b, a_m] and every input (a request, an envelope bound) in [-b,
+        a_m]: the domain of a state and the inputs acting on it."""
+        out = [v >= 0, a >= -self.b, a <= self.a_m]
+        for u in inputs:
+            out += [u >= -self.b, u <= self.a_m]
+        return out
+
     def invariant(self, d: Z, v: Z, a: Z, pending: Sequence[Z], ops: Z3Ops) -> z3.BoolRef:
         """Inv: "if every request from now on is -b, the car stops before the place where
         the car ahead is now": v >= 0, -b <= a <= a_m, R(envelope(-b, pending)) < d."""

@@ -46,6 +46,7 @@ from safeacc.falsify.worlds import world
 from safeacc.sim.batch.controllers import CONTROLLERS, Batched
 from safeacc.sim.batch.simulation import simulate_batch
 from safeacc.sim.executors import Executor
+from safeacc.sim.scenarios import Scenario
 from safeacc.sim.world import World
 
 BACKENDS = ("batch", "single")
@@ -258,7 +259,9 @@ def outside_invariant(
     return out
 
 
-def cut_lead_speeds(specs: Sequence[ScenarioSpec], config: Config) -> np.ndarray | None:
+def cut_lead_speeds(
+    specs: Sequence[ScenarioSpec], scenarios: Sequence[Scenario], config: Config
+) -> np.ndarray | None:
     """The new car's speed [m/s] at each cut-in (0 for the other families), which the
     invariant's room counts when ``uncertainty.lead_brake_max`` bounds the car ahead's
     braking; None without a bound (nothing to compute: the room is the gap)."""
@@ -266,20 +269,25 @@ def cut_lead_speeds(specs: Sequence[ScenarioSpec], config: Config) -> np.ndarray
         return None
     return np.array(
         [
-            s.scenario().lead(float(s.params["cut_time"]))[1] if s.family == "cut_in" else 0.0
-            for s in specs
+            sc.lead(float(s.params["cut_time"]))[1] if s.family == "cut_in" else 0.0
+            for s, sc in zip(specs, scenarios, strict=True)
         ]
     )
 
 
-def beyond(specs: Sequence[ScenarioSpec], config: Config) -> np.ndarray:
+def beyond(
+    specs: Sequence[ScenarioSpec], scenarios: Sequence[Scenario], config: Config
+) -> np.ndarray:
     """Per spec, whether its car ahead brakes harder than a declared
     ``uncertainty.lead_brake_max`` (:func:`safeacc.falsify.families.lead_brakes_beyond`);
     all False without a bound (the defaults: nothing computed)."""
     bound, period = config.uncertainty.lead_brake_max, config.control.period
     if bound <= 0.0:
         return np.zeros(len(specs), dtype=bool)
-    return np.array([lead_brakes_beyond(s, bound, period) for s in specs], dtype=bool)
+    return np.array(
+        [lead_brakes_beyond(s, bound, period, sc) for s, sc in zip(specs, scenarios, strict=True)],
+        dtype=bool,
+    )
 
 
 def simulate_specs(
@@ -319,9 +327,9 @@ def simulate_specs(
             r.probe_gap,
             r.probe_ego_speed,
             r.probe_ego_accel,
-            cut_lead_speeds(specs, config),
+            cut_lead_speeds(specs, scenarios, config),
         )
-        | beyond(specs, config),
+        | beyond(specs, scenarios, config),
         duration=r.duration,
     )
 

@@ -61,6 +61,7 @@ from safeacc.falsify.families import (
 )
 from safeacc.falsify.worlds import world
 from safeacc.sim.executors import Executor
+from safeacc.sim.scenarios import Scenario
 from safeacc.sim.simulation import CONTROLLERS as SIMULATED
 from safeacc.sim.simulation import Trace, simulate
 
@@ -84,16 +85,18 @@ class Job:
     spec: ScenarioSpec
 
 
-def outside_invariant(trace: Trace, spec: ScenarioSpec) -> bool:
+def outside_invariant(trace: Trace, spec: ScenarioSpec, scenario: Scenario | None = None) -> bool:
     """True when a cut-in left the ego at or above v_max (or behind the new car), or the
     car ahead brakes harder than a declared ``uncertainty.lead_brake_max``
     (:func:`safeacc.falsify.families.lead_brakes_beyond`: outside the declared class).
 
     The start state is inside the invariant by construction (:mod:`safeacc.falsify.families`);
-    only a cut-in can move the ego outside, at the cut-in sample.
+    only a cut-in can move the ego outside, at the cut-in sample.  ``scenario``: the
+    spec's, when the caller has built it already.
     """
     config = trace.config
-    if lead_brakes_beyond(spec, config.uncertainty.lead_brake_max, config.control.period):
+    bound, period = config.uncertainty.lead_brake_max, config.control.period
+    if lead_brakes_beyond(spec, bound, period, scenario):
         return True
     if spec.family != "cut_in":
         return False
@@ -132,7 +135,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "impact_speed": impact,
         "min_gap": float(m["min_gap"]),
         "min_ttc": float(m["min_ttc"]),
-        "outside_invariant": outside_invariant(trace, job.spec),
+        "outside_invariant": outside_invariant(trace, job.spec, scenario),
         "duration": float(m["duration"]),
     }
 

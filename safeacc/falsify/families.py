@@ -683,7 +683,9 @@ def sample(seed: int, index: int, ctx: Context, names: Sequence[str] = PARAMETRI
     return decode(name, rng.random(len(parameters(name, ctx))).tolist(), ctx, seed, index)
 
 
-def lead_brakes_beyond(spec: ScenarioSpec, bound: float, period: float) -> bool:
+def lead_brakes_beyond(
+    spec: ScenarioSpec, bound: float, period: float, scenario: Scenario | None = None
+) -> bool:
     """True when the car ahead of ``spec``'s scenario brakes harder than ``bound`` [m/s^2]
     (``uncertainty.lead_brake_max``; 0: no bound, never beyond) somewhere in the run: its
     speed falls by more than ``bound`` x ``period`` between two samples ``period`` [s]
@@ -691,10 +693,11 @@ def lead_brakes_beyond(spec: ScenarioSpec, bound: float, period: float) -> bool:
     when it certainly is (a campaign then never hides a collision inside the declared
     class behind it); an instant stop always is.  For ``cut_in`` the period across the
     cut (another car, not a brake) is skipped: the invariant check at the cut sample
-    (:func:`safeacc.falsify.campaign.outside_invariant`) covers it."""
+    (:func:`safeacc.falsify.campaign.outside_invariant`) covers it.  ``scenario``: the
+    spec's, when the caller has built it already."""
     if bound <= 0.0:
         return False
-    scenario = spec.scenario()
+    scenario = scenario or spec.scenario()
     # the cut-in instant is on the sample grid (CutInFamily): the step onto it is the jump
     cut = round(float(spec.params["cut_time"]) / period) if spec.family == "cut_in" else -1
     steps = int(scenario.duration / period)
