@@ -195,13 +195,18 @@ class DriverLink:
         return layer.hysteresis(p, res, self._mode, min(float(v_safe), v_max), v_max)
 
     def select(
-        self, d: Decision, plan: MPCResult | None, pending: Sequence[float]
+        self, d: Decision, plan: MPCResult | None, pending: Sequence[float], warn: bool = False
     ) -> layer.Selection:
         """The request to send (:func:`safeacc.acc.layer.select`); ``pending``: the
-        requests before this period's decision."""
+        requests before this period's decision; ``warn``: the car ahead left the declared
+        class (``lead_brake``), so the take-over request and the forward-collision warning
+        are set whatever the selection (the ACC stays engaged: the proved decision brakes
+        without the credit)."""
         p = self.params
         proposal = plan or MPCResult(False, 0.0, 0.0, "none", 0, 0.0)
         sel = layer.select(p, self.memory, self._inp, d, proposal, pending, self._speed)
+        if warn:
+            sel = dataclasses.replace(sel, take_over=True, fcw=True)
         self._selection = sel
         self._mode = int(d.mode)
         self._last = sel.request

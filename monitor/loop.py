@@ -103,7 +103,8 @@ WITHHOLD = frozenset(
 """Fault bits under which the advanced controller's proposal is not asked for."""
 PERMANENT = frozenset({"FaultLag", "FaultBrake"})
 """Fault bits that are permanent by their nature (the vehicle's own lag and brake, latched
-by the ego observer): while one holds, MonitorStatus asks the driver to take over."""
+by the ego observer): while one holds, MonitorStatus asks the driver to take over, as it
+does while the car ahead has left the declared class (``LeadVerdict.beyond``)."""
 NOTIFIER_TIMEOUT = 0.02
 """[s]: the Notifier's receive timeout, so that :meth:`Monitor.stop` stops it at once."""
 
@@ -649,7 +650,7 @@ class Monitor:
         lead, t_l, verdict = self._lead
         ego, t_e = self._ego_frame
         faults |= verdict.faults | self._ego.faults
-        if faults & PERMANENT:
+        if faults & PERMANENT or verdict.beyond:
             faults.add("TakeOverRequest")
         extra = self._cross_check(tick.index, lead, t_l, float(ego.signals["Speed"]), now)
         if extra is not None:
@@ -682,7 +683,7 @@ class Monitor:
         request = float(d.accel)
         mode = MODES[int(d.mode)]
         if drv is not None:
-            sel = drv.select(d, cast("MPCResult | None", result), pending)
+            sel = drv.select(d, cast("MPCResult | None", result), pending, verdict.beyond)
             request, mode = sel.request, MODES[sel.mode]
         if self._stats.engaged_inside is None:
             self._engage(tick.index, m, age, d)

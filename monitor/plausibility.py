@@ -101,7 +101,9 @@ ego can have travelled since, and the lead speed 0.  ``lead_speed_negative`` mak
 lead speed 0; ``lead_accel`` caps it at the last plausible one plus ``lead_max_accel``
 times the time since, until the readings are below that cap again; ``lead_brake`` caps it
 at 0 (the decision falls back to the car ahead that may stop dead: no credit) until
-``recovery`` seconds after the last such frame.
+``recovery`` seconds after the last such frame, and for as long the verdict says so
+(``LeadVerdict.beyond``): the monitor sets TakeOverRequest, and the ACC its take-over
+request and forward-collision warning.
 
 Valid = 0 means no object within ``sensor_range``: the true gap is at least the range.
 The observer restarts there (a new track), without a fault.
@@ -480,6 +482,10 @@ class LeadVerdict:
     lead_cap: float | None = None
     """[m/s]: the lead speed is at most this (None: no cap)."""
     frozen: bool = False
+    beyond: bool = False
+    """The car ahead braked harder than ``uncertainty.lead_brake_max`` within the last
+    ``recovery`` seconds (``lead_brake``): the world left the proofs' class, the driver is
+    asked to take over."""
     faults: set[str] = field(default_factory=set)
 
 
@@ -742,11 +748,12 @@ class GapObserver:
                 self._lead_cap = None
         if self._braked_beyond_the_class(t, prev_t, lead_hi, out, same_object):
             self._beyond_until = t + self._recovery
-        if t <= self._beyond_until:
+        beyond = t <= self._beyond_until
+        if beyond:
             cap = 0.0
         self._lead_lo = max(lead_lo, 0.0)
         self._lead_hi = max(lead_hi, 0.0) if cap is None else max(min(lead_hi, cap), 0.0)
-        verdict = LeadVerdict(gap_margin=self.correction, lead_cap=cap)
+        verdict = LeadVerdict(gap_margin=self.correction, lead_cap=cap, beyond=beyond)
         if self._frozen and self._run_start is not None:
             d0, ego0 = self._run_start
             bound = d0 - self.correction - self._ego.travel_max(ego0, t)
@@ -754,7 +761,7 @@ class GapObserver:
             verdict.lead_cap = 0.0
             verdict.frozen = True
         faults = {FAULT_OF[v.check] for v in out}
-        held = self._lead_cap is not None or t <= self._beyond_until
+        held = self._lead_cap is not None or beyond
         if self.correction > _EPS or verdict.frozen or held:
             faults.add("FaultLead")
         verdict.faults = faults

@@ -87,17 +87,18 @@ def run(
     offset: float = 0.0,
     kind: str = "adversarial",
     extra: tuple[F.Fault, ...] = (),
+    config: Config = CONFIG,
 ) -> Run:
-    world, errors = bus_world(CONFIG, kind=kind, seed=3)
+    world, errors = bus_world(config, kind=kind, seed=3)
     faults: list[F.Fault] = [DriverSender(script=driver, period=PERIOD), *extra]
     if offset > 0.0:
         faults.append(F.Delay(0, float("inf"), offset))
     with buses() as (sim_bus, mon_bus, log):
         clock = LockstepClock()
-        monitor = Monitor(mon_bus, CONFIG, clock=clock, acc=True)
+        monitor = Monitor(mon_bus, config, clock=clock, acc=True)
         with monitor:
             trace = run_bus_sim(
-                sim_bus, scenario, CONFIG, clock=clock, faults=faults, world=world, errors=errors
+                sim_bus, scenario, config, clock=clock, faults=faults, world=world, errors=errors
             )
     return Run(trace, monitor.records, monitor, log.frames)
 
@@ -231,6 +232,26 @@ def test_stale_driver_input_disengages_with_a_take_over_request() -> None:
     assert all(State[s["State"]] == State.STANDBY for s in r.status[limit:])
     assert r.monitor.driver is not None and r.monitor.driver.stats.stale_periods > 0
     assert not r.trace.collided
+
+
+def test_a_lead_braking_beyond_the_declared_class_asks_the_driver_to_take_over() -> None:
+    """examples/bounded_lead.toml's world (b_L = 10 m/s^2): following at 20 m/s, the car
+    ahead brakes at 20 m/s^2 after 20 s. From the first frame that shows it (the
+    monitor's ``lead_brake``), AccStatus carries TakeOverRequest and FCW, the ACC stays
+    engaged (the proved decision brakes without the credit); inside the class before,
+    neither."""
+    bounded = CONFIG.replace(uncertainty={"lead_brake_max": 10.0})
+    p = layer.LayerParams.from_config(bounded)
+    gap = layer.gap_reference(p, bounded.acc.time_gap_default, 20.0) + 2.0
+    lead = from_profile([0.0, 20.0, 21.0, 30.0], [20.0, 20.0, 0.0, 0.0], gap, 20.0)
+    r = run(lead, engaged(0), kind="none", config=bounded)
+    k = next(i for i, x in enumerate(r.records) if any(
+        v.check == "lead_brake" for v in x.violations))  # fmt: skip
+    assert 200 <= r.records[k].index <= 203
+    assert all(s["TakeOverRequest"] == 0 and s["FCW"] == 0 for s in r.status[20:200])
+    for s in r.status[k : k + 5]:
+        assert s["TakeOverRequest"] == 1 and s["FCW"] == 1
+        assert State[s["State"]] in (State.FOLLOW, State.HOLD)
 
 
 def test_corrupt_driver_input_is_refused_and_counted() -> None:

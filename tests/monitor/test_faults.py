@@ -339,6 +339,7 @@ def test_a_lead_braking_inside_the_declared_class_is_no_fault() -> None:
     r = _following_then(9.5)
     check_invariants(r)
     assert "lead_brake" not in r.stats.violations_by_check
+    assert not any("TakeOverRequest" in x.faults for x in r.records)
 
 
 def test_a_lead_that_stops_dead_leaves_the_declared_class_and_the_credit_is_withdrawn() -> None:
@@ -359,7 +360,8 @@ def test_a_lead_braking_beyond_the_class_withdraws_the_credit_while_it_still_mov
     """The car ahead brakes at 20 m/s^2 (b_L = 10 declared): ``lead_brake`` in the first
     frame that shows it, and v_max from then on is the one without the credit for the
     car ahead's stopping distance (the defaults' world), while its speed would still earn
-    one; the emergency rule brakes."""
+    one; the emergency rule brakes, and MonitorStatus asks the driver to take over while
+    the verdict holds (``recovery`` seconds after the last such frame), not longer."""
     from safeacc.core import hybrid
 
     r = _following_then(20.0)
@@ -374,3 +376,10 @@ def test_a_lead_braking_beyond_the_class_withdraws_the_credit_while_it_still_mov
         assert r.trace.lead_speed[i] > 5.0 and rec.v_max < credited - 1.0
         assert rec.v_max <= hybrid.measured_vmax(p, *state, 0.0) + 0.5
         assert "FaultLead" in rec.faults and rec.mode == "EMERGENCY"
+        assert "TakeOverRequest" in rec.faults
+    assert not any("TakeOverRequest" in x.faults for x in r.records[:k])
+    last = max(i for i, x in enumerate(r.records) if any(
+        v.check == "lead_brake" for v in x.violations))  # fmt: skip
+    clear = last + round(r.monitor.options.recovery / CONFIG.control.period) + 2
+    assert clear < len(r.records)
+    assert not any("TakeOverRequest" in x.faults for x in r.records[clear:])
