@@ -21,7 +21,8 @@ random instants for every class).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import cast
 
 import numpy as np
 
@@ -49,6 +50,62 @@ def lead_grid(scenario: Scenario, t: np.ndarray) -> np.ndarray:
     return np.array([scenario.lead(float(x)) for x in t], dtype=float).reshape(t.size, 3)
 
 
+def lead_rows(scenarios: Sequence[Scenario], t: np.ndarray) -> np.ndarray:
+    """(rows x width x 3): :func:`lead_grid` of ``scenarios[r]`` at the instants ``t[r]``
+    (rows x width), the same values to the bit.  The library's :class:`Sinusoid` and
+    :class:`SuddenBrake` rows (also as an :class:`InstantStop`'s base) are evaluated in
+    one numpy expression over all their rows, elementwise the scalar formulas of
+    :func:`_sinusoid` and :func:`_sudden_brake`; every other row by :func:`lead_grid`.
+    A batch's windows refill their rows at the same periods, so one call serves them
+    all: the per-row Python calls were a sixth of a batched period."""
+    out = np.empty((len(scenarios), t.shape[1], 3))
+    vector = np.array([_vectorised(s) for s in scenarios], dtype=bool)
+    if vector.any():
+        index = np.flatnonzero(vector)
+        out[index] = _rows([scenarios[int(r)] for r in index], t[index])
+    for r in np.flatnonzero(~vector):
+        out[r] = lead_grid(scenarios[int(r)], t[r])
+    return out
+
+
+def _vectorised(s: Scenario) -> bool:
+    """True where :func:`_rows` evaluates the scenario: a sinusoid or a sudden brake,
+    plain or as an instant stop's base."""
+    plain: tuple[type, ...] = (Sinusoid, SuddenBrake)
+    if type(s) is InstantStop:
+        return type(s.base) in plain
+    return type(s) in plain
+
+
+def _rows(chosen: list[Scenario], t: np.ndarray) -> np.ndarray:
+    """(len(chosen) x width x 3) for scenarios that are :func:`_vectorised`."""
+    stop = np.array([s.stop_time if isinstance(s, InstantStop) else math.inf for s in chosen])
+    bases = [s.base if isinstance(s, InstantStop) else s for s in chosen]
+    base = cast("list[Sinusoid]", bases)
+    a = np.array([s.amplitude or 0.0 for s in base])[:, None]
+    w = np.array([2.0 * math.pi / (s.period or 1.0) for s in base])[:, None]
+    v0 = np.array([s.base_speed for s in base])[:, None]
+    out = np.empty((*t.shape, 3))
+    out[..., 0] = v0 * t + a / w * (1.0 - np.cos(w * t))
+    out[..., 1] = np.maximum(v0 + a * np.sin(w * t), 0.0)
+    out[..., 2] = a * w * np.cos(w * t)
+    braking = [i for i, s in enumerate(base) if type(s) is SuddenBrake]
+    for i in braking:  # the brake's scalars per row, then its instants at once
+        s = cast("SuddenBrake", base[i])
+        after = t[i] > s.brake_time
+        if after.any():
+            out[i, after] = _braking(s, t[i, after])
+    stopped = np.isfinite(stop)
+    if stopped.any():
+        after = t >= stop[:, None]
+        where = np.flatnonzero(stopped)
+        frozen = np.zeros(len(chosen))
+        frozen[where] = [base[i].lead(float(stop[i]))[0] for i in where]
+        out[..., 0] = np.where(after, frozen[:, None], out[..., 0])
+        out[..., 1:] = np.where(after[..., None], 0.0, out[..., 1:])
+    return out
+
+
 def _own_lead_grid(kind: type) -> LeadGrid | None:
     """The ``lead_grid`` of the class in ``kind``'s MRO that defines ``lead``, if any."""
     for klass in kind.__mro__:
@@ -69,12 +126,17 @@ def _sinusoid(s: Sinusoid, t: np.ndarray) -> np.ndarray:
 def _sudden_brake(s: SuddenBrake, t: np.ndarray) -> np.ndarray:
     out = _sinusoid(s, t)
     after = t > s.brake_time
-    if not after.any():
-        return out
+    if after.any():
+        out[after] = _braking(s, t[after])
+    return out
+
+
+def _braking(s: SuddenBrake, t: np.ndarray) -> np.ndarray:
+    """(len(t) x 3): the lead of ``s`` at the instants ``t``, all after its brake time."""
     pos_b, speed_b, _ = Sinusoid.lead(s, s.brake_time)
     rate = s.brake_rate or 0.0
     t_stop = speed_b / rate
-    dt = t[after] - s.brake_time
+    dt = t - s.brake_time
     stopped = dt >= t_stop
     part = np.empty((dt.size, 3))
     part[:, 0] = np.where(
@@ -82,8 +144,7 @@ def _sudden_brake(s: SuddenBrake, t: np.ndarray) -> np.ndarray:
     )
     part[:, 1] = np.where(stopped, 0.0, np.maximum(speed_b - rate * dt, 0.0))
     part[:, 2] = np.where(stopped, 0.0, -rate)
-    out[after] = part
-    return out
+    return part
 
 
 def profile_grid(s: Profile, t: np.ndarray) -> np.ndarray:

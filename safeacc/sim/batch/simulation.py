@@ -9,8 +9,9 @@ runs the same loop as :mod:`safeacc.sim.simulation`, period by period, on every 
 once:
 
 * the lead: each scenario's lead at the sample instants, :data:`LEAD_CHUNK` periods at a
-  time (:func:`safeacc.sim.batch.leads.lead_grid`: numpy for the library's scenario classes,
-  ``lead(t)`` calls for any other);
+  time, every row due at once (:func:`safeacc.sim.batch.leads.lead_rows`: numpy over the
+  rows for the sinusoids and sudden brakes, over the instants for the library's other
+  scenario classes, ``lead(t)`` calls for any other);
 * the world of :mod:`safeacc.sim.world` (:mod:`safeacc.sim.batch.world`): the sensors, the
   latency, the true lag (constant, by the actuator's direction, drawn per period or a
   given sequence) and the road (the grade, constant or switching, and the friction), the
@@ -68,7 +69,7 @@ from safeacc.core.model import Plant
 from safeacc.core.uncertainty import Measured
 from safeacc.sim.batch import plant as batch_plant
 from safeacc.sim.batch.controllers import CONTROLLERS, BatchController, Batched
-from safeacc.sim.batch.leads import lead_grid
+from safeacc.sim.batch.leads import lead_rows
 from safeacc.sim.batch.qp import QPStats
 from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors, Window
 from safeacc.sim.metrics import MODES
@@ -599,19 +600,23 @@ class BatchLoop:
 
     def _lead(self) -> np.ndarray:
         """(live x 3): each live row's lead (position, speed, acceleration) at its k dt,
-        sampled :data:`LEAD_CHUNK` periods at a time (:func:`safeacc.sim.batch.leads.lead_grid`)."""
-        return self._lead_window.at(self.k, self._lead_chunk)
+        sampled :data:`LEAD_CHUNK` periods at a time (:func:`safeacc.sim.batch.leads.lead_rows`)."""
+        return self._lead_window.at(self.k, self._lead_chunks)
 
-    def _lead_chunk(self, row: int, k: int) -> np.ndarray:
-        times = np.arange(k, k + LEAD_CHUNK) * self.dt  # the floats k * dt of simulate
-        which = int(self.live[row])
-        chunk = lead_grid(self.scenarios[which], times)
-        bad = ~np.isfinite(chunk).all(axis=1)
+    def _lead_chunks(self, rows: np.ndarray, ks: np.ndarray) -> np.ndarray:
+        """(len(rows) x LEAD_CHUNK x 3): the leads of the live ``rows`` from their periods
+        ``ks`` on (:func:`safeacc.sim.batch.leads.lead_rows`); a value that is not finite
+        is an error naming the scenario and the instant."""
+        # The floats k * dt of simulate: (k + j) is an exact integer before the product.
+        times = (ks[:, None] + np.arange(LEAD_CHUNK)[None, :]) * self.dt
+        which = self.live[rows]
+        chunk = lead_rows([self.scenarios[int(w)] for w in which], times)
+        bad = ~np.isfinite(chunk).all(axis=2)
         if bad.any():
-            j = int(np.flatnonzero(bad)[0])
+            r, j = (int(x[0]) for x in np.nonzero(bad))
             raise ValueError(
-                f"scenario {which} ({self.scenarios[which].name}): lead({times[j]}) = "
-                f"{tuple(chunk[j])} is not finite"
+                f"scenario {int(which[r])} ({self.scenarios[int(which[r])].name}): "
+                f"lead({times[r, j]}) = {tuple(chunk[r, j])} is not finite"
             )
         return chunk
 

@@ -50,41 +50,68 @@ class Window:
     (``fill(row, start)``: the values of periods start .. start + width - 1, asked in
     order), refilled when the row's period leaves its window.  Rows may be at different
     periods; rows at the same period are refilled at the same periods, every
-    :attr:`width` of them from period 0."""
+    :attr:`width` of them from period 0.  The values' table (rows x width x shape, 8
+    bytes each) is allocated at the first :meth:`at`: a stream no row of the batch has
+    (the default world's sensor errors, latencies, lags, grades) costs no memory."""
 
     def __init__(self, rows: int, shape: tuple[int, ...] = (), width: int = CHUNK) -> None:
         self.width = width
+        self.shape = shape
         self.start = np.full(rows, -width, dtype=np.int64)
         """Each row's first period in :attr:`data` (-width: none yet)."""
-        self.data = np.zeros((rows, width, *shape))
+        self.data: np.ndarray | None = None
+        """The rows' values (None until the first :meth:`at`)."""
+
+    def _table(self) -> np.ndarray:
+        if self.data is None:
+            self.data = np.zeros((self.start.size, self.width, *self.shape))
+        return self.data
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only ``rows`` (indices into the current rows), in that order."""
-        self.start, self.data = self.start[rows], self.data[rows]
+        self.start = self.start[rows]
+        if self.data is not None:
+            self.data = self.data[rows]
 
     def extend(self, other: Window) -> None:
         """Append ``other``'s rows."""
+        if self.data is not None or other.data is not None:
+            self.data = np.concatenate([self._table(), other._table()])
         self.start = np.concatenate([self.start, other.start])
-        self.data = np.concatenate([self.data, other.data])
 
     def at(
         self,
         k: int | np.ndarray,
-        fill: Callable[[int, int], np.ndarray],
+        fill: Callable[[np.ndarray, np.ndarray], np.ndarray],
         rows: np.ndarray | None = None,
     ) -> np.ndarray:
         """Every row's value in its period ``k`` (one for all rows, or one per row),
         refilling the windows of the rows (only those of the mask ``rows``, if given)
-        that do not hold it; a row without a window gives zeros (never filled)."""
+        that do not hold it, all in one call ``fill(rows, starts)`` (the values of the
+        periods starts[i] .. starts[i] + width - 1 of row rows[i], stacked; :func:`per_row`
+        makes one from a fill of one row); a row without a window gives zeros (never
+        filled)."""
         k = np.broadcast_to(np.asarray(k, dtype=np.int64), self.start.shape)
         stale = (k < self.start) | (k >= self.start + self.width)
         if rows is not None:
             stale &= rows
-        for i in np.flatnonzero(stale):
-            self.data[i] = fill(int(i), int(k[i]))
-            self.start[i] = k[i]
+        data = self._table()
+        refill = np.flatnonzero(stale)
+        if refill.size:
+            data[refill] = fill(refill, k[refill])
+            self.start[refill] = k[refill]
         at = np.clip(k - self.start, 0, self.width - 1)
-        return self.data[np.arange(k.size), at]
+        return data[np.arange(k.size), at]
+
+
+def per_row(
+    fill: Callable[[int, int], np.ndarray],
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """A :meth:`Window.at` fill from ``fill(row, start)``, one row's window at a time (the
+    streams whose random draws are each row's own, in order)."""
+    return lambda rows, starts: np.stack(
+        [fill(int(r), int(k)) for r, k in zip(rows, starts, strict=True)]
+    )
 
 
 class _SensorStream:
@@ -168,7 +195,7 @@ class BatchSensors:
         ones (keys :data:`safeacc.sim.world.CHANNELS`); gap and speeds never below 0."""
         err = self.constant
         if self.random.any():
-            chunk = self._window.at(k, self._take, self.random)
+            chunk = self._window.at(k, per_row(self._take), self.random)
             err = np.where(self.random[:, None], chunk, err)
         out = {}
         for c, name in enumerate(CHANNELS):
@@ -240,7 +267,8 @@ class BatchActuation:
     def _delays(self, k: int | np.ndarray) -> np.ndarray:
         delay = self.latency
         if self.random.any():
-            delay = np.where(self.random, self._window.at(k, self._take, self.random), delay)
+            drawn = self._window.at(k, per_row(self._take), self.random)
+            delay = np.where(self.random, drawn, delay)
         return delay
 
     def period_pieces(
@@ -320,7 +348,7 @@ class _PerPeriod:
         """Every scenario's value in period ``k`` (one for all rows, or one per row)."""
         if not self.varying.any():
             return self.constant
-        values = self._window.at(k, self._take, self.varying)
+        values = self._window.at(k, per_row(self._take), self.varying)
         return np.where(self.varying, values, self.constant)
 
 

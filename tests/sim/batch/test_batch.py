@@ -40,11 +40,11 @@ from safeacc.sim import scenarios
 from safeacc.sim.batch import plant as batch_plant
 from safeacc.sim.batch.compare import Agreement, perturbed_runs, tie_aligned_run, ties
 from safeacc.sim.batch.controllers import BatchController
-from safeacc.sim.batch.leads import lead_grid
+from safeacc.sim.batch.leads import lead_grid, lead_rows
 from safeacc.sim.batch.mpc import BatchMPC
 from safeacc.sim.batch.qp import ActiveSetQP
 from safeacc.sim.batch.simulation import CONTROLLERS, BatchResult, seeded_worlds, simulate_batch
-from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors
+from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors, Window
 from safeacc.sim.world import (
     Actuation,
     Grades,
@@ -476,6 +476,39 @@ def test_lead_grid_equals_lead(scenario: scenarios.Scenario) -> None:
     got = lead_grid(scenario, t)
     for j, x in enumerate(t):
         np.testing.assert_allclose(got[j], scenario.lead(float(x)), rtol=1e-13, atol=1e-12)
+
+
+def test_lead_rows_equal_lead_grid_to_the_bit() -> None:
+    """Every row of one call, at its own instants (rows due at different periods), equal
+    to the row's own :func:`lead_grid` bit for bit: the vectorised rows (sinusoids,
+    sudden brakes, as instant stops' bases) and the others (profiles, nested stops)."""
+    rows = _lead_scenarios() * 3
+    rng = np.random.default_rng(4)
+    starts = rng.integers(0, 650, size=len(rows))
+    t = (starts[:, None] + np.arange(64)[None, :]) * 0.1
+    got = lead_rows(rows, t)
+    for r, scenario in enumerate(rows):
+        want = lead_grid(scenario, t[r])
+        assert np.array_equal(got[r].view(np.int64), want.view(np.int64)), scenario.name
+
+
+def test_a_window_no_row_reads_allocates_nothing() -> None:
+    """The default world's streams (no sensor error, latency, lag or grade stream) leave
+    their windows unallocated; a window is allocated at its first read, and rows kept
+    and appended either way."""
+    window = Window(5, (4,))
+    window.keep(np.array([0, 2, 4]))
+    window.extend(Window(2, (4,)))
+    assert window.data is None and window.start.size == 5
+
+    def fill(rows: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        return np.broadcast_to((rows + 100 * starts)[:, None, None], (rows.size, 64, 4))
+
+    got = window.at(3, fill, np.array([True, False, True, False, False]))
+    assert window.data is not None and window.data.shape == (5, 64, 4)
+    assert got[:, 0].tolist() == [300.0, 0.0, 302.0, 0.0, 0.0]
+    window.extend(Window(1, (4,)))
+    assert window.data.shape == (6, 64, 4)
 
 
 # --------------------------------------------------------------------------- differential
