@@ -98,6 +98,7 @@ def test_no_collision_with_random_drivers(
     check(driver, lead, lag)
 
 
+# The test above with 300 examples (-m slow): hypothesis takes its settings per test.
 @pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(drivers(), leads(), st.sampled_from(("max", "min")))

@@ -157,6 +157,7 @@ def test_performance_identity_on_a_simulated_run(controller: str) -> None:
     assert m["lead_distance"] == pytest.approx(exact, rel=1e-4)
 
 
+# _trace called as in the tests above, alike in shape only: other hand values and checks.
 def test_collision_makes_occupancy_nan_not_infinite() -> None:
     """A collision ends the trace at the contact (gap 0 at t = 0.25 s): 1/d diverges, so
     M_o is NaN (null in JSON); M_p and M_c are over the true duration 0.25 s."""

@@ -638,15 +638,21 @@ def _check_metrics(trace: safeacc.Trace, result: BatchResult, i: int) -> None:
     assert got["solver_failures"] == want["solver_failures"]
 
 
+def _check_quick(agreement: Agreement) -> None:
+    """The quick differential runs' criteria (12 scenarios of 30 s): every check met, at
+    most 3 separations."""
+    assert agreement.ok, agreement.summary() | {"bad": agreement.bad[:5]}
+    assert agreement.periods > 12 * 100
+    assert agreement.separated <= 3, agreement.summary()
+
+
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("config_name", list(CONFIGS))
 def test_differential(controller: str, config_name: str) -> None:
     """Closed loop: batched against one by one (module docstring, safeacc.sim.batch.compare)."""
     seed = 10 * list(CONFIGS).index(config_name) + CONTROLLERS.index(controller)
     agreement = _differential(controller, CONFIGS[config_name], 12, seed, duration=30.0)
-    assert agreement.ok, agreement.summary() | {"bad": agreement.bad[:5]}
-    assert agreement.periods > 12 * 100
-    assert agreement.separated <= 3, agreement.summary()
+    _check_quick(agreement)
 
 
 @pytest.mark.slow
@@ -662,6 +668,8 @@ def test_differential_long(controller: str, config_name: str) -> None:
     assert agreement.separated - agreement.separated_after_tie <= 30, agreement.summary()
 
 
+# test_differential and its _long run again on VARYING_CONFIGS: alike in shape, with
+# their own seeds, worlds and (in _long) criteria.
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("config_name", list(VARYING_CONFIGS))
 def test_differential_varying_worlds(controller: str, config_name: str) -> None:
@@ -669,9 +677,7 @@ def test_differential_varying_worlds(controller: str, config_name: str) -> None:
     seed = 700 + 10 * list(VARYING_CONFIGS).index(config_name) + CONTROLLERS.index(controller)
     config = VARYING_CONFIGS[config_name]
     agreement = _differential(controller, config, 12, seed, duration=30.0, varying=True)
-    assert agreement.ok, agreement.summary() | {"bad": agreement.bad[:5]}
-    assert agreement.periods > 12 * 100
-    assert agreement.separated <= 3, agreement.summary()
+    _check_quick(agreement)
 
 
 @pytest.mark.slow
