@@ -116,6 +116,7 @@ class Receiver:
         resync: float,
         authenticator: Authenticator | None = None,
     ) -> None:
+        # Stores its arguments as FrameError.__init__ does, alike in shape only.
         self._codec = codec
         self.clock_error = clock_error
         self.resync = resync

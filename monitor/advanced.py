@@ -61,6 +61,7 @@ PRELOAD = ["safeacc.monitor.advanced", "safeacc.control.controllers", "safeacc.c
 process never imports the MPC: its first command does not wait for it)."""
 
 
+# Property stubs like core.uncertainty.HasMeasurements' in shape only: other members.
 class Plan(Protocol):
     """What ``decide`` takes from a proposal: ``MPCResult``'s ``ok``, ``v_mpc`` [m/s] and
     ``u0`` [m/s^2] (``safeacc.control.interface.MPCResult`` is one)."""

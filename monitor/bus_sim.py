@@ -91,6 +91,8 @@ class BusSimError(RuntimeError):
     """bus-sim cannot run: no monitor answered within the start timeout (real time)."""
 
 
+# SensorError's shape (safeacc.sim.world) on the bus signals: other channels and checks,
+# nothing to share.
 @dataclass(frozen=True)
 class BusErrors:
     """Sensor error on the bus signals, before the codec's quantisation (SI units).
@@ -207,6 +209,8 @@ class BusPeriod:
     """True when the vehicle braked at its own fallback this period (no command)."""
 
 
+# Counters like DriverStats, MonitorStats and sim.batch.qp.QPStats, alike in shape only:
+# each counts its own events, nothing to share.
 @dataclass
 class BusSimStats:
     """Counters of one run."""

@@ -85,6 +85,8 @@ def input_of(signals: dict[str, float | int | str]) -> DriverInput:
     return DriverInput(driver_accel=float(signals["DriverAccel"]), **flags)
 
 
+# Counters like MonitorStats and sim.batch.qp.QPStats, alike in shape only: each counts
+# its own events, nothing to share.
 @dataclass
 class DriverStats:
     """Counters of the monitor's ACC."""

@@ -175,6 +175,7 @@ class CorruptCrc(Fault):
         return out
 
 
+# CorruptCrc's loop over the frames in shape only: each fault changes its message its own way.
 @dataclass
 class Repeat(Fault):
     """Frames of ``message`` are sent twice: the copy is COUNTER_REPEATED."""

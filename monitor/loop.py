@@ -215,6 +215,7 @@ class PeriodRecord:
     return of the SpeedCommand's ``bus.send`` (None without a new LeadObject)."""
 
 
+# Counters shaped like sim.batch.qp.QPStats only: each counts its own events.
 @dataclass
 class MonitorStats:
     """Counters since :meth:`Monitor.start` (a copy: see :attr:`Monitor.stats`)."""

@@ -86,6 +86,7 @@ class Result:
         """Proved, or the expected counterexample was found."""
         return self.status == self.expect
 
+    # A record's fields by name, like sim.scenarios' describe in shape only.
     def to_json(self) -> dict[str, Any]:
         return {
             "number": self.number,

@@ -34,6 +34,7 @@ from safeacc.sim.simulation import simulate
 from safeacc.sim.world import BOUNDS
 from safeacc.sim.world import World as SimWorld
 
+# A table, one obligation a row: its rows are alike by design.
 WORLD_OBLIGATIONS = (
     ("5a", plant.discretised_contract),
     ("5b", plant.differential_conditions),

@@ -117,7 +117,8 @@ class Baseline(Generic[P]):
 
 
 # CTHParams, IDMParams and RSSParams are alike in shape only, as dataclasses of documented
-# numbers are: each holds a different published model's constants.
+# numbers are (settings and counters elsewhere too, e.g. sim.batch.qp.QPStats): each holds
+# a different published model's constants.
 @dataclass(frozen=True)
 class CTHParams:
     """Constant-time-headway ACC parameters (see the module docstring)."""

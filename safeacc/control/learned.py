@@ -231,6 +231,8 @@ class LearnedAdvanced:
         a_v, a_a, b_v = self._v1
         return a_v * speed + a_a * accel + b_v * u0, u0
 
+    # The batched MPC's parameters (sim.batch.mpc's build and solve): the observation
+    # columns by the same names, a parameter list only.
     def solve_batch(
         self,
         gap: np.ndarray,

@@ -368,6 +368,8 @@ def run_chunk(chunk: Chunk) -> list[Records]:
     return [simulate_specs(c, specs, chunk.ctx.config, chunk.families) for c in chunk.controllers]
 
 
+# A campaign's first six inputs, as campaign.random_campaign (which calls this) takes
+# them: a parameter list, nothing to share.
 def random_parts(
     controllers: Sequence[str],
     n: int,

@@ -318,6 +318,8 @@ def search_family(
     return specs, records
 
 
+# random_campaign's first six parameters, the inputs of every campaign; a parameter list,
+# the options after them its own.
 def search_campaign(
     controllers: Sequence[str],
     n: int,

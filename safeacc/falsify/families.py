@@ -166,6 +166,9 @@ class PhasedSinusoid(Scenario):
         return out
 
 
+# Alike in shape only: a base scenario and an event as sim.scenarios.InstantStop, and in
+# lead_grid the formulas of sim.batch.leads' sudden brake, but this lead's own (a missing
+# rate is 1, no clip at 0), as its scalar lead has them.
 @dataclass(frozen=True)
 class BrakeToStop(Scenario):
     """``base`` until ``brake_time``, then braking at ``brake_rate`` to a stop."""
@@ -308,6 +311,8 @@ def _profile(
 
 
 # --- the families -------------------------------------------------------------------
+# Each family below has Family's members (name, doc, params, base), alike in shape only:
+# its own parameters and trajectory.
 
 
 class Family:

@@ -68,6 +68,8 @@ FIT_STREAM = 7
 """Last word of the fitter's generator seed (initial weights, minibatch order)."""
 
 
+# Shaped like other dataclasses of defaults (baselines' CTHParams, the counters of the
+# monitor and of sim.batch.qp.QPStats) only: its own settings, nothing to share.
 @dataclass(frozen=True)
 class TrainSettings:
     """What ``safeacc train`` does (the defaults are the shipped weights')."""

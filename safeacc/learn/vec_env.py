@@ -106,6 +106,8 @@ class CarFollowingVecEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
 
+    # CarFollowingEnv's parameters after num_envs, passed on to it: spelled out so that the
+    # signature shows their types and defaults (make_vec passes them by name).
     def __init__(
         self,
         num_envs: int = 1,

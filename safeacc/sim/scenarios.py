@@ -367,7 +367,9 @@ def with_instant_stop(scenario: Scenario, stop_time: float) -> InstantStop:
             f"stop_time must be in [0, duration={scenario.duration}], got {stop_time!r}"
         )
     # The base's Scenario fields passed on one by one, not dataclasses.replace: that would
-    # return the base's own class, and this is an InstantStop around it.
+    # return the base's own class, and this is an InstantStop around it.  (Keyword calls
+    # elsewhere, e.g. core.hybrid's UncertaintyParams or monitor.loop's PeriodRecord, share
+    # only this shape.)
     return InstantStop(
         name=f"{scenario.name} + instant stop at {stop_time:g} s",
         duration=scenario.duration,
