@@ -231,6 +231,20 @@ class Codec:
                 self._next_tx.pop(frame_id, None)
                 self._last_rx.pop(frame_id, None)
 
+    def continue_after(self, message_name: str, counter: int) -> None:
+        """Send ``message_name``'s next frame with counter ``counter`` + 1 (mod 16): a
+        sender that takes over another's stream continues its alive counter, so a
+        receiver sees one sequence (a hot standby, :mod:`safeacc.monitor.standby`).
+
+        Raises:
+            ValueError: unknown message name, or a counter outside 0..15.
+        """
+        if not 0 <= counter < COUNTER_MODULO:
+            raise ValueError(f"{message_name}: counter must be in 0..15, got {counter!r}")
+        frame_id = self._spec(message_name).message.frame_id
+        with self._lock:
+            self._next_tx[frame_id] = (counter + 1) % COUNTER_MODULO
+
     def lost(self) -> dict[str, int]:
         """Frames reported lost by accepted counter advances above 1, by message (a copy)."""
         with self._lock:

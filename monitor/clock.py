@@ -100,13 +100,23 @@ class LockstepClock:
         self._cond = threading.Condition()
         self._pending: deque[tuple[int, float]] = deque()
         self._next = 0
+        self._followers: list[LockstepClock] = []
+
+    def follower(self) -> LockstepClock:
+        """A clock released with this one, for a second monitor on the same simulated
+        bus (a hot standby beside the primary, :mod:`safeacc.monitor.standby`)."""
+        clock = LockstepClock()
+        self._followers.append(clock)
+        return clock
 
     def tick(self, frames_sent: int, at: float) -> None:
-        """Release the next period; ``frames_sent`` = frames sent to the monitor so far,
-        ``at`` [s] the simulated instant of the period."""
+        """Release the next period (of the followers too); ``frames_sent`` = frames sent
+        to the monitor so far, ``at`` [s] the simulated instant of the period."""
         with self._cond:
             self._pending.append((frames_sent, at))
             self._cond.notify_all()
+        for clock in self._followers:
+            clock.tick(frames_sent, at)
 
     def start(self) -> None:
         """Nothing to do: periods start when released."""

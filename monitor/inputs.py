@@ -28,6 +28,7 @@ import math
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import can
@@ -53,9 +54,23 @@ def input_ids() -> dict[int, str]:
     return ids
 
 
-def can_filters() -> list[dict[str, int | bool]]:
-    """python-can ``can_filters`` that pass exactly the input ids (standard frames)."""
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(input_ids())]
+def can_filters(watched: Sequence[str] = ()) -> list[dict[str, int | bool]]:
+    """python-can ``can_filters`` that pass exactly the input ids and the ``watched``
+    messages (standard frames)."""
+    ids = set(input_ids()) | {database().get_message_by_name(n).frame_id for n in watched}
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
+
+
+@dataclass(frozen=True)
+class Watched:
+    """A queued frame of a watched message (another node's output, e.g. the primary
+    monitor's SpeedCommand for a standby): the frame, its arrival [s], and how many
+    frames of the other ids the store had been handed before it (lock-step: the frames
+    of the periods it follows)."""
+
+    msg: can.Message
+    arrival: float
+    seen_before: int
 
 
 @dataclass(frozen=True)
@@ -103,9 +118,13 @@ class InputStore(can.Listener):
     ``recv``) is logged and counted and keeps the Notifier thread alive.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, watched: Sequence[str] = ()) -> None:
         self._known = {m.frame_id: m.name for m in database().messages}
         self._inputs = input_ids()
+        # Watched messages: queued apart, not counted in frames_seen (lock-step's barrier
+        # counts the simulator's frames only), at most KEEP.
+        self._watched_ids = {database().get_message_by_name(n).frame_id for n in watched}
+        self._watched: deque[Watched] = deque(maxlen=KEEP)
         self._cond = threading.Condition()
         # MAC messages first, so that a frame's MAC is known when the frame is judged
         self._take_order = sorted(self._inputs, key=lambda i: (self._inputs[i] in INPUTS, i))
@@ -125,6 +144,9 @@ class InputStore(can.Listener):
                          or msg.is_fd)  # fmt: skip
             name = self._inputs.get(frame_id) if plain else None
             with self._cond:
+                if plain and frame_id in self._watched_ids:
+                    self._watched.append(Watched(msg, _arrival(msg), self._frames_seen))
+                    return
                 self._frames_seen += 1
                 if name is not None:
                     queue = self._queues[frame_id]
@@ -156,6 +178,17 @@ class InputStore(can.Listener):
                 taken.extend(queue)
                 queue.clear()
             self._dropped.clear()
+            return taken
+
+    def take_watched(self, before: int | None = None) -> list[Watched]:
+        """The queued frames of the watched messages, oldest first, that arrived before
+        the store had been handed ``before`` frames of the other ids (None: all); the
+        rest stay queued."""
+        with self._cond:
+            taken = [w for w in self._watched if before is None or w.seen_before < before]
+            rest = [w for w in self._watched if before is not None and w.seen_before >= before]
+            self._watched.clear()
+            self._watched.extend(rest)
             return taken
 
     def refuse(self, reason: Reason) -> None:

@@ -86,6 +86,7 @@ if TYPE_CHECKING:
     from safeacc.monitor.driver import DriverLink
 
 from safeacc.monitor.plausibility import EgoObserver, GapObserver, LeadVerdict, Violation
+from safeacc.monitor.standby import WATCHED, PrimaryWatch
 
 log = logging.getLogger("monitor")
 
@@ -213,6 +214,9 @@ class PeriodRecord:
     latency: float | None
     """[s] from the arrival of the newest LeadObject used (its bus timestamp) to the
     return of the SpeedCommand's ``bus.send`` (None without a new LeadObject)."""
+    passive: bool = False
+    """A standby's period before its takeover (:mod:`safeacc.monitor.standby`): nothing
+    was sent; ``accel_request`` is the primary's last request."""
 
 
 # Counters shaped like sim.batch.qp.QPStats only: each counts its own events.
@@ -276,6 +280,14 @@ class MonitorStats:
     send_errors: int = 0
     bus_errors: int = 0
     """Exceptions of the bus's receive path inside the Notifier."""
+    passive_periods: int = 0
+    """``standby``: periods decided but not sent while the primary was alive."""
+    takeover_period: int | None = None
+    """``standby``: the period it took over in (None: not taken over)."""
+    primary_after_takeover: int = 0
+    """``standby``: the primary's SpeedCommands seen after the takeover."""
+    watched_refused: int = 0
+    """``standby``: the primary's frames refused by the E2E check."""
 
 
 class Monitor:
@@ -328,7 +340,10 @@ class Monitor:
         self._glue = glue.GlueParams.from_config(self.config, self.options)
         self._safe = SafeLayer(self.config)
         self._codec = Codec()
-        self._store = InputStore()
+        standby = self.options.standby
+        self._watch = PrimaryWatch(self.options.timeout(self.config)) if standby else None
+        self._store = InputStore(WATCHED if standby else ())
+        self._previous_tick: float | None = None  # [s]: the last tick's instant (standby)
         self._receiver = Receiver(
             self._codec,
             self.options.clock_error,
@@ -406,7 +421,8 @@ class Monitor:
             )
         )
         try:  # only the input ids pass (the kernel drops the rest on SocketCAN)
-            self._bus.set_filters(cast(Any, can_filters()))
+            watched = WATCHED if self._watch is not None else ()
+            self._bus.set_filters(cast(Any, can_filters(watched)))
         except (can.CanError, OSError, NotImplementedError) as exc:
             log.warning(event("filters_not_set", error=repr(exc)))
         listeners: list[can.Listener] = [self._store]
@@ -439,7 +455,8 @@ class Monitor:
         }
         with self._send_lock:
             self._closed = True  # the loop thread, if still running, sends nothing more
-            self._transmit("SpeedCommand", final)
+            if not self._passive():  # a standby that has not taken over stays silent
+                self._transmit("SpeedCommand", final)
         if thread.is_alive():
             log.error(event("stop_timeout", waited_s=self._period_s))
         if self._notifier is not None:
@@ -489,6 +506,9 @@ class Monitor:
         s.ignored_frames = snap.ignored
         s.bus_errors = self._store.bus_errors
         s.cut_ins = self._gap.cut_ins
+        if self._watch is not None:
+            s.primary_after_takeover = self._watch.after_takeover
+            s.watched_refused = self._watch.refused
         if self._advanced is not None:
             s.advanced_restarts = self._advanced.restarts
         return s
@@ -514,6 +534,7 @@ class Monitor:
                 log.warning(event("barrier_timeout", period=tick.index, frames=tick.frames))
             start = time.perf_counter()
             try:
+                self._watch_primary(tick)
                 self._period(tick, start)
             except Exception as exc:  # never let the loop die: stop the car instead
                 self._count("internal_errors")
@@ -523,6 +544,31 @@ class Monitor:
                 self._send_output(output, tick, start, None)
                 self._send_acc_status()
             self._first_out.set()  # the advanced worker's start may go on (start())
+
+    def _passive(self) -> bool:
+        """A standby before its takeover: it decides but sends nothing."""
+        return self._watch is not None and not self._watch.active
+
+    def _watch_primary(self, tick: Tick) -> None:
+        """A standby's step 0 (:mod:`safeacc.monitor.standby`): the primary's frames of
+        the period, and the takeover at the first tick it is not alive (before its first
+        frame: after ``stale_periods`` periods)."""
+        watch = self._watch
+        if watch is None:
+            return
+        # Lock-step: the frames before the simulator's of this period answered the last.
+        previous = self._previous_tick if self._previous_tick is not None else tick.time
+        self._previous_tick = tick.time
+        if tick.wall:
+            watch.observe(self._store.take_watched(), None)
+        else:
+            watch.observe(self._store.take_watched(tick.frames), previous)
+        waited = watch.last_arrival is not None or tick.index >= self.options.stale_periods
+        if watch.active or watch.alive(tick.time) or not waited:
+            return
+        watch.take_over(self._codec, tick.index)
+        with self._lock:
+            self._stats.takeover_period = tick.index
 
     def _send_acc_status(self) -> None:
         """With the ACC, its AccStatus in a period without a decision (no LeadObject or
@@ -928,6 +974,11 @@ class Monitor:
         one (no inputs yet, an internal error)."""
         command = output.speed_command()
         sent_accel = float(command["AccelRequest"])
+        passive = self._passive()
+        if passive:  # the actuator's request is the primary's
+            self._count("passive_periods")
+            primary = self._watch.last_accel if self._watch is not None else None
+            sent_accel = sent_accel if primary is None else primary
         self._remember_sent(sent_accel, tick.time, decided is not None)
         self._send("SpeedCommand", command)
         send_time = time.perf_counter() - start
@@ -956,6 +1007,7 @@ class Monitor:
             held=d.held,
             send_time=send_time,
             latency=sent_at - lead.arrival if lead is not None else None,
+            passive=passive,
         )
         self._keep_record(record)
         return sent_accel
@@ -999,8 +1051,8 @@ class Monitor:
 
     def _send(self, name: str, signals: Mapping[str, float | int | str]) -> None:
         with self._send_lock:
-            if self._closed:
-                return  # stop() has sent the final command: nothing may follow it
+            if self._closed or self._passive():
+                return  # stop() has sent the final command, or the primary is in charge
             self._transmit(name, signals)
 
     def _transmit(self, name: str, signals: Mapping[str, float | int | str]) -> None:

@@ -27,6 +27,8 @@ Every key, its unit and its default::
     second_lead = false         # a second range source (LeadCamera) is cross-checked
     second_gap_error = 0.5      # m, its Distance error (default: uncertainty.gap_error)
     second_relative_speed_error = 0.3  # m/s, its RelativeSpeed error (default: as the radar's)
+    standby = false             # hot standby: decide every period, send only once the
+                                #    primary's SpeedCommand stops (safeacc.monitor.standby)
 
 **The latency budget.**  The decision (``safeacc.core.hybrid.decide``) assumes every
 measurement reaches the actuator, as a request computed from it, within
@@ -151,6 +153,11 @@ class MonitorOptions:
     second_relative_speed_error: float | None = None
     """[m/s]: bound on its RelativeSpeed error; None: the radar's (:meth:`rel_error`)."""
 
+    standby: bool = False
+    """Run as the hot standby of another monitor (:mod:`safeacc.monitor.standby`): decide
+    every period, send nothing while the primary's SpeedCommand is alive, take over
+    (latched) at the first tick it is not."""
+
     def second_errors(self, config: Config) -> tuple[float, float]:
         """[m], [m/s]: the second source's Distance and RelativeSpeed error bounds."""
         gap = (
@@ -234,6 +241,8 @@ def validate_options(options: MonitorOptions, config: Config) -> MonitorOptions:
         )
     if options.profile == "secoc" and not options.key_file:
         raise ConfigError("monitor.key_file", "the secoc profile needs a key file")
+    if not isinstance(options.standby, bool):
+        raise ConfigError("monitor.standby", f"must be true or false, got {options.standby!r}")
     if not isinstance(options.second_lead, bool):
         raise ConfigError(
             "monitor.second_lead", f"must be true or false, got {options.second_lead!r}"

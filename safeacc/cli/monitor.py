@@ -52,6 +52,11 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         help="run the ACC (issue 14): read DriverInput, send AccStatus; the advanced "
         "controller follows the driver's set speed and time gap (safeacc.monitor.driver)",
     )  # fmt: skip
+    p.add_argument(
+        "--standby", action="store_true",
+        help="run as the hot standby of another monitor on the bus: decide every period, "
+        "send only once its SpeedCommand stops (= [monitor] standby = true)",
+    )  # fmt: skip
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument(
         "--record", type=Path, metavar="FILE", default=None,
@@ -94,6 +99,8 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     config, options = load(args.config)
     if args.advanced is not None:
         options = validate_options(dataclasses.replace(options, advanced=args.advanced), config)
+    if args.standby:
+        options = dataclasses.replace(options, standby=True)
     try:
         solver = solver_factory(args, config, options.advanced, args.acc)
     except ValueError as exc:

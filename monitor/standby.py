@@ -1,0 +1,105 @@
+"""Hot standby (issue 15): a second monitor that takes over when the first stops sending.
+
+A monitor started with ``[monitor] standby = true`` (``safeacc monitor --standby``) runs
+every period as the primary does: the same inputs through the same receiver, the
+plausibility observers, the advanced controller's worker and the proved decision, so
+its state is warm; but it sends nothing while the primary's stream is alive.  It
+watches the primary's SpeedCommand, MonitorStatus and AccStatus on the bus
+(:class:`PrimaryWatch`: its own codec's E2E check, CRC and alive counter; a refused
+frame changes nothing), and its memory of the requests in flight (the decision's
+``pending``, the ego observer's request history) holds the primary's AccelRequest, what
+the actuator got, not its own.
+
+**Alive.**  The primary is alive while its last accepted SpeedCommand arrived at most
+``command_timeout`` before the tick: the vehicle's contract (the DBC's file comment)
+keeps a command that long.  A frame's arrival is its receive timestamp on the wall
+clock; in lock-step (one simulator, both monitors on its virtual time) a command that
+arrived before the simulator's frames of the period counts at the previous period's
+instant, the one it answered, and a later one waits for the next period, so the verdict
+does not depend on which monitor's thread ran first.
+
+**Takeover.**  At its first tick with the primary not alive the standby takes over,
+latched for the rest of the drive: it sends from that period on, SpeedCommand and the
+status messages with alive counters that continue the primary's (the vehicle's E2E
+check sees one sequence), logs ``takeover`` and keeps its period in
+``MonitorStats.takeover_period``.  So the vehicle's own timeout fires for at most the
+part of a period between that timeout and the standby's tick (in lock-step: one
+period's command is missing).  Nothing is proved about the handover; its accounting is
+the primary's (the standby's decision already ran on the actuator's requests).
+
+A primary that sends again after the takeover does not get the bus back (two senders
+on one id): its frames are counted (``MonitorStats.primary_after_takeover``) and logged;
+a restarted monitor should come up as the standby.  Without SecOC on SpeedCommand a
+node that forges the primary's frames keeps the standby silent.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from safeacc.can_bridge import Codec, FrameError
+from safeacc.monitor.inputs import Watched
+from safeacc.monitor.logfmt import event
+
+log = logging.getLogger("monitor.standby")
+
+WATCHED = ("SpeedCommand", "MonitorStatus", "AccStatus")
+"""The primary's messages a standby watches (their alive counters continue after it)."""
+
+
+class PrimaryWatch:
+    """The standby's view of the primary's stream (module docstring).
+
+    Args:
+        timeout: [s] ``monitor.command_timeout``: the primary is alive while its last
+            accepted SpeedCommand is at most this old.
+    """
+
+    def __init__(self, timeout: float) -> None:
+        self.timeout = timeout
+        self._codec = Codec()
+        self.last_arrival: float | None = None
+        """[s]: the arrival of the primary's last accepted SpeedCommand (None: none yet)."""
+        self.last_accel: float | None = None
+        """[m/s^2]: its AccelRequest."""
+        self.counters: dict[str, int] = {}
+        """The last accepted alive counter of each watched message."""
+        self.refused = 0
+        """Watched frames refused by the E2E check (counted, never used)."""
+        self.active = False
+        """True once the standby has taken over (latched)."""
+        self.after_takeover = 0
+        """Primary SpeedCommands accepted after the takeover."""
+
+    def observe(self, frames: list[Watched], at: float | None) -> None:
+        """Take the watched frames of a period; ``at`` [s]: the instant they count at
+        (lock-step: the previous period's), None for each frame's own arrival."""
+        for w in frames:
+            try:
+                signals = self._codec.decode(w.msg)
+            except FrameError:
+                self.refused += 1
+                continue
+            name = self._codec.database.get_message_by_frame_id(w.msg.arbitration_id).name
+            self.counters[name] = int(signals["Counter"])
+            if name != "SpeedCommand":
+                continue
+            if self.active:
+                self.after_takeover += 1
+                log.warning(event("primary_after_takeover", count=self.after_takeover))
+                continue
+            self.last_arrival = w.arrival if at is None else at
+            self.last_accel = float(signals["AccelRequest"])
+
+    def alive(self, now: float) -> bool:
+        """The primary's last SpeedCommand is at most ``timeout`` old at ``now`` [s]."""
+        last = self.last_arrival
+        return last is not None and now - last <= self.timeout + 1e-9
+
+    def take_over(self, codec: Codec, period: int) -> None:
+        """Latch the takeover: ``codec`` (the standby's sending one) continues the
+        primary's alive counters."""
+        self.active = True
+        for name, counter in self.counters.items():
+            codec.continue_after(name, counter)
+        log.warning(event("takeover", period=period, last_arrival=self.last_arrival))

@@ -1,0 +1,211 @@
+"""The hot standby (:mod:`safeacc.monitor.standby`): a second monitor on the same bus that
+decides every period, stays silent while the primary sends, and takes over when it stops.
+
+Lock-step on the virtual bus: bus-sim, the primary and the standby on one simulated
+time (the standby's clock a follower of the primary's), so the period of the takeover
+is exact whatever the machine's load.  The primary "dies" by a bus that stops passing
+its sends (a process that hung or crashed, as the bus sees it).
+"""
+
+from __future__ import annotations
+
+import itertools
+import uuid
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import pytest
+
+from safeacc.can_bridge import Codec, FrameError
+from safeacc.monitor import LockstepClock, Monitor, MonitorOptions, run_bus_sim
+from safeacc.monitor import faults as F
+from safeacc.monitor.bus_sim import bus_world
+from safeacc.monitor.inputs import Watched
+from safeacc.monitor.loop import PeriodRecord
+from safeacc.monitor.standby import PrimaryWatch
+from safeacc.sim.scenarios import from_profile
+from safeacc.sim.simulation import Trace
+from tests.monitor.test_loop import CONFIG
+
+PERIOD = CONFIG.control.period
+DEATH = 100
+"""The primary's last SpeedCommand is that of period DEATH - 1."""
+
+
+class Muted:
+    """A python-can bus whose sends stop while ``muted`` is set (its receive side and
+    everything else are the bus's)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.muted = False
+        self.dropped = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.muted:
+            self.dropped += 1
+            return
+        self.bus.send(msg, timeout)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.bus, name)
+
+
+@dataclass
+class Mute(F.Fault):
+    """bus-sim's side of the test: from period ``first`` on, the primary's bus is muted
+    (until ``last``); the frames pass unchanged."""
+
+    bus: Muted | None = None
+
+    def apply_in_window(self, period: int, frames: list[can.Message]) -> list[can.Message]:
+        assert self.bus is not None
+        self.bus.muted = True
+        return frames
+
+    def observe(self, period: int, frames: list[can.Message]) -> None:
+        if self.bus is not None and period > self.last:
+            self.bus.muted = False
+
+
+class CommandLog(can.Listener):
+    """Every SpeedCommand on the bus through one codec of its own (an actuator's E2E
+    check that is never reset): the frames, and the refused ones."""
+
+    def __init__(self) -> None:
+        self.codec = Codec()
+        self.frame_id = self.codec.database.get_message_by_name("SpeedCommand").frame_id
+        self.decoded: list[dict] = []
+        self.refused: list[str] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id != self.frame_id:
+            return
+        try:
+            self.decoded.append(self.codec.decode(msg))
+        except FrameError as exc:
+            self.refused.append(exc.reason.value)
+
+
+@dataclass
+class Pair:
+    trace: Trace
+    primary: list[PeriodRecord]
+    standby: list[PeriodRecord]
+    standby_monitor: Monitor
+    commands: CommandLog
+    bus: Any = field(default=None)
+
+
+def run_pair(death: int, back: float = float("inf"), duration: float = 20.0) -> Pair:
+    """Following at 20 m/s; the primary's sends stop from period ``death`` (and pass
+    again after period ``back``)."""
+    world, errors = bus_world(CONFIG, kind="none", seed=3)
+    lead = from_profile([0.0, duration], [20.0, 20.0], 60.0, 20.0)
+    log = CommandLog()
+    ch = f"test-standby-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=ch) as sim_bus, \
+            can.Bus(interface="virtual", channel=ch) as p_bus, \
+            can.Bus(interface="virtual", channel=ch) as s_bus, \
+            can.Bus(interface="virtual", channel=ch) as log_bus:  # fmt: skip
+        notifier = can.Notifier(log_bus, [log], timeout=0.02)
+        muted = Muted(p_bus)
+        clock = LockstepClock()
+        primary = Monitor(muted, CONFIG, clock=clock)  # type: ignore[arg-type]
+        standby = Monitor(s_bus, CONFIG, MonitorOptions(standby=True), clock=clock.follower())
+        with primary, standby:
+            trace = run_bus_sim(
+                sim_bus, lead, CONFIG, clock=clock, world=world, errors=errors,
+                faults=[Mute(first=death, last=back, bus=muted)],
+            )  # fmt: skip
+        notifier.stop()
+    return Pair(trace, primary.records, standby.records, standby, log, trace.extra["bus"])
+
+
+@pytest.fixture(scope="module")
+def handover() -> Pair:
+    return run_pair(DEATH)
+
+
+def test_the_standby_is_silent_while_the_primary_sends(handover: Pair) -> None:
+    """Up to the takeover every period of the standby is decided but passive, its
+    request in flight the primary's (the command of the period before, as it arrives);
+    bus-sim got exactly one command a period."""
+    s = handover.standby
+    assert all(r.passive for r in s[: DEATH + 1])
+    for k in range(1, DEATH + 1):
+        assert s[k].accel_request == handover.primary[k - 1].accel_request
+    stats = handover.standby_monitor.stats
+    assert stats.passive_periods == DEATH + 1 and stats.watched_refused == 0
+
+
+def test_the_standby_takes_over_one_period_after_the_primary_stops(handover: Pair) -> None:
+    """The primary's last command is that of period DEATH - 1; at period DEATH + 1 the
+    standby sees none for more than ``command_timeout`` and sends from then on: one
+    period's command is missing for the vehicle (DEATH), whose timeout brakes for it; no
+    collision, every command of the standby at or below its v_max."""
+    stats = handover.standby_monitor.stats
+    assert stats.takeover_period == DEATH + 1
+    assert not any(r.passive for r in handover.standby[DEATH + 1 :])
+    assert handover.bus.stats.missing_commands == 1
+    assert [r.index for r in handover.bus.records if r.command is None] == [DEATH]
+    assert not handover.trace.metrics()["collided"]
+    for r in handover.standby[DEATH + 1 :]:
+        assert r.target_speed <= r.v_max
+        assert r.mode != "EMERGENCY"
+
+
+def test_the_vehicle_sees_one_alive_counter_sequence(handover: Pair) -> None:
+    """An actuator's E2E check that is never reset accepts every SpeedCommand, the
+    standby's first included: its counter continues the primary's last."""
+    log = handover.commands
+    assert log.refused == []
+    steps = handover.trace.t.size - 1
+    assert len(log.decoded) == steps - 1 + 1  # one missing, plus the final EMERGENCY
+    counters = [int(c["Counter"]) for c in log.decoded]
+    assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
+
+
+def test_a_primary_that_comes_back_does_not_get_the_bus_back() -> None:
+    """The primary sends again after the takeover: its frames are counted, the standby
+    keeps sending."""
+    r = run_pair(40, back=60, duration=10.0)
+    stats = r.standby_monitor.stats
+    assert stats.takeover_period == 41
+    assert stats.primary_after_takeover > 0
+    assert not any(x.passive for x in r.standby[41:])
+
+
+def _command(codec: Codec, accel: float, arrival: float) -> Watched:
+    msg = codec.encode("SpeedCommand", {"Mode": "MPC", "TargetSpeed": 10.0, "AccelRequest": accel})
+    return Watched(msg, arrival, 0)
+
+
+def test_primary_watch_alive_and_refused_frames() -> None:
+    """Alive while the last accepted SpeedCommand is at most the timeout old; a frame with
+    a bad CRC is counted and changes nothing."""
+    sender = Codec()
+    watch = PrimaryWatch(timeout=0.11)
+    assert not watch.alive(0.0)
+    watch.observe([_command(sender, -1.0, 1.0)], None)
+    assert watch.alive(1.11) and not watch.alive(1.12) and watch.last_accel == -1.0
+    bad = _command(sender, -2.0, 2.0)
+    bad.msg.data[0] ^= 0xFF
+    watch.observe([bad], None)
+    assert watch.refused == 1 and watch.last_accel == -1.0 and watch.last_arrival == 1.0
+    watch.observe([_command(sender, -3.0, 5.0)], 4.9)  # lock-step: the instant given
+    assert watch.last_arrival == 4.9 and watch.counters["SpeedCommand"] == 2
+
+
+def test_the_takeover_continues_the_counters() -> None:
+    sender, mine = Codec(), Codec()
+    watch = PrimaryWatch(timeout=0.11)
+    for _ in range(5):
+        watch.observe([_command(sender, 0.0, 1.0)], None)
+    watch.take_over(mine, 7)
+    assert watch.active
+    frame = mine.encode("SpeedCommand", {"Mode": "SAFE", "TargetSpeed": 0.0, "AccelRequest": 0.0})
+    assert Codec().decode(frame)["Counter"] == 5
+    watch.observe([_command(sender, 0.0, 2.0)], None)
+    assert watch.after_takeover == 1 and watch.last_arrival == 1.0
