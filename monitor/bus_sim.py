@@ -436,6 +436,8 @@ class BusSim:
         if self._clock is not None:
             self._clock.tick(self._sent, at)
         command, status, arrived = self._answer(deadline, at)
+        if self._clock is not None and not self._clock.settle(self._answer_timeout):
+            log.warning(event("follower_late", period=k))  # a standby still in its period
         if command is not None:
             self._last_arrival = arrived
         self.records.append(

@@ -101,10 +101,13 @@ class LockstepClock:
         self._pending: deque[tuple[int, float]] = deque()
         self._next = 0
         self._followers: list[LockstepClock] = []
+        self._entered = 0  # calls of wait(): one more than the ticks returned when idle
+        self._returned = 0
 
     def follower(self) -> LockstepClock:
         """A clock released with this one, for a second monitor on the same simulated
-        bus (a hot standby beside the primary, :mod:`safeacc.monitor.standby`)."""
+        bus (a hot standby beside the primary, :mod:`safeacc.monitor.standby`); the
+        simulator waits for it with :meth:`settle`."""
         clock = LockstepClock()
         self._followers.append(clock)
         return clock
@@ -118,17 +121,33 @@ class LockstepClock:
         for clock in self._followers:
             clock.tick(frames_sent, at)
 
+    def settle(self, timeout: float) -> bool:
+        """Block until every follower's monitor has run all the periods released to it
+        and waits for the next (at most ``timeout`` [s] of wall time each); False on a
+        timeout.  The simulator calls it before it sends the next period's frames, so a
+        follower never sees them in a period before theirs."""
+        return all(clock._idle(timeout) for clock in self._followers)
+
+    def _idle(self, timeout: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: not self._pending and self._entered == self._returned + 1, timeout
+            )
+
     def start(self) -> None:
         """Nothing to do: periods start when released."""
 
     def wait(self, stop: threading.Event) -> Tick | None:
         with self._cond:
+            self._entered += 1
+            self._cond.notify_all()
             self._cond.wait_for(lambda: stop.is_set() or bool(self._pending))
             if stop.is_set():
                 return None
             frames, at = self._pending.popleft()
             tick = Tick(self._next, frames, 0, at, wall=False)
             self._next += 1
+            self._returned += 1
             return tick
 
     def wake(self) -> None:

@@ -551,8 +551,8 @@ class Monitor:
 
     def _watch_primary(self, tick: Tick) -> None:
         """A standby's step 0 (:mod:`safeacc.monitor.standby`): the primary's frames of
-        the period, and the takeover at the first tick it is not alive (before its first
-        frame: after ``stale_periods`` periods)."""
+        the period, and the takeover at the first tick it is not alive (once it has been
+        seen)."""
         watch = self._watch
         if watch is None:
             return
@@ -563,8 +563,8 @@ class Monitor:
             watch.observe(self._store.take_watched(), None)
         else:
             watch.observe(self._store.take_watched(tick.frames), previous)
-        waited = watch.last_arrival is not None or tick.index >= self.options.stale_periods
-        if watch.active or watch.alive(tick.time) or not waited:
+        seen = watch.last_arrival is not None
+        if watch.active or not seen or watch.alive(tick.time):
             return
         watch.take_over(self._codec, tick.index)
         with self._lock:

@@ -18,7 +18,8 @@ arrived before the simulator's frames of the period counts at the previous perio
 instant, the one it answered, and a later one waits for the next period, so the verdict
 does not depend on which monitor's thread ran first.
 
-**Takeover.**  At its first tick with the primary not alive the standby takes over,
+**Takeover.**  At its first tick with the primary not alive, once it has seen the
+primary's stream at all, the standby takes over,
 latched for the rest of the drive: it sends from that period on, SpeedCommand and the
 status messages with alive counters that continue the primary's (the vehicle's E2E
 check sees one sequence), logs ``takeover`` and keeps its period in
@@ -27,7 +28,10 @@ part of a period between that timeout and the standby's tick (in lock-step: one
 period's command is missing).  Nothing is proved about the handover; its accounting is
 the primary's (the standby's decision already ran on the actuator's requests).
 
-A primary that sends again after the takeover does not get the bus back (two senders
+A standby that has never seen the primary stays silent (so two monitors started at
+once never both send while the primary imports; start the primary first; until one of
+them sends, the vehicle's own timeout brakes).  A primary that sends again after the
+takeover does not get the bus back (two senders
 on one id): its frames are counted (``MonitorStats.primary_after_takeover``) and logged;
 a restarted monitor should come up as the standby.  Without SecOC on SpeedCommand a
 node that forges the primary's frames keeps the standby silent.

@@ -10,6 +10,7 @@ its sends (a process that hung or crashed, as the bus sees it).
 from __future__ import annotations
 
 import itertools
+import time
 import uuid
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,7 +24,7 @@ from safeacc.monitor import faults as F
 from safeacc.monitor.bus_sim import bus_world
 from safeacc.monitor.inputs import Watched
 from safeacc.monitor.loop import PeriodRecord
-from safeacc.monitor.standby import PrimaryWatch
+from safeacc.monitor.standby import WATCHED, PrimaryWatch
 from safeacc.sim.scenarios import from_profile
 from safeacc.sim.simulation import Trace
 from tests.monitor.test_loop import CONFIG
@@ -209,3 +210,39 @@ def test_the_takeover_continues_the_counters() -> None:
     assert Codec().decode(frame)["Counter"] == 5
     watch.observe([_command(sender, 0.0, 2.0)], None)
     assert watch.after_takeover == 1 and watch.last_arrival == 1.0
+
+
+def test_a_standby_that_never_saw_a_primary_stays_silent() -> None:
+    """No primary on the bus, inputs arriving: the standby decides every period and sends
+    nothing (the vehicle's own timeout brakes), never taking over a stream it has not
+    seen."""
+    ch = f"test-standby-{uuid.uuid4().hex}"
+    codec = Codec()
+    with can.Bus(interface="virtual", channel=ch) as sensors, \
+            can.Bus(interface="virtual", channel=ch) as s_bus, \
+            can.Bus(interface="virtual", channel=ch) as listener:  # fmt: skip
+        clock = LockstepClock()
+        standby = Monitor(s_bus, CONFIG, MonitorOptions(standby=True), clock=clock)
+        sent = 0
+        with standby:
+            for k in range(10):
+                t = k * PERIOD
+                stamp = round(t * 1000.0) % 65536
+                sensors.send(codec.encode("LeadObject", {"Valid": 1, "Distance": 60.0,
+                             "RelativeSpeed": 0.0, "SampleTime": stamp}, t))  # fmt: skip
+                sensors.send(codec.encode("EgoState", {"Speed": 20.0, "Accel": 0.0,
+                             "SampleTime": stamp}, t))  # fmt: skip
+                sent += 2
+                clock.tick(sent, t)
+            for _ in range(500):  # a bound on the wait only (wall time), not a verdict
+                if standby.stats.periods >= 10:
+                    break
+                time.sleep(0.01)
+        stats = standby.stats
+        assert stats.periods == 10 and stats.passive_periods == 10
+        assert stats.takeover_period is None
+        outputs = {codec.database.get_message_by_name(n).frame_id for n in WATCHED}
+        seen = []
+        while (msg := listener.recv(timeout=0.0)) is not None:
+            seen.append(msg.arbitration_id)
+        assert len(seen) == 20 and not outputs & set(seen)  # the sensors' only, none at stop

@@ -500,3 +500,74 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
     _check_stop(run)
     print(f"measured: longest silence {max(gaps):.3f} s, stop {run.stop_seconds:.2f} s, "
           f"FaultMpc runs {runs}, {info}")  # fmt: skip
+
+
+def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
+    """Issue 15's restart row in real time over the kernel bus: a primary and a standby
+    monitor (``--standby``) in their own processes, bus-sim locked onto the primary; 12 s
+    into the drive the primary is killed (SIGKILL: no final frame). The standby takes
+    over (logged), every frame on the bus passes a third party's E2E check that is never
+    reset (its counters continue the primary's), no collision, no command above v_max,
+    and the longest silence is the vehicle's command timeout plus about a period."""
+    config = tmp_path / "guest.toml"
+    config.write_text(GUEST_CONFIG)
+    rec = Recording()
+    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
+    recorder.start()
+    base = ("monitor", "--interface", "socketcan", "--channel", CHANNEL,
+            "--log-level", "WARNING", "--config", str(config))  # fmt: skip
+    logs = {name: tmp_path / f"{name}.log" for name in ("primary", "standby")}
+    with logs["primary"].open("w") as p_log, logs["standby"].open("w") as s_log:
+        primary = subprocess.Popen(_cli(*base), cwd=REPO_ROOT, env=_env(),
+                                   stdout=subprocess.DEVNULL, stderr=p_log)  # fmt: skip
+        standby = subprocess.Popen(_cli(*base, "--standby", "--log-level", "INFO"),
+                                   cwd=REPO_ROOT, env=_env(), stdout=subprocess.DEVNULL,
+                                   stderr=s_log)  # fmt: skip
+        try:
+            deadline = time.monotonic() + STARTUP_TIMEOUT
+            while not rec.first_command.wait(0.5):
+                assert primary.poll() is None, logs["primary"].read_text()
+                assert time.monotonic() < deadline, "the primary sent no SpeedCommand"
+            while "event=start" not in logs["standby"].read_text():
+                assert standby.poll() is None, logs["standby"].read_text()
+                assert time.monotonic() < deadline, "the standby did not start"
+                time.sleep(0.5)
+            sim = subprocess.Popen(
+                _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
+                     "--start-timeout", "120", "--log-level", "WARNING", "--json",
+                     "--config", str(config), "--scenario", "sinusoid", "--amplitude", "6",
+                     "--period", "20", "--duration", "25"),
+                cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True,
+            )  # fmt: skip
+            time.sleep(12.0)  # wall time into the drive; the verdict does not depend on it
+            primary.kill()
+            out, err = sim.communicate(timeout=RUN_TIMEOUT)
+        finally:
+            for proc in (primary, standby):
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGTERM)
+            for proc in (primary, standby):
+                try:
+                    proc.wait(timeout=120)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+            rec.stop.set()
+            recorder.join(timeout=30)
+    assert rec.error is None, f"recorder failed: {rec.error!r}"
+    assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {err}"
+    m = json.loads(out.strip().splitlines()[-1])
+    d = _decode(rec.frames)
+    standby_log = logs["standby"].read_text()
+    gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
+    info = f"metrics {m}; pacing: {d.pacing()}; longest silence {max(gaps):.3f} s"
+    assert "takeover" in standby_log, standby_log
+    assert "Traceback" not in standby_log, standby_log
+    assert standby.returncode == 0, standby_log
+    assert m["collided"] is False, info
+    assert not d.rejected, info
+    assert max(gaps) < 1.0, info
+    _check_commands_capped(d)
+    last, status = d.commands[-1]
+    assert status is None and last["Mode"] == "EMERGENCY", last  # the standby's stop
+    print(f"measured: {info}")
