@@ -55,6 +55,7 @@ from safeacc.control.learned import OBS_FIELDS, LearnedController, Policy
 from safeacc.core.config import Config, validate
 from safeacc.falsify.families import Context, Cycle
 from safeacc.learn import leads
+from safeacc.sim.executors import one_blas_thread
 from safeacc.sim.simulation import ClosedLoop
 
 OBS_LOW = np.array([0.0, 0.0, -15.0, 0.0, -15.0])
@@ -237,10 +238,6 @@ class Fitter:
                       config.mpc.min_accel, config.mpc.max_accel, meta)  # fmt: skip
 
 
-BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-"""The variables that set the BLAS behind numpy to one thread (read when numpy loads)."""
-
-
 @contextlib.contextmanager
 def single_threaded_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
     """``workers`` fresh processes (``spawn``) whose BLAS runs on one thread.
@@ -250,18 +247,12 @@ def single_threaded_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
     97 000 samples with the 2 cores busy with other jobs; one thread also fixes the
     rounding.  The fit runs in the pool too, since this process's numpy may already be
     multi-threaded."""
-    saved = {k: os.environ.get(k) for k in BLAS_THREADS}
-    os.environ.update(dict.fromkeys(BLAS_THREADS, "1"))
-    try:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            pool.submit(int).result()  # start a worker now, with the variables set
-            yield pool
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    with (
+        one_blas_thread(),
+        ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool,
+    ):
+        pool.submit(int).result()  # start a worker now, with the variables set
+        yield pool
 
 
 def _fit(

@@ -27,6 +27,7 @@ import os
 import pickle
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from types import TracebackType
 from typing import Any, Protocol, TypeVar
 
@@ -34,6 +35,26 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 KINDS = ("local", "ray")
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+"""The environment variables that set the thread pools of numpy's BLAS and OpenMP."""
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """The environment for spawned workers: one BLAS / OpenMP thread each (the workers
+    are the parallelism; their products are small), restored on exit."""
+    saved = {n: os.environ.get(n) for n in BLAS_THREADS}
+    os.environ.update(dict.fromkeys(BLAS_THREADS, "1"))
+    try:
+        yield
+    finally:
+        for n, v in saved.items():
+            if v is None:
+                os.environ.pop(n, None)
+            else:
+                os.environ[n] = v
+
+
 RAY_OBJECT_STORE_BYTES = 256 * 1024 * 1024
 """Object store of a local Ray instance: results are small, so keep shared memory low."""
 

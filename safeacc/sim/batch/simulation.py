@@ -55,9 +55,7 @@ from __future__ import annotations
 import itertools
 import math
 import multiprocessing
-import os
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from enum import IntEnum
 from typing import Any
@@ -72,6 +70,7 @@ from safeacc.sim.batch.controllers import CONTROLLERS, BatchController, Batched
 from safeacc.sim.batch.leads import lead_rows
 from safeacc.sim.batch.qp import QPStats
 from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors, Window
+from safeacc.sim.executors import one_blas_thread
 from safeacc.sim.metrics import MODES
 from safeacc.sim.scenarios import Scenario
 from safeacc.sim.simulation import _first_contact
@@ -310,23 +309,6 @@ def _worlds(world: World | Sequence[World] | None, count: int) -> list[World]:
     return worlds
 
 
-@contextmanager
-def _one_blas_thread() -> Iterator[None]:
-    """Environment for spawned workers: one BLAS / OpenMP thread each (the workers are
-    the parallelism; the products here are small)."""
-    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-    saved = {n: os.environ.get(n) for n in names}
-    os.environ.update({n: "1" for n in names})
-    try:
-        yield
-    finally:
-        for n, v in saved.items():
-            if v is None:
-                os.environ.pop(n, None)
-            else:
-                os.environ[n] = v
-
-
 def _chunk_job(
     args: tuple[str, list[Scenario], Config, list[World], bool, np.ndarray],
 ) -> BatchResult:
@@ -351,7 +333,7 @@ def _parallel(
         for a, b in itertools.pairwise(bounds)
     ]
     context = multiprocessing.get_context("spawn")
-    with _one_blas_thread():
+    with one_blas_thread():
         pool = context.Pool(len(jobs))  # spawns every worker now, with this environment
     with pool:
         parts = pool.map(_chunk_job, jobs, chunksize=1)
