@@ -27,9 +27,9 @@ LOG_FORMAT = "ts=%(asctime)s level=%(levelname)s logger=%(name)s %(message)s"
 MAX_CONFIG_BYTES = files.MIB
 """The largest configuration file read (the examples are 1-3 kB)."""
 CONFIG_HELP = (
-    "TOML configuration: a file, or the name of a shipped example (paper, fine_levels, "
-    "realistic_brakes, relative_reading; paper is the paper's idealisation). Default: the "
-    "built-in defaults, with the declared uncertainty"
+    "TOML configuration: a file, or the name of a shipped example (acc, bounded_lead, "
+    "fine_levels, paper, realistic_brakes, relative_reading; paper is the paper's "
+    "idealisation). Default: the built-in defaults, with the declared uncertainty"
 )
 """The ``--config`` help of every command."""
 

@@ -100,6 +100,17 @@ def test_a_shipped_example_by_name(tmp_path: Path) -> None:
     assert [r["number"] for r in json.loads(out.read_text())] == ["4a"]
 
 
+def test_the_config_help_names_every_shipped_example() -> None:
+    from importlib.resources import files as resources
+
+    from safeacc.cli.common import CONFIG_HELP
+
+    shipped = sorted(p.name[:-5] for p in (resources("safeacc.data") / "examples").iterdir()
+                     if p.name.endswith(".toml"))  # fmt: skip
+    listed = CONFIG_HELP.split("(")[1].split(";")[0].split(", ")
+    assert listed == shipped
+
+
 def test_out_naming_an_existing_file_is_left_alone(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

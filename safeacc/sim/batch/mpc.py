@@ -92,6 +92,8 @@ class BatchMPC:
         np.maximum(affine[:, 2 * n :], self._reach_lo, out=upper[:, n:])
         return q, lower, upper
 
+    # The observation columns of build, by the same names (a parameter list only: a
+    # bundle would be one more object a period for the caller to make).
     def solve(
         self,
         gap: np.ndarray,

@@ -130,6 +130,7 @@ def advance(
     return out_dp, out_v, out_a
 
 
+# lag_motion's state and input arrays, by the same names (a parameter list only).
 def _stops(
     v0: np.ndarray,
     a0: np.ndarray,

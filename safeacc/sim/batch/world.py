@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -154,36 +155,51 @@ class _SensorStream:
         return out
 
 
-class BatchSensors:
-    """The measurement channels of a batch (module docstring)."""
+S = TypeVar("S")
 
-    def __init__(self, errors: Sequence[SensorError], period: float) -> None:
-        self.period = period
-        b = len(errors)
-        self.constant = np.zeros((b, len(CHANNELS)))
-        self.streams: list[_SensorStream | None] = []
-        for i, e in enumerate(errors):
-            if e.kind == "bias":
-                self.constant[i] = [WORST_SIGN[name] * getattr(e, name) for name in CHANNELS]
-            self.streams.append(
-                _SensorStream(e, period) if e.kind in ("uniform", "adversarial") else None
-            )
-        self.random = np.array([s is not None for s in self.streams], dtype=bool)
-        self._window = Window(b, (len(CHANNELS),))
+
+class _Streamed(Generic[S]):
+    """Per scenario a constant, or a stream of per-period values (``streams[i]``, None for
+    the constant ones: ``varying`` False) read through a :class:`Window`; the rows are
+    kept and appended together (:class:`BatchSensors`, :class:`_PerPeriod`)."""
+
+    def __init__(
+        self, constant: np.ndarray, streams: list[S | None], shape: tuple[int, ...] = ()
+    ) -> None:
+        self.constant = constant
+        self.streams = streams
+        self.varying = np.array([s is not None for s in streams], dtype=bool)
+        self._window = Window(len(streams), shape)
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
         self.constant = self.constant[rows]
         self.streams = [self.streams[i] for i in rows]
-        self.random = self.random[rows]
+        self.varying = self.varying[rows]
         self._window.keep(rows)
 
-    def extend(self, other: BatchSensors) -> None:
-        """Append the scenarios of ``other`` (a fresh BatchSensors, at their period 0)."""
+    def extend(self, other: _Streamed[S]) -> None:
+        """Append the scenarios of ``other`` (a fresh one, at their period 0)."""
         self.constant = np.concatenate([self.constant, other.constant])
         self.streams = self.streams + other.streams
-        self.random = np.concatenate([self.random, other.random])
+        self.varying = np.concatenate([self.varying, other.varying])
         self._window.extend(other._window)
+
+
+class BatchSensors(_Streamed["_SensorStream"]):
+    """The measurement channels of a batch (module docstring)."""
+
+    def __init__(self, errors: Sequence[SensorError], period: float) -> None:
+        self.period = period
+        constant = np.zeros((len(errors), len(CHANNELS)))
+        streams: list[_SensorStream | None] = []
+        for i, e in enumerate(errors):
+            if e.kind == "bias":
+                constant[i] = [WORST_SIGN[name] * getattr(e, name) for name in CHANNELS]
+            streams.append(
+                _SensorStream(e, period) if e.kind in ("uniform", "adversarial") else None
+            )
+        super().__init__(constant, streams, (len(CHANNELS),))
 
     def _take(self, row: int, start: int) -> np.ndarray:
         stream = self.streams[row]
@@ -194,9 +210,9 @@ class BatchSensors:
         """Measured values in period ``k`` (one for all rows, or one per row) for the true
         ones (keys :data:`safeacc.sim.world.CHANNELS`); gap and speeds never below 0."""
         err = self.constant
-        if self.random.any():
-            chunk = self._window.at(k, per_row(self._take), self.random)
-            err = np.where(self.random[:, None], chunk, err)
+        if self.varying.any():
+            chunk = self._window.at(k, per_row(self._take), self.varying)
+            err = np.where(self.varying[:, None], chunk, err)
         out = {}
         for c, name in enumerate(CHANNELS):
             value = true[name] + err[:, c]
@@ -314,30 +330,10 @@ class BatchActuation:
         return [(u, d) for u, d in pieces if np.any(d > 0.0)]
 
 
-class _PerPeriod:
+class _PerPeriod(_Streamed["_LagStream | _GradeStream"]):
     """One value per scenario and period: a constant, or for the scenarios with a stream
     (``take(start, count)``: its values of periods start..start+count-1, asked in order)
     the stream's, :data:`CHUNK` periods at a time."""
-
-    def __init__(self, constant: np.ndarray, streams: list[_LagStream | _GradeStream | None]):
-        self.constant = constant
-        self.streams = streams
-        self.varying = np.array([s is not None for s in streams], dtype=bool)
-        self._window = Window(len(streams))
-
-    def keep(self, rows: np.ndarray) -> None:
-        """Keep only the scenarios ``rows`` (indices into the current batch), in order."""
-        self.constant = self.constant[rows]
-        self.streams = [self.streams[i] for i in rows]
-        self.varying = self.varying[rows]
-        self._window.keep(rows)
-
-    def extend(self, other: _PerPeriod) -> None:
-        """Append the scenarios of ``other`` (a fresh one, at their period 0)."""
-        self.constant = np.concatenate([self.constant, other.constant])
-        self.streams = self.streams + other.streams
-        self.varying = np.concatenate([self.varying, other.varying])
-        self._window.extend(other._window)
 
     def _take(self, row: int, start: int) -> np.ndarray:
         stream = self.streams[row]
