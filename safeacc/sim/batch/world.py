@@ -41,6 +41,9 @@ from safeacc.sim.world import CHANNELS, WORST_SIGN, LagModel, Road, SensorError,
 
 CHUNK = 64
 """Periods of random sensor errors / latencies / lags / grades drawn per scenario at a time."""
+REFILL_ROWS = 256
+"""Rows a :class:`Window` refills per call of its fill, so that the fill's temporaries
+(a few tables of rows x :data:`CHUNK` values) stay small whatever the batch."""
 ARRIVAL_FRACTION = 1.0 - 1e-9
 """A request arrives within the period when its delay is below this fraction of the
 period (safeacc.sim.world.Actuation)."""
@@ -88,19 +91,20 @@ class Window:
     ) -> np.ndarray:
         """Every row's value in its period ``k`` (one for all rows, or one per row),
         refilling the windows of the rows (only those of the mask ``rows``, if given)
-        that do not hold it, all in one call ``fill(rows, starts)`` (the values of the
-        periods starts[i] .. starts[i] + width - 1 of row rows[i], stacked; :func:`per_row`
-        makes one from a fill of one row); a row without a window gives zeros (never
-        filled)."""
+        that do not hold it, :data:`REFILL_ROWS` rows a call of ``fill(rows, starts)``
+        (the values of the periods starts[i] .. starts[i] + width - 1 of row rows[i],
+        stacked; :func:`per_row` makes one from a fill of one row); a row without a
+        window gives zeros (never filled)."""
         k = np.broadcast_to(np.asarray(k, dtype=np.int64), self.start.shape)
         stale = (k < self.start) | (k >= self.start + self.width)
         if rows is not None:
             stale &= rows
         data = self._table()
         refill = np.flatnonzero(stale)
-        if refill.size:
-            data[refill] = fill(refill, k[refill])
-            self.start[refill] = k[refill]
+        for first in range(0, refill.size, REFILL_ROWS):  # bounded temporaries
+            rows_now = refill[first : first + REFILL_ROWS]
+            data[rows_now] = fill(rows_now, k[rows_now])
+            self.start[rows_now] = k[rows_now]
         at = np.clip(k - self.start, 0, self.width - 1)
         return data[np.arange(k.size), at]
 

@@ -44,7 +44,14 @@ from safeacc.sim.batch.leads import lead_grid, lead_rows
 from safeacc.sim.batch.mpc import BatchMPC
 from safeacc.sim.batch.qp import ActiveSetQP
 from safeacc.sim.batch.simulation import CONTROLLERS, BatchResult, seeded_worlds, simulate_batch
-from safeacc.sim.batch.world import BatchActuation, BatchLags, BatchRoads, BatchSensors, Window
+from safeacc.sim.batch.world import (
+    REFILL_ROWS,
+    BatchActuation,
+    BatchLags,
+    BatchRoads,
+    BatchSensors,
+    Window,
+)
 from safeacc.sim.world import (
     Actuation,
     Grades,
@@ -509,6 +516,21 @@ def test_a_window_no_row_reads_allocates_nothing() -> None:
     assert got[:, 0].tolist() == [300.0, 0.0, 302.0, 0.0, 0.0]
     window.extend(Window(1, (4,)))
     assert window.data.shape == (6, 64, 4)
+
+
+def test_a_window_refills_at_most_refill_rows_a_call() -> None:
+    """The fill's temporaries stay bounded: 600 rows due at once are filled in calls of
+    at most REFILL_ROWS rows, every row once, with its own values."""
+    calls: list[int] = []
+
+    def fill(rows: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        calls.append(rows.size)
+        return np.broadcast_to(rows[:, None].astype(float), (rows.size, 64))
+
+    window = Window(600)
+    got = window.at(0, fill)
+    assert max(calls) <= REFILL_ROWS and sum(calls) == 600 and len(calls) > 1
+    assert got.tolist() == list(range(600))
 
 
 # --------------------------------------------------------------------------- differential
