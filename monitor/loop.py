@@ -455,7 +455,8 @@ class Monitor:
         }
         with self._send_lock:
             self._closed = True  # the loop thread, if still running, sends nothing more
-            if not self._passive():  # a standby that has not taken over stays silent
+            sent_final = not self._passive()  # a standby that has not taken over stays silent
+            if sent_final:
                 self._transmit("SpeedCommand", final)
         if thread.is_alive():
             log.error(event("stop_timeout", waited_s=self._period_s))
@@ -475,8 +476,8 @@ class Monitor:
                 rejected=stats.rejected_total,
                 deadline_misses=stats.deadline_misses,
                 model_violations=stats.model_violations,
-                final_mode="EMERGENCY",
-                final_accel=-brake,
+                final_mode="EMERGENCY" if sent_final else "none",
+                final_accel=-brake if sent_final else "none",
             )
         )
 
