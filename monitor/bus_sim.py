@@ -75,6 +75,9 @@ log = logging.getLogger("monitor.bus_sim")
 
 LEAD_TIME = 0.3
 """Real time: bus-sim sends its frames this many periods before the monitor's tick."""
+RELOCK_PERIODS = 2
+"""Real time: periods in a row with a SpeedCommand already waiting before bus-sim's frames
+(the monitor's ticks moved) after which bus-sim locks its phase onto them again."""
 BUS_CHANNELS = ("Distance", "RelativeSpeed", "Speed", "Accel")
 _LEAD_SIGNALS = ("Valid", "Distance", "RelativeSpeed", "SampleTime")
 WORST_SIGN = {"Distance": 1.0, "RelativeSpeed": 1.0, "Speed": -1.0, "Accel": -1.0}
@@ -222,6 +225,9 @@ class BusSimStats:
     """Periods braking at the vehicle's own fallback (no valid command in time)."""
     late_frames: int = 0
     """SpeedCommands that arrived after their period's deadline (real time)."""
+    relocks: int = 0
+    """Real time: times the phase was locked again onto a monitor whose ticks moved (a
+    restarted monitor, a standby that took over)."""
     rejected: dict[str, int] = field(default_factory=dict)
     """Frames from the bus that bus-sim's codec refused, by reason."""
 
@@ -280,6 +286,8 @@ class BusSim:
         self._k = 0
         self._sent = 0
         self._t0 = 0.0
+        self._late_run = 0  # periods in a row with a command waiting (_follow_phase)
+        self._late_arrival = 0.0
         self._last_accel = 0.0
         self._last_arrival = -math.inf
         self._fallback = False
@@ -289,6 +297,7 @@ class BusSim:
         self.records, self.stats, self._rejected = [], BusSimStats(), Counter()
         self._k, self._last_accel, self._fallback = 0, 0.0, False
         self._last_arrival = -math.inf
+        self._late_run = 0
         self._sensors = _BusSensors(self._errors)
         for fault in self._faults:
             fault.reset()
@@ -335,11 +344,27 @@ class BusSim:
         )
 
     def _drain(self) -> int:
-        """Decode (for the counters) and drop the frames already received; count commands."""
+        """Decode (for the counters) and drop the frames already received; count commands
+        (the arrival of the last one in ``_late_arrival``)."""
         late = 0
         while (frame := self._recv(time.monotonic())) is not None:
-            late += frame[0] == "SpeedCommand"
+            if frame[0] == "SpeedCommand":
+                late += 1
+                self._late_arrival = frame[2]
         return late
+
+    def _follow_phase(self, k: int, late: int) -> None:
+        """Real time: after :data:`RELOCK_PERIODS` periods in a row that found a command
+        waiting, put period k + 1's frames ``LEAD_TIME`` periods before the next tick of
+        the monitor that now sends (its ticks follow its last command's arrival)."""
+        self._late_run = self._late_run + 1 if late else 0
+        if self._late_run < RELOCK_PERIODS:
+            return
+        period = self.config.control.period
+        self._t0 = self._late_arrival + (1.0 - LEAD_TIME) * period - (k + 1) * period
+        self._late_run = 0
+        self.stats.relocks += 1
+        log.info(event("phase_relocked", period=k))
 
     def _log(self, msg: can.Message, at: float) -> None:
         """Hand ``msg`` to the recorder, stamped ``at`` [s] on the run's time base."""
@@ -351,13 +376,19 @@ class BusSim:
             self._record.on_message_received(copy)
 
     def _answer(
-        self, deadline: float, now: float
+        self, deadline: float, now: float, sent_at: float = -math.inf
     ) -> tuple[dict[str, float | int | str] | None, dict[str, float | int | str] | None, float]:
         """(SpeedCommand, the MonitorStatus after it, arrival of the command) by deadline;
-        ``now`` [s]: the period's instant on the run's time base (for the recorder)."""
+        ``now`` [s]: the period's instant on the run's time base (for the recorder); a
+        SpeedCommand that arrived before ``sent_at`` (monotonic: this period's frames were
+        sent then; lock-step) answered an earlier period (a second monitor's, a hot
+        standby beside the primary) and is counted late, not taken."""
         command, arrived = None, math.nan
         while (frame := self._recv(deadline, now)) is not None:
             name, signals, at = frame
+            if name == "SpeedCommand" and command is None and at < sent_at:
+                self.stats.late_frames += 1
+                continue
             if name == "SpeedCommand" and command is None:
                 command, arrived = signals, at
                 deadline = max(deadline, at + 0.5 * self.config.control.period)
@@ -417,7 +448,9 @@ class BusSim:
             delay = due - time.monotonic()
             if delay > 0.0:
                 time.sleep(delay)
-            self.stats.late_frames += self._drain()
+            late = self._drain()
+            self.stats.late_frames += late
+            self._follow_phase(k, late)
             at = time.time()
             deadline = due + 0.9 * period
             if not self._fallback and math.isfinite(self._last_arrival):
@@ -435,7 +468,9 @@ class BusSim:
                           for f in frames)  # fmt: skip
         if self._clock is not None:
             self._clock.tick(self._sent, at)
-        command, status, arrived = self._answer(deadline, at)
+        command, status, arrived = self._answer(
+            deadline, at, sent_at if self._clock is not None else -math.inf
+        )
         if self._clock is not None and not self._clock.settle(self._answer_timeout):
             log.warning(event("follower_late", period=k))  # a standby still in its period
         if command is not None:

@@ -283,9 +283,11 @@ class MonitorStats:
     passive_periods: int = 0
     """``standby``: periods decided but not sent while the primary was alive."""
     takeover_period: int | None = None
-    """``standby``: the period it took over in (None: not taken over)."""
-    primary_after_takeover: int = 0
-    """``standby``: the primary's SpeedCommands seen after the takeover."""
+    """``standby``: the period of its last takeover (None: never taken over)."""
+    takeovers: int = 0
+    """``standby``: times it took over."""
+    yields: int = 0
+    """``standby``: times it gave the bus back to a primary that sent again."""
     watched_refused: int = 0
     """``standby``: the primary's frames refused by the E2E check."""
 
@@ -508,7 +510,7 @@ class Monitor:
         s.bus_errors = self._store.bus_errors
         s.cut_ins = self._gap.cut_ins
         if self._watch is not None:
-            s.primary_after_takeover = self._watch.after_takeover
+            s.takeovers, s.yields = self._watch.takeovers, self._watch.yields
             s.watched_refused = self._watch.refused
         if self._advanced is not None:
             s.advanced_restarts = self._advanced.restarts

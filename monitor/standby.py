@@ -19,8 +19,7 @@ instant, the one it answered, and a later one waits for the next period, so the 
 does not depend on which monitor's thread ran first.
 
 **Takeover.**  At its first tick with the primary not alive, once it has seen the
-primary's stream at all, the standby takes over,
-latched for the rest of the drive: it sends from that period on, SpeedCommand and the
+primary's stream at all, the standby takes over: it sends from that period on, SpeedCommand and the
 status messages with alive counters that continue the primary's (the vehicle's E2E
 check sees one sequence), logs ``takeover`` and keeps its period in
 ``MonitorStats.takeover_period``.  So the vehicle's own timeout fires for at most the
@@ -30,11 +29,13 @@ the primary's (the standby's decision already ran on the actuator's requests).
 
 A standby that has never seen the primary stays silent (so two monitors started at
 once never both send while the primary imports; start the primary first; until one of
-them sends, the vehicle's own timeout brakes).  A primary that sends again after the
-takeover does not get the bus back (two senders
-on one id): its frames are counted (``MonitorStats.primary_after_takeover``) and logged;
-a restarted monitor should come up as the standby.  Without SecOC on SpeedCommand a
-node that forges the primary's frames keeps the standby silent.
+them sends, the vehicle's own timeout brakes).  **A primary that sends again** (it
+stalled longer than ``command_timeout``, then resumed) gets the bus back: at its next
+tick after :data:`YIELD_AFTER` of its SpeedCommands in sequence the standby yields
+(logged ``yielded``, ``MonitorStats.yields``) and watches again, so two senders overlap
+for two periods instead of for the rest of the drive (the primary does not watch the
+bus; a restarted monitor should come up as the standby).  Without SecOC on SpeedCommand
+a node that forges the primary's frames keeps the standby silent, or makes it yield.
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ log = logging.getLogger("monitor.standby")
 
 WATCHED = ("SpeedCommand", "MonitorStatus", "AccStatus")
 """The primary's messages a standby watches (their alive counters continue after it)."""
+YIELD_AFTER = 2
+"""A standby that sends yields once it has accepted this many SpeedCommands of the
+primary in sequence (its E2E check after the takeover takes a first frame with any
+counter, as after a timeout; the second must continue it)."""
 
 
 class PrimaryWatch:
@@ -71,9 +76,11 @@ class PrimaryWatch:
         self.refused = 0
         """Watched frames refused by the E2E check (counted, never used)."""
         self.active = False
-        """True once the standby has taken over (latched)."""
-        self.after_takeover = 0
-        """Primary SpeedCommands accepted after the takeover."""
+        """True while the standby sends (from a takeover to a yield)."""
+        self.takeovers = 0
+        self.yields = 0
+        """Times the standby gave the bus back to a primary that sends again."""
+        self._resumed = 0  # the primary's SpeedCommands accepted since the takeover
 
     def observe(self, frames: list[Watched], at: float | None) -> None:
         """Take the watched frames of a period; ``at`` [s]: the instant they count at
@@ -88,10 +95,13 @@ class PrimaryWatch:
             self.counters[name] = int(signals["Counter"])
             if name != "SpeedCommand":
                 continue
-            if self.active:
-                self.after_takeover += 1
-                log.warning(event("primary_after_takeover", count=self.after_takeover))
-                continue
+            if self.active:  # the primary sends again: two in sequence give it the bus back
+                self._resumed += 1
+                if self._resumed < YIELD_AFTER:
+                    continue
+                self.active = False
+                self.yields += 1
+                log.warning(event("yielded", count=self.yields))
             self.last_arrival = w.arrival if at is None else at
             self.last_accel = float(signals["AccelRequest"])
 
@@ -101,9 +111,12 @@ class PrimaryWatch:
         return last is not None and now - last <= self.timeout + 1e-9
 
     def take_over(self, codec: Codec, period: int) -> None:
-        """Latch the takeover: ``codec`` (the standby's sending one) continues the
-        primary's alive counters."""
+        """Take over: ``codec`` (the standby's sending one) continues the primary's alive
+        counters."""
         self.active = True
+        self.takeovers += 1
+        self._resumed = 0
+        self._codec.reset()  # a primary that resumes may have moved its counters on
         for name, counter in self.counters.items():
             codec.continue_after(name, counter)
         log.warning(event("takeover", period=period, last_arrival=self.last_arrival))

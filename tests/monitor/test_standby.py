@@ -10,6 +10,7 @@ its sends (a process that hung or crashed, as the bus sees it).
 from __future__ import annotations
 
 import itertools
+import re
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -168,14 +169,21 @@ def test_the_vehicle_sees_one_alive_counter_sequence(handover: Pair) -> None:
     assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
 
 
-def test_a_primary_that_comes_back_does_not_get_the_bus_back() -> None:
-    """The primary sends again after the takeover: its frames are counted, the standby
-    keeps sending."""
+def test_a_primary_that_comes_back_gets_the_bus_back() -> None:
+    """The primary's sends stop after period 39 and pass again from period 61 (a stall
+    longer than command_timeout, its counters moved on meanwhile): the standby takes over
+    in period 41 and, after two of the primary's commands in sequence (61 and 62, taken
+    at its ticks 62 and 63), yields at 63 and is passive from then on: two senders in
+    periods 61 and 62 only (60 and 61 when the primary's command of period 60 left after
+    the bus passed again)."""
     r = run_pair(40, back=60, duration=10.0)
     stats = r.standby_monitor.stats
-    assert stats.takeover_period == 41
-    assert stats.primary_after_takeover > 0
-    assert not any(x.passive for x in r.standby[41:])
+    flags = "".join("P" if x.passive else "A" for x in r.standby)
+    # The primary's command of period 60 may leave after its bus passes again (once the
+    # standby answers, nothing paces the primary), so the yield is at 62 or 63.
+    assert re.fullmatch("P{41}A{21,22}P+", flags), flags
+    assert stats.takeovers == 1 and stats.yields == 1 and stats.takeover_period == 41
+    assert not r.trace.metrics()["collided"]
 
 
 def _command(codec: Codec, accel: float, arrival: float) -> Watched:
@@ -208,8 +216,10 @@ def test_the_takeover_continues_the_counters() -> None:
     assert watch.active
     frame = mine.encode("SpeedCommand", {"Mode": "SAFE", "TargetSpeed": 0.0, "AccelRequest": 0.0})
     assert Codec().decode(frame)["Counter"] == 5
-    watch.observe([_command(sender, 0.0, 2.0)], None)
-    assert watch.after_takeover == 1 and watch.last_arrival == 1.0
+    watch.observe([_command(sender, 0.0, 2.0)], None)  # the primary again: one is not enough
+    assert watch.active and watch.last_arrival == 1.0
+    watch.observe([_command(sender, 0.0, 2.1)], None)  # the second in sequence: yield
+    assert watch.yields == 1 and not watch.active and watch.last_arrival == 2.1
 
 
 def test_a_standby_that_never_saw_a_primary_stays_silent() -> None:

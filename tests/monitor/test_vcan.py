@@ -502,13 +502,29 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
           f"FaultMpc runs {runs}, {info}")  # fmt: skip
 
 
+KILL_AFTER_LEADS = 100
+"""The restart tests kill the monitor once bus-sim has sent this many LeadObjects (10 s
+into its 25 s drive)."""
+
+
+def _wait_for_leads(rec: Recording, sim: subprocess.Popen, count: int) -> None:
+    """Block until ``count`` LeadObjects are on the bus (bus-sim's start in the guest takes
+    seconds; only the recording says the drive is under way)."""
+    lead_id = database().get_message_by_name("LeadObject").frame_id
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while sum(f.arbitration_id == lead_id for f in list(rec.frames)) < count:
+        assert sim.poll() is None, "bus-sim ended before the restart"
+        assert time.monotonic() < deadline, f"fewer than {count} LeadObjects on the bus"
+        time.sleep(0.2)
+
+
 def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
     """Issue 15's restart row in real time over the kernel bus: a primary and a standby
-    monitor (``--standby``) in their own processes, bus-sim locked onto the primary; 12 s
-    into the drive the primary is killed (SIGKILL: no final frame). The standby takes
-    over (logged); from a second after the kill every frame passes a third party's E2E
-    check (one sequence); no collision, no command above v_max, and no silence of a
-    second."""
+    monitor (``--standby``) in their own processes, bus-sim locked onto the primary; 10 s
+    into the drive (100 LeadObjects) the primary is killed (SIGKILL: no final frame).
+    The standby takes over (logged); from a second after the kill every frame passes a
+    third party's E2E check (one sequence); no collision, no command above v_max, and
+    no silence of a second."""
     config = tmp_path / "guest.toml"
     config.write_text(GUEST_CONFIG)
     rec = Recording()
@@ -540,7 +556,7 @@ def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
                 cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                 text=True,
             )  # fmt: skip
-            time.sleep(12.0)  # wall time into the drive; the verdict does not depend on it
+            _wait_for_leads(rec, sim, KILL_AFTER_LEADS)  # mid-drive, whatever the pace
             primary.kill()
             killed = time.time()  # the frames' kernel timestamps are on this base
             out, err = sim.communicate(timeout=RUN_TIMEOUT)
@@ -577,4 +593,72 @@ def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
     _check_commands_capped(d)
     last, status = d.commands[-1]
     assert status is None and last["Mode"] == "EMERGENCY", last  # the standby's stop
+    print(f"measured: {info}")
+
+
+def test_a_monitor_restarted_mid_drive_without_a_standby(tmp_path) -> None:
+    """The restart row without a standby, for comparison: 10 s into the drive (100
+    LeadObjects) the monitor is killed (SIGKILL) and a new monitor process started at
+    once. Until its first
+    command the vehicle's own timeout brakes (bus-sim's fallback); then the new monitor
+    drives from the measurements alone (no history): no collision, no command above
+    v_max, one sequence from a second after its first command. The silence is
+    measured, not bounded: it is the new process's start in the guest."""
+    config = tmp_path / "guest.toml"
+    config.write_text(GUEST_CONFIG)
+    rec = Recording()
+    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
+    recorder.start()
+    base = ("monitor", "--interface", "socketcan", "--channel", CHANNEL,
+            "--log-level", "WARNING", "--config", str(config))  # fmt: skip
+    logs = [tmp_path / "first.log", tmp_path / "second.log"]
+    procs: list[subprocess.Popen] = []
+    with logs[0].open("w") as first_log, logs[1].open("w") as second_log:
+        procs.append(subprocess.Popen(_cli(*base), cwd=REPO_ROOT, env=_env(),
+                                      stdout=subprocess.DEVNULL, stderr=first_log))  # fmt: skip
+        try:
+            deadline = time.monotonic() + STARTUP_TIMEOUT
+            while not rec.first_command.wait(0.5):
+                assert procs[0].poll() is None, logs[0].read_text()
+                assert time.monotonic() < deadline, "the monitor sent no SpeedCommand"
+            sim = subprocess.Popen(
+                _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
+                     "--start-timeout", "120", "--log-level", "WARNING", "--json",
+                     "--config", str(config), "--scenario", "sinusoid", "--amplitude", "6",
+                     "--period", "20", "--duration", "25"),
+                cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True,
+            )  # fmt: skip
+            _wait_for_leads(rec, sim, KILL_AFTER_LEADS)  # mid-drive, whatever the pace
+            procs[0].kill()
+            killed = time.time()  # the frames' kernel timestamps are on this base
+            second = subprocess.Popen(_cli(*base), cwd=REPO_ROOT, env=_env(),
+                                      stdout=subprocess.DEVNULL, stderr=second_log)  # fmt: skip
+            procs.append(second)
+            out, err = sim.communicate(timeout=RUN_TIMEOUT)
+        finally:
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGTERM)
+            for proc in procs:
+                try:
+                    proc.wait(timeout=120)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+            rec.stop.set()
+            recorder.join(timeout=30)
+    assert rec.error is None, f"recorder failed: {rec.error!r}"
+    assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {err}"
+    m = json.loads(out.strip().splitlines()[-1])
+    d = _decode(rec.frames)
+    times = d.command_times
+    resumed = next((t for t in times if t > killed), None)
+    info = f"metrics {m}; pacing: {d.pacing()}"
+    assert resumed is not None, f"the new monitor sent nothing; {info}"
+    info += f"; silence across the restart {resumed - killed:.2f} s after the kill"
+    assert "Traceback" not in logs[1].read_text(), logs[1].read_text()
+    assert m["collided"] is False, info
+    after = _decode([f for f in rec.frames if f.timestamp > resumed + 1.0])
+    assert after.commands and not after.rejected, f"after the restart: {after.pacing()}; {info}"
+    _check_commands_capped(d)
     print(f"measured: {info}")
