@@ -215,8 +215,8 @@ class PeriodRecord:
     """[s] from the arrival of the newest LeadObject used (its bus timestamp) to the
     return of the SpeedCommand's ``bus.send`` (None without a new LeadObject)."""
     passive: bool = False
-    """A standby's period before its takeover (:mod:`safeacc.monitor.standby`): nothing
-    was sent; ``accel_request`` is the primary's last request."""
+    """A standby's period while the primary sends (:mod:`safeacc.monitor.standby`):
+    nothing was sent; ``accel_request`` is the primary's last request."""
 
 
 # Counters shaped like sim.batch.qp.QPStats only: each counts its own events.
@@ -549,7 +549,8 @@ class Monitor:
             self._first_out.set()  # the advanced worker's start may go on (start())
 
     def _passive(self) -> bool:
-        """A standby before its takeover: it decides but sends nothing."""
+        """A standby that is not sending (before a takeover, after a yield): it decides
+        but sends nothing."""
         return self._watch is not None and not self._watch.active
 
     def _watch_primary(self, tick: Tick) -> None:

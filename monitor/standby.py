@@ -19,9 +19,9 @@ instant, the one it answered, and a later one waits for the next period, so the 
 does not depend on which monitor's thread ran first.
 
 **Takeover.**  At its first tick with the primary not alive, once it has seen the
-primary's stream at all, the standby takes over: it sends from that period on, SpeedCommand and the
-status messages with alive counters that continue the primary's (the vehicle's E2E
-check sees one sequence), logs ``takeover`` and keeps its period in
+primary's stream at all, the standby takes over: it sends from that period on,
+SpeedCommand and the status messages with alive counters that continue the primary's
+(the vehicle's E2E check sees one sequence), logs ``takeover`` and keeps its period in
 ``MonitorStats.takeover_period``.  So the vehicle's own timeout fires for at most the
 part of a period between that timeout and the standby's tick (in lock-step: one
 period's command is missing).  Nothing is proved about the handover; its accounting is

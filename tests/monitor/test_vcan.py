@@ -518,6 +518,90 @@ def _wait_for_leads(rec: Recording, sim: subprocess.Popen, count: int) -> None:
         time.sleep(0.2)
 
 
+@dataclass
+class KillRun:
+    """A drive on vcan0 whose first monitor is killed mid-drive (:func:`_kill_mid_drive`)."""
+
+    metrics: dict
+    decoded: Decoded
+    frames: list
+    killed: float
+    """[s] the kill's instant, on the frames' kernel timestamp base."""
+    logs: list[str]
+    """Each monitor process's stderr, in start order."""
+    returncodes: list[int]
+
+
+def _kill_mid_drive(tmp_path: Path, standby: bool) -> KillRun:
+    """A monitor (and with ``standby`` a second one, ``--standby``, beside it from the
+    start) and bus-sim on vcan0, a sinusoid A = 6 m/s, T = 20 s for 25 s; once
+    :data:`KILL_AFTER_LEADS` LeadObjects are on the bus the first monitor is killed
+    (SIGKILL: no final frame) and, without a standby, a new one started at once."""
+    config = tmp_path / "guest.toml"
+    config.write_text(GUEST_CONFIG)
+    rec = Recording()
+    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
+    recorder.start()
+    base = ("monitor", "--interface", "socketcan", "--channel", CHANNEL,
+            "--config", str(config))  # fmt: skip
+    paths: list[Path] = []
+    procs: list[subprocess.Popen] = []
+
+    def spawn(*flags: str) -> subprocess.Popen:
+        paths.append(tmp_path / f"monitor-{len(paths)}.log")
+        with paths[-1].open("w") as log:
+            procs.append(subprocess.Popen(_cli(*base, *flags), cwd=REPO_ROOT, env=_env(),
+                                          stdout=subprocess.DEVNULL, stderr=log))  # fmt: skip
+        return procs[-1]
+
+    try:
+        first = spawn("--log-level", "WARNING")
+        second = spawn("--standby", "--log-level", "INFO") if standby else None
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while not rec.first_command.wait(0.5):
+            assert first.poll() is None, paths[0].read_text()
+            assert time.monotonic() < deadline, "the monitor sent no SpeedCommand"
+        while second is not None and "event=start" not in paths[1].read_text():
+            assert second.poll() is None, paths[1].read_text()
+            assert time.monotonic() < deadline, "the standby did not start"
+            time.sleep(0.5)
+        sim = subprocess.Popen(
+            _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
+                 "--start-timeout", "120", "--log-level", "WARNING", "--json",
+                 "--config", str(config), "--scenario", "sinusoid", "--amplitude", "6",
+                 "--period", "20", "--duration", "25"),
+            cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        _wait_for_leads(rec, sim, KILL_AFTER_LEADS)  # mid-drive, whatever the pace
+        first.kill()
+        killed = time.time()  # the frames' kernel timestamps are on this base
+        if not standby:
+            spawn("--log-level", "WARNING")
+        out, err = sim.communicate(timeout=RUN_TIMEOUT)
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in procs:
+            try:
+                proc.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        rec.stop.set()
+        recorder.join(timeout=30)
+    assert rec.error is None, f"recorder failed: {rec.error!r}"
+    assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {err}"
+    return KillRun(
+        metrics=json.loads(out.strip().splitlines()[-1]),
+        decoded=_decode(rec.frames),
+        frames=rec.frames,
+        killed=killed,
+        logs=[path.read_text() for path in paths],
+        returncodes=[proc.returncode for proc in procs],
+    )
+
+
 def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
     """Issue 15's restart row in real time over the kernel bus: a primary and a standby
     monitor (``--standby``) in their own processes, bus-sim locked onto the primary; 10 s
@@ -525,67 +609,18 @@ def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
     The standby takes over (logged); from a second after the kill every frame passes a
     third party's E2E check (one sequence); no collision, no command above v_max, and
     no silence of a second."""
-    config = tmp_path / "guest.toml"
-    config.write_text(GUEST_CONFIG)
-    rec = Recording()
-    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
-    recorder.start()
-    base = ("monitor", "--interface", "socketcan", "--channel", CHANNEL,
-            "--log-level", "WARNING", "--config", str(config))  # fmt: skip
-    logs = {name: tmp_path / f"{name}.log" for name in ("primary", "standby")}
-    with logs["primary"].open("w") as p_log, logs["standby"].open("w") as s_log:
-        primary = subprocess.Popen(_cli(*base), cwd=REPO_ROOT, env=_env(),
-                                   stdout=subprocess.DEVNULL, stderr=p_log)  # fmt: skip
-        standby = subprocess.Popen(_cli(*base, "--standby", "--log-level", "INFO"),
-                                   cwd=REPO_ROOT, env=_env(), stdout=subprocess.DEVNULL,
-                                   stderr=s_log)  # fmt: skip
-        try:
-            deadline = time.monotonic() + STARTUP_TIMEOUT
-            while not rec.first_command.wait(0.5):
-                assert primary.poll() is None, logs["primary"].read_text()
-                assert time.monotonic() < deadline, "the primary sent no SpeedCommand"
-            while "event=start" not in logs["standby"].read_text():
-                assert standby.poll() is None, logs["standby"].read_text()
-                assert time.monotonic() < deadline, "the standby did not start"
-                time.sleep(0.5)
-            sim = subprocess.Popen(
-                _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
-                     "--start-timeout", "120", "--log-level", "WARNING", "--json",
-                     "--config", str(config), "--scenario", "sinusoid", "--amplitude", "6",
-                     "--period", "20", "--duration", "25"),
-                cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                text=True,
-            )  # fmt: skip
-            _wait_for_leads(rec, sim, KILL_AFTER_LEADS)  # mid-drive, whatever the pace
-            primary.kill()
-            killed = time.time()  # the frames' kernel timestamps are on this base
-            out, err = sim.communicate(timeout=RUN_TIMEOUT)
-        finally:
-            for proc in (primary, standby):
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGTERM)
-            for proc in (primary, standby):
-                try:
-                    proc.wait(timeout=120)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-            rec.stop.set()
-            recorder.join(timeout=30)
-    assert rec.error is None, f"recorder failed: {rec.error!r}"
-    assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {err}"
-    m = json.loads(out.strip().splitlines()[-1])
-    d = _decode(rec.frames)
-    standby_log = logs["standby"].read_text()
+    run = _kill_mid_drive(tmp_path, standby=True)
+    m, d, standby_log = run.metrics, run.decoded, run.logs[1]
     gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
     info = f"metrics {m}; pacing: {d.pacing()}; longest silence {max(gaps):.3f} s"
     assert "takeover" in standby_log, standby_log
     assert "Traceback" not in standby_log, standby_log
-    assert standby.returncode == 0, standby_log
+    assert run.returncodes[1] == 0, standby_log
     assert m["collided"] is False, info
     # From a second after the kill the standby alone sends: one sequence, whatever
     # happened before (a primary stalled longer than command_timeout on a starved guest
-    # is taken over while it still lives, and both send until it is killed: README).
-    after = _decode([f for f in rec.frames if f.timestamp > killed + 1.0])
+    # is taken over while it still lives, and both send for two periods: README).
+    after = _decode([f for f in run.frames if f.timestamp > run.killed + 1.0])
     assert after.commands and not after.rejected, f"after the kill: {after.pacing()}; {info}"
     if d.rejected:
         warnings.warn(f"frames refused before the kill (two senders): {info}", stacklevel=1)
@@ -599,66 +634,19 @@ def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
 def test_a_monitor_restarted_mid_drive_without_a_standby(tmp_path) -> None:
     """The restart row without a standby, for comparison: 10 s into the drive (100
     LeadObjects) the monitor is killed (SIGKILL) and a new monitor process started at
-    once. Until its first
-    command the vehicle's own timeout brakes (bus-sim's fallback); then the new monitor
-    drives from the measurements alone (no history): no collision, no command above
-    v_max, one sequence from a second after its first command. The silence is
-    measured, not bounded: it is the new process's start in the guest."""
-    config = tmp_path / "guest.toml"
-    config.write_text(GUEST_CONFIG)
-    rec = Recording()
-    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
-    recorder.start()
-    base = ("monitor", "--interface", "socketcan", "--channel", CHANNEL,
-            "--log-level", "WARNING", "--config", str(config))  # fmt: skip
-    logs = [tmp_path / "first.log", tmp_path / "second.log"]
-    procs: list[subprocess.Popen] = []
-    with logs[0].open("w") as first_log, logs[1].open("w") as second_log:
-        procs.append(subprocess.Popen(_cli(*base), cwd=REPO_ROOT, env=_env(),
-                                      stdout=subprocess.DEVNULL, stderr=first_log))  # fmt: skip
-        try:
-            deadline = time.monotonic() + STARTUP_TIMEOUT
-            while not rec.first_command.wait(0.5):
-                assert procs[0].poll() is None, logs[0].read_text()
-                assert time.monotonic() < deadline, "the monitor sent no SpeedCommand"
-            sim = subprocess.Popen(
-                _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
-                     "--start-timeout", "120", "--log-level", "WARNING", "--json",
-                     "--config", str(config), "--scenario", "sinusoid", "--amplitude", "6",
-                     "--period", "20", "--duration", "25"),
-                cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                text=True,
-            )  # fmt: skip
-            _wait_for_leads(rec, sim, KILL_AFTER_LEADS)  # mid-drive, whatever the pace
-            procs[0].kill()
-            killed = time.time()  # the frames' kernel timestamps are on this base
-            second = subprocess.Popen(_cli(*base), cwd=REPO_ROOT, env=_env(),
-                                      stdout=subprocess.DEVNULL, stderr=second_log)  # fmt: skip
-            procs.append(second)
-            out, err = sim.communicate(timeout=RUN_TIMEOUT)
-        finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGTERM)
-            for proc in procs:
-                try:
-                    proc.wait(timeout=120)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-            rec.stop.set()
-            recorder.join(timeout=30)
-    assert rec.error is None, f"recorder failed: {rec.error!r}"
-    assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {err}"
-    m = json.loads(out.strip().splitlines()[-1])
-    d = _decode(rec.frames)
-    times = d.command_times
-    resumed = next((t for t in times if t > killed), None)
+    once. Until its first command the vehicle's own timeout brakes (bus-sim's fallback);
+    then the new monitor drives from the measurements alone (no history): no collision,
+    no command above v_max, one sequence from a second after its first command. The
+    silence is measured, not bounded: it is the new process's start in the guest."""
+    run = _kill_mid_drive(tmp_path, standby=False)
+    m, d = run.metrics, run.decoded
+    resumed = next((t for t in d.command_times if t > run.killed), None)
     info = f"metrics {m}; pacing: {d.pacing()}"
     assert resumed is not None, f"the new monitor sent nothing; {info}"
-    info += f"; silence across the restart {resumed - killed:.2f} s after the kill"
-    assert "Traceback" not in logs[1].read_text(), logs[1].read_text()
+    info += f"; silence across the restart {resumed - run.killed:.2f} s after the kill"
+    assert "Traceback" not in run.logs[1], run.logs[1]
     assert m["collided"] is False, info
-    after = _decode([f for f in rec.frames if f.timestamp > resumed + 1.0])
+    after = _decode([f for f in run.frames if f.timestamp > resumed + 1.0])
     assert after.commands and not after.rejected, f"after the restart: {after.pacing()}; {info}"
     _check_commands_capped(d)
     print(f"measured: {info}")

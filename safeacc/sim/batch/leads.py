@@ -85,10 +85,7 @@ def _rows(chosen: list[Scenario], t: np.ndarray) -> np.ndarray:
     a = np.array([s.amplitude or 0.0 for s in base])[:, None]
     w = np.array([2.0 * math.pi / (s.period or 1.0) for s in base])[:, None]
     v0 = np.array([s.base_speed for s in base])[:, None]
-    out = np.empty((*t.shape, 3))
-    out[..., 0] = v0 * t + a / w * (1.0 - np.cos(w * t))
-    out[..., 1] = np.maximum(v0 + a * np.sin(w * t), 0.0)
-    out[..., 2] = a * w * np.cos(w * t)
+    out = _wave(a, w, v0, t)
     braking = [i for i, s in enumerate(base) if type(s) is SuddenBrake]
     for i in braking:  # the brake's scalars per row, then its instants at once
         s = cast("SuddenBrake", base[i])
@@ -116,10 +113,19 @@ def _own_lead_grid(kind: type) -> LeadGrid | None:
 
 def _sinusoid(s: Sinusoid, t: np.ndarray) -> np.ndarray:
     a, w = s.amplitude or 0.0, 2.0 * math.pi / (s.period or 1.0)
-    out = np.empty((t.size, 3))
-    out[:, 0] = s.base_speed * t + a / w * (1.0 - np.cos(w * t))
-    out[:, 1] = np.maximum(s.base_speed + a * np.sin(w * t), 0.0)
-    out[:, 2] = a * w * np.cos(w * t)
+    return _wave(a, w, s.base_speed, t)
+
+
+def _wave(
+    a: float | np.ndarray, w: float | np.ndarray, v0: float | np.ndarray, t: np.ndarray
+) -> np.ndarray:
+    """(*t.shape x 3): ``Sinusoid.lead``'s formulas at the instants ``t`` for amplitude
+    ``a``, angular frequency ``w`` and base speed ``v0`` (numbers, or columns broadcast
+    against rows of ``t``: the same elementwise operations either way)."""
+    out = np.empty((*t.shape, 3))
+    out[..., 0] = v0 * t + a / w * (1.0 - np.cos(w * t))
+    out[..., 1] = np.maximum(v0 + a * np.sin(w * t), 0.0)
+    out[..., 2] = a * w * np.cos(w * t)
     return out
 
 
