@@ -122,11 +122,14 @@ class LockstepClock:
             clock.tick(frames_sent, at)
 
     def settle(self, timeout: float) -> bool:
-        """Block until every follower's monitor has run all the periods released to it
-        and waits for the next (at most ``timeout`` [s] of wall time each); False on a
-        timeout.  The simulator calls it before it sends the next period's frames, so a
-        follower never sees them in a period before theirs."""
-        return all(clock._idle(timeout) for clock in self._followers)
+        """Block until this clock's monitor and every follower's have run all the periods
+        released to them and wait for the next (at most ``timeout`` [s] of wall time
+        each); False on a timeout.  The simulator calls it before it sends the next
+        period's frames, so no monitor sees them in a period before theirs, and a monitor
+        whose command was not the answer (a muted primary beside a standby that sends)
+        still finishes each period before the next starts: what it sends after the
+        period does not depend on how busy the machine is."""
+        return all(clock._idle(timeout) for clock in (self, *self._followers))
 
     def _idle(self, timeout: float) -> bool:
         with self._cond:

@@ -37,16 +37,19 @@ DEATH = 100
 
 class Muted:
     """A python-can bus whose sends stop while ``muted`` is set (its receive side and
-    everything else are the bus's)."""
+    everything else are the bus's); each dropped send takes ``stall`` [s] of wall time (a
+    primary slowed by a loaded machine)."""
 
-    def __init__(self, bus: can.BusABC) -> None:
+    def __init__(self, bus: can.BusABC, stall: float = 0.0) -> None:
         self.bus = bus
+        self.stall = stall
         self.muted = False
         self.dropped = 0
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.muted:
             self.dropped += 1
+            time.sleep(self.stall)
             return
         self.bus.send(msg, timeout)
 
@@ -100,9 +103,11 @@ class Pair:
     bus: Any = field(default=None)
 
 
-def run_pair(death: int, back: float = float("inf"), duration: float = 20.0) -> Pair:
+def run_pair(
+    death: int, back: float = float("inf"), duration: float = 20.0, stall: float = 0.0
+) -> Pair:
     """Following at 20 m/s; the primary's sends stop from period ``death`` (and pass
-    again after period ``back``)."""
+    again after period ``back``), each taking ``stall`` [s] while they do."""
     world, errors = bus_world(CONFIG, kind="none", seed=3)
     lead = from_profile([0.0, duration], [20.0, 20.0], 60.0, 20.0)
     log = CommandLog()
@@ -112,7 +117,7 @@ def run_pair(death: int, back: float = float("inf"), duration: float = 20.0) -> 
             can.Bus(interface="virtual", channel=ch) as s_bus, \
             can.Bus(interface="virtual", channel=ch) as log_bus:  # fmt: skip
         notifier = can.Notifier(log_bus, [log], timeout=0.02)
-        muted = Muted(p_bus)
+        muted = Muted(p_bus, stall)
         clock = LockstepClock()
         primary = Monitor(muted, CONFIG, clock=clock)  # type: ignore[arg-type]
         standby = Monitor(s_bus, CONFIG, MonitorOptions(standby=True), clock=clock.follower())
@@ -174,14 +179,14 @@ def test_a_primary_that_comes_back_gets_the_bus_back() -> None:
     longer than command_timeout, its counters moved on meanwhile): the standby takes over
     in period 41 and, after two of the primary's commands in sequence (61 and 62, taken
     at its ticks 62 and 63), yields at 63 and is passive from then on: two senders in
-    periods 61 and 62 only (60 and 61 when the primary's command of period 60 left after
-    the bus passed again)."""
-    r = run_pair(40, back=60, duration=10.0)
+    periods 61 and 62 only.  The muted primary is slowed (10 ms a send, 30 ms a period,
+    where bus-sim alone takes about 1 ms): bus-sim settles the primary too before each
+    period's frames, so the primary is never periods behind and its command of period 60
+    was dropped, whatever the machine's load."""
+    r = run_pair(40, back=60, duration=10.0, stall=0.01)
     stats = r.standby_monitor.stats
     flags = "".join("P" if x.passive else "A" for x in r.standby)
-    # The primary's command of period 60 may leave after its bus passes again (once the
-    # standby answers, nothing paces the primary), so the yield is at 62 or 63.
-    assert re.fullmatch("P{41}A{21,22}P+", flags), flags
+    assert re.fullmatch("P{41}A{22}P+", flags), flags
     assert stats.takeovers == 1 and stats.yields == 1 and stats.takeover_period == 41
     assert not r.trace.metrics()["collided"]
 
