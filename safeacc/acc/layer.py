@@ -116,6 +116,9 @@ class LayerParams:
     closing_error: float
     """[m/s]: bound on the error of the measured closing speed the MPC is given, lead
     speed minus ego speed: uncertainty.lead_speed_error + uncertainty.ego_speed_error."""
+    speed_error: float
+    """[m/s]: uncertainty.ego_speed_error, the bound on the measured ego speed's error
+    (the comfort limits hold at every true speed within it, :func:`comfort_limits`)."""
     brake: Num
     """b [m/s^2]: safe.emergency_brake (an exact rational in the proofs)."""
     latency: float
@@ -139,6 +142,7 @@ class LayerParams:
             max_accel=config.vehicle.max_accel,
             max_brake=config.vehicle.max_brake,
             closing_error=config.uncertainty.lead_speed_error + config.uncertainty.ego_speed_error,
+            speed_error=config.uncertainty.ego_speed_error,
             brake=config.safe.emergency_brake,
             latency=config.uncertainty.latency,
             lag=config.vehicle.actuator_lag,
@@ -474,8 +478,9 @@ def advanced_observation(
 
 
 def shape(p: LayerParams, res: MPCResult, speed: float) -> MPCResult:
-    """The MPC's proposal held inside the comfort limits at ``speed`` [m/s]: its first
-    input clipped to [-b_c, a_c], the predicted speed moved with it.
+    """The MPC's proposal held inside the comfort limits at every true speed the measured
+    ``speed`` [m/s] allows: its first input clipped to [-b_c, a_c]
+    (:func:`comfort_limits`), the predicted speed moved with it.
 
     The jerk limit is not enforced by clipping the change of the input: a rate limiter
     the MPC does not know of adds phase lag, and with the lag and latency of the
@@ -490,11 +495,24 @@ def shape(p: LayerParams, res: MPCResult, speed: float) -> MPCResult:
     return res._replace(ok=True, v_mpc=v_mpc, u0=u0)
 
 
+def comfort_limits(p: LayerParams, speed: Num, ops: Ops = FLOAT) -> tuple[Num, Num]:
+    """(largest acceleration, largest deceleration) [m/s^2, both positive] that are inside
+    the comfort limits at every true speed the measured ``speed`` [m/s] allows (within
+    ``p.speed_error``): each limit is linear in the speed between two clips
+    (:meth:`~safeacc.core.acc_config.ACCConfig.comfort`), so its least over the interval
+    is at one of the ends.  At the measured speed alone a speed read 0.2 m/s low let
+    requests of -3.57 m/s^2 pass at a true 19.46 m/s, where the limit is -3.55 (4
+    requests on one of the 55 drive cycles, the comfort table in the README)."""
+    accel_lo, brake_lo, _ = p.acc.comfort(speed - p.speed_error, ops)
+    accel_hi, brake_hi, _ = p.acc.comfort(speed + p.speed_error, ops)
+    return ops.min(accel_lo, accel_hi), ops.min(brake_lo, brake_hi)
+
+
 def shaped(p: LayerParams, v_mpc: Num, u0: Num, speed: Num, ops: Ops = FLOAT) -> tuple[Num, Num]:
     """(predicted speed [m/s], first input [m/s^2]) of a proposal ``(v_mpc, u0)`` held
-    inside the comfort limits at ``speed`` [m/s] (:func:`shape`): on floats, or on arrays
-    per scenario."""
-    accel, brake, _ = p.acc.comfort(speed, ops)
+    inside the comfort limits at the measured ``speed`` [m/s] (:func:`shape`,
+    :func:`comfort_limits`): on floats, or on arrays per scenario."""
+    accel, brake = comfort_limits(p, speed, ops)
     u = clip(u0, -brake, accel, ops)
     return v_mpc + p.speed_gain * (u - u0), u
 
@@ -631,7 +649,7 @@ def active_selection(
     raise_ok = ops.and_(d.mode == switch.SAFE, ops.not_(d.emergency))
     request = ops.ite(raise_ok, passed, lowered)
     own = ops.or_(ops.or_(cap <= decided, d.mode == switch.MPC), ops.and_(kept, raise_ok))
-    brake_c = p.acc.comfort(speed, ops)[1]
+    brake_c = comfort_limits(p, speed, ops)[1]
     hard = ops.and_(request < -brake_c - 1e-9, speed >= STANDSTILL_SPEED)
     return Selection(
         request=request,

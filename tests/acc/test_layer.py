@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from safeacc.acc import layer
@@ -125,6 +126,20 @@ def test_shape_clips_to_comfort_and_moves_the_predicted_speed() -> None:
     assert out.u0 == 2.0
     assert out.v_mpc == pytest.approx(20.6 + P.speed_gain * (2.0 - 6.0))
     assert layer.shape(P, MPCResult(False, math.nan, math.nan, "x", 0, 0.0), 25.0).ok is False
+
+
+def test_shape_holds_the_comfort_limits_at_every_speed_within_the_error() -> None:
+    """Near 20 m/s, where the comfort deceleration changes with the speed, the clipped
+    request is inside the limit of every true speed within the measured speed's error
+    (at the measured speed alone, -3.55 m/s^2 at 19.5 m/s: below 19.7 m/s's -3.53)."""
+    assert P.speed_error == CONFIG.uncertainty.ego_speed_error > 0.0
+    for u0 in (-6.0, 6.0):
+        out = layer.shape(P, MPCResult(True, 19.5, u0, "solved", 3, 0.0), 19.5)
+        for true in np.linspace(19.5 - P.speed_error, 19.5 + P.speed_error, 21):
+            accel, brake, _ = CONFIG.acc.comfort(float(true))
+            assert -brake - 1e-12 <= out.u0 <= accel + 1e-12
+    low = layer.shape(P, MPCResult(True, 19.5, -6.0, "solved", 3, 0.0), 19.5)
+    assert low.u0 == pytest.approx(-CONFIG.acc.comfort(19.5 + P.speed_error)[1])
 
 
 def test_hysteresis_holds_the_mode_inside_the_band_only() -> None:
