@@ -449,11 +449,17 @@ def virtual_target(
     fade lies inside the reference: fading beyond it instead left the sinusoids as
     smooth but raised the RMS jerk of steady following under adversarial sensor errors
     on the bus by 12-19 % (``python -m safeacc.acc.study --part bus``), where inside it
-    lowered it by 25-28 %.  Above the set speed the target moves at the set speed, without
-    acceleration."""
+    lowered it by 25-28 %.  Without a declared closing-speed error the deficit is 0 and the
+    share a step at the reference (a division by it raised ZeroDivisionError on
+    ``examples/paper.toml`` until 2026-12-24).  Above the set speed the target moves at
+    the set speed, without acceleration."""
     error = obs.gap - gap_reference(p, setting, obs.ego_speed, ops)
     speed = approach_speed(p, error, obs.lead_speed, ops)
-    share = clip(-error / tracking_deficit(p), 0.0, 1.0, ops)
+    width = tracking_deficit(p)
+    if width > 0.0:
+        share = clip(-error / width, 0.0, 1.0, ops)
+    else:  # no closing-speed error declared (examples/paper.toml): no noise to fade over
+        share = ops.ite(error < 0.0, 1.0, 0.0)
     return (
         p.mpc_gap_target + ops.min(error, 0.0),
         ops.min(speed, set_speed),

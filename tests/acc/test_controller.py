@@ -14,13 +14,13 @@ from safeacc.acc.controller import ACCController, ACCRecord, Action, Script, scr
 from safeacc.acc.machine import State
 from safeacc.acc.scenarios import ccr, cut
 from safeacc.core import vmax
-from safeacc.core.config import Config
+from safeacc.core.config import Config, load_config
 from safeacc.core.hybrid import state_bounds
 from safeacc.core.uncertainty import Measured
 from safeacc.sim.scenarios import Scenario, from_profile, sinusoid
 from safeacc.sim.simulation import Trace, simulate
 from safeacc.sim.world import World
-from tests.conftest import PAPER_BRAKES
+from tests.conftest import PAPER_BRAKES, REPO_ROOT
 
 CONFIG = Config()
 P = layer.LayerParams.from_config(CONFIG)
@@ -115,6 +115,20 @@ def test_following_keeps_the_time_gap_and_the_gap_button_changes_it(config: Conf
     assert recs[-1].time_gap == CONFIG.acc.time_gaps[(CONFIG.acc.time_gap_default + 1) % 4]
     f = figures(trace, start=20.0)
     assert f["mode_changes"] == 0 and f["requests_below"] == 0
+
+
+def test_the_paper_world_without_errors_follows_at_the_time_gap() -> None:
+    """``examples/paper.toml`` declares no sensor error, so the tracking deficit is 0 and
+    the virtual target's fade a step (a division by it raised ZeroDivisionError)."""
+    config = load_config(REPO_ROOT / "examples" / "paper.toml")
+    p = layer.LayerParams.from_config(config)
+    assert layer.tracking_deficit(p) == 0.0
+    drive = script((0.0, "main_on"), (0.5, "set"), *ups(1.0, 5))
+    trace, recs = run(constant_lead(20.0, 80.0, 20.0, 60.0), drive, config=config)
+    ref = layer.gap_reference(p, config.acc.time_gap_default, 20.0)
+    assert all(r.state == State.FOLLOW and not r.emergency for r in recs[5:])
+    assert trace.gap[-1] == pytest.approx(ref, abs=0.5)
+    assert not trace.collided
 
 
 def test_the_envelope_overrides_the_time_gap_with_a_cars_brakes() -> None:
