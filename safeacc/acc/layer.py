@@ -455,11 +455,8 @@ def virtual_target(
     the set speed, without acceleration."""
     error = obs.gap - gap_reference(p, setting, obs.ego_speed, ops)
     speed = approach_speed(p, error, obs.lead_speed, ops)
-    width = tracking_deficit(p)
-    if width > 0.0:
-        share = clip(-error / width, 0.0, 1.0, ops)
-    else:  # no closing-speed error declared (examples/paper.toml): no noise to fade over
-        share = ops.ite(error < 0.0, 1.0, 0.0)
+    width = tracking_deficit(p)  # 0: no closing-speed error declared, no noise to fade over
+    share = clip(-error / width, 0.0, 1.0, ops) if width > 0.0 else ops.ite(error < 0.0, 1.0, 0.0)
     return (
         p.mpc_gap_target + ops.min(error, 0.0),
         ops.min(speed, set_speed),
