@@ -355,7 +355,8 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
         return lambda _o, obs: ctrl.step(obs)
 
     def hybrid_compiled_path() -> Callable[[ObsTuple, Observation], object]:
-        ctrl = HybridController(configs["compiled"])
+        # the compiled MPC and the compiled decision (control.decide, generated from decide)
+        ctrl = HybridController(configs["compiled"].replace(control={"decide": "compiled"}))
         ctrl.reset()
         return lambda _o, obs: ctrl.step(obs)
 
@@ -872,7 +873,7 @@ def rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
             "on the Hybrid's observations",
         ),
         (
-            "Hybrid step, compiled MPC, median / p99 [µs]",
+            "Hybrid step, compiled MPC and decision, median / p99 [µs]",
             f"{_us(c['hybrid_step_compiled']['median_us'])} / "
             f"{_us(c['hybrid_step_compiled']['p99_us'])} "
             f"(CPU {c['cpu_s']['hybrid_step_compiled']:.2f} s)",

@@ -64,7 +64,7 @@ def rows(c: dict[str, Any], b: dict[str, Any], s: dict[str, Any]) -> list[list[s
         ["equal to DAQP within 1e-9", f"max abs(u0 diff) {cp['vs_daqp']['max']:.1e} m/s²",
          f"DAQP on the same {cp['vs_daqp']['steps']} steps", "",
          _met(cp["vs_daqp"]["max"] <= 1e-9), "", f"{cp['fallbacks']} DAQP fallbacks"],
-        ["Hybrid step, median <= 8 µs", f"{hy['median_us']:.1f} µs (compiled MPC)",
+        ["Hybrid step, median <= 8 µs", f"{hy['median_us']:.1f} µs (compiled MPC and decision)",
          f"Hybrid on DAQP {hy_daqp['median_us']:.1f} µs",
          f"{hy_daqp['median_us'] / hy['median_us']:.2f}x", _met(hy["median_us"] <= 8.0), c_load,
          f"{1e6 * ctl['cpu_s']['hybrid_step_compiled'] / mpc['steps']:.1f} µs mean a step"],

@@ -11,7 +11,9 @@ proofs verify.
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from typing import Protocol
 
 from safeacc.control.interface import Command, MPCResult, Observation
@@ -73,6 +75,19 @@ class SafeController:
     def __init__(self, config: Config | None = None) -> None:
         self.config = validate(config or Config())
         self.params = DecisionParams.from_config(self.config)
+        self._decide: Callable[..., Decision] = functools.partial(hybrid.decide, self.params)
+        self.decide_name = "python"
+        """The decision that runs: ``control.decide``, or "python" when "compiled" is asked
+        for and numba is not installed (then with the reason in brackets)."""
+        if self.config.control.decide == "compiled":
+            from safeacc.control import compiled_decide
+
+            missing = compiled_decide.unavailable()
+            if missing is None:
+                self._decide = compiled_decide.CompiledDecide(self.params)
+                self.decide_name = "compiled"
+            else:
+                self.decide_name = f"python (compiled unavailable: {missing})"
         self.reset()
 
     def reset(self) -> None:
@@ -80,15 +95,15 @@ class SafeController:
         self.pending: tuple[float, ...] = self.params.initial_pending()
 
     def decide(self, obs: Observation, mpc: MPCResult | None, age: float = 0.0) -> Decision:
-        """Run :func:`safeacc.core.hybrid.decide`; keep the new level and remember the request.
+        """Run :func:`safeacc.core.hybrid.decide` (or its compiled twin, ``control.decide``);
+        keep the new level and remember the request.
 
         ``age`` [s]: how much older the observation is than the latency allows (0 in the
         simulator; the monitor's frames may be older).
         """
         ok = usable(mpc)
         v_mpc, u0 = (mpc.v_mpc, mpc.u0) if mpc is not None and ok else (0.0, 0.0)
-        d = hybrid.decide(
-            self.params,
+        d = self._decide(
             self.level,
             self.pending,
             uncertainty.measured(obs),

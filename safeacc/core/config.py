@@ -11,6 +11,8 @@ Every key, its unit and its default (paper section 2 unless said otherwise)::
     [control]
     period = 0.1            # s, control (sampling) period Delta of every controller
     tracking_gain = 2.0     # 1/s, gain k of the speed-tracking law u = k (v_target - v - a tau)
+    decide = "python"       # the decision the controllers run: "python" (the proved function
+                            # on floats) or "compiled" (its numba twin, generated from it)
 
     [safe]
     levels = [0, 4, 8, 12, 16, 20, 24, 28, 32]   # m/s, the automaton's speed levels
@@ -80,6 +82,7 @@ from safeacc.core.acc_config import ACCConfig, problems
 VMAX_MODELS = ("sampled", "ideal")
 READINGS = ("absolute", "closing", "relative")
 MPC_SOLVERS = ("daqp", "osqp", "compiled")
+DECIDE_PATHS = ("python", "compiled")
 CONFIG_HELP = (
     "TOML configuration (default: the built-in defaults, with the declared uncertainty;"
     " examples/paper.toml is the paper's idealisation)"
@@ -120,6 +123,11 @@ class ControlConfig:
     tracking_gain: float = 2.0
     """k [1/s]: gain of the speed-tracking law u = k (v_target - v - a tau) (see
     :mod:`safeacc.core.tracking`)."""
+    decide: str = "python"
+    """How the one-by-one controllers run :func:`safeacc.core.hybrid.decide`: "python" (the
+    function itself on floats) or "compiled" (a numba twin generated from it by tracing,
+    :mod:`safeacc.control.compiled_decide`; "python" where numba is not installed).  The
+    batched simulator runs the function on arrays either way."""
 
 
 @dataclass(frozen=True)
@@ -316,6 +324,7 @@ def validate(config: Config) -> Config:
     veh_brake = _positive("vehicle.max_brake", v.max_brake)
     _positive("control.period", c.period)
     _positive("control.tracking_gain", c.tracking_gain)
+    _choice("control.decide", c.decide, DECIDE_PATHS)
     del tau
 
     levels = _numbers("safe.levels", s.levels)

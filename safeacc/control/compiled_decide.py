@@ -1,0 +1,369 @@
+"""The compiled decision (``control.decide = "compiled"``): a numba twin of
+:func:`safeacc.core.hybrid.decide`, generated from that very function by tracing it.
+
+The proofs run ``decide`` on z3 terms and the controllers on floats, both through the
+:class:`~safeacc.core.numeric.Ops` interface.  This module runs it a third time, on
+:class:`TraceOps`: each operation on a traced value appends one line of straight-line
+Python (``t12 = _min(t7, t11)``), each configuration constant becomes a literal (its
+``repr``, exact), and the result is one function of the inputs that numba compiles.  So
+nothing is written twice: a change of ``decide``, v_max, the Switch or the automaton
+changes the generated code with it, and a traced value that reaches Python control flow
+(an ``if`` on a measurement, which the Ops rules forbid) stops the generation with a
+``TypeError`` instead of freezing one branch.
+
+Why it is faithful, operation by operation: on floats :class:`~safeacc.core.numeric.FloatOps`
+already evaluates both sides of every ``ite`` (they are arguments of a call), so the
+straight-line code computes what the float path computes, in the same order, with the
+same IEEE operations (numba without ``fastmath``: no reassociation, no fused
+multiply-add); ``min`` and ``max`` keep FloatOps' NaN rule; the one lazy operation,
+``cases``, becomes the same chain of ``ite`` the proofs use (every body evaluated, the
+one of the index selected).  The float path's refusals stay Python: :class:`CompiledDecide`
+checks each input with ``FloatOps.finite`` (the same names and messages) and the level's
+range before the call.  What is *not* proved is the equality itself: it is tested, bit
+for bit, on random inputs across configurations and on closed-loop simulations
+(``tests/control/test_compiled_decide.py``).
+
+The generated module is written to ``$SAFEACC_CACHE`` (default
+``~/.cache/safeacc/decide``), named by the hash of its source, and compiled with
+``cache=True``, so a configuration compiles once per machine (about 2-4 s), and a later
+process loads it.  Numba is imported only by the generated module: neither ``safeacc``'s
+start nor the float path pays for it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import math
+import operator
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from safeacc.core import hybrid
+from safeacc.core.hybrid import Decision, DecisionParams
+from safeacc.core.numeric import FLOAT
+from safeacc.core.uncertainty import Bounds, Measured
+
+_FOLD: dict[str, Callable[[Any, Any], Any]] = {
+    "+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv,
+    "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
+    "==": operator.eq, "!=": operator.ne,
+}  # fmt: skip
+
+
+class Traced:
+    """A value of the traced function: the name of the line that computes it."""
+
+    __slots__ = ("graph", "name")
+
+    def __init__(self, graph: Graph, name: str) -> None:
+        self.graph, self.name = graph, name
+
+    def __bool__(self) -> bool:
+        raise TypeError(
+            "a traced value reached Python control flow (use ops.ite / ops.and_ / ops.or_)"
+        )
+
+    def __add__(self, o: Any) -> Any:
+        return self.graph.binop("+", self, o)
+
+    def __radd__(self, o: Any) -> Any:
+        return self.graph.binop("+", o, self)
+
+    def __sub__(self, o: Any) -> Any:
+        return self.graph.binop("-", self, o)
+
+    def __rsub__(self, o: Any) -> Any:
+        return self.graph.binop("-", o, self)
+
+    def __mul__(self, o: Any) -> Any:
+        return self.graph.binop("*", self, o)
+
+    def __rmul__(self, o: Any) -> Any:
+        return self.graph.binop("*", o, self)
+
+    def __truediv__(self, o: Any) -> Any:
+        return self.graph.binop("/", self, o)
+
+    def __rtruediv__(self, o: Any) -> Any:
+        return self.graph.binop("/", o, self)
+
+    def __neg__(self) -> Any:
+        return self.graph.line(f"(-{self.name})")
+
+    def __lt__(self, o: Any) -> Any:
+        return self.graph.binop("<", self, o)
+
+    def __le__(self, o: Any) -> Any:
+        return self.graph.binop("<=", self, o)
+
+    def __gt__(self, o: Any) -> Any:
+        return self.graph.binop(">", self, o)
+
+    def __ge__(self, o: Any) -> Any:
+        return self.graph.binop(">=", self, o)
+
+    def __eq__(self, o: Any) -> Any:
+        return self.graph.binop("==", self, o)
+
+    def __ne__(self, o: Any) -> Any:
+        return self.graph.binop("!=", self, o)
+
+    __hash__ = object.__hash__
+
+
+def _literal(x: Any) -> str:
+    """A constant of the trace as Python source (exact: ``repr`` of a float round-trips)."""
+    if isinstance(x, bool):
+        return repr(x)
+    if isinstance(x, int | float):
+        return repr(float(x))
+    raise TypeError(f"cannot trace a constant of type {type(x).__name__}: {x!r}")
+
+
+class Graph:
+    """The straight-line code of one trace: its lines, each computed once (an expression
+    seen before returns the same value)."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self._seen: dict[str, Traced] = {}
+
+    def ref(self, x: Any) -> str:
+        return x.name if isinstance(x, Traced) else _literal(x)
+
+    def line(self, expr: str) -> Traced:
+        if expr not in self._seen:
+            value = Traced(self, f"t{len(self.lines)}")
+            self.lines.append(f"{value.name} = {expr}")
+            self._seen[expr] = value
+        return self._seen[expr]
+
+    def binop(self, op: str, a: Any, b: Any) -> Any:
+        if not isinstance(a, Traced) and not isinstance(b, Traced):
+            return _FOLD[op](a, b)  # both constants: what the float path computes
+        return self.line(f"({self.ref(a)} {op} {self.ref(b)})")
+
+
+class TraceOps:
+    """:class:`~safeacc.core.numeric.Ops` that records the operations (module docstring);
+    on two constants each operation is FloatOps' own."""
+
+    def __init__(self, graph: Graph) -> None:
+        self.g = graph
+
+    def ite(self, cond: Any, then: Any, other: Any) -> Any:
+        if not isinstance(cond, Traced):
+            return FLOAT.ite(cond, then, other)
+        return self.g.line(f"({self.g.ref(then)} if {cond.name} else {self.g.ref(other)})")
+
+    def min(self, a: Any, b: Any) -> Any:
+        if not isinstance(a, Traced) and not isinstance(b, Traced):
+            return FLOAT.min(a, b)
+        return self.g.line(f"_min({self.g.ref(a)}, {self.g.ref(b)})")
+
+    def max(self, a: Any, b: Any) -> Any:
+        if not isinstance(a, Traced) and not isinstance(b, Traced):
+            return FLOAT.max(a, b)
+        return self.g.line(f"_max({self.g.ref(a)}, {self.g.ref(b)})")
+
+    def sqrt(self, x: Any) -> Any:
+        if not isinstance(x, Traced):
+            return FLOAT.sqrt(x)
+        return self.g.line(f"math.sqrt({x.name})")
+
+    def _join(self, word: str, absorbing: bool, conds: Sequence[Any]) -> Any:
+        if any(c is absorbing for c in conds if not isinstance(c, Traced)):
+            return absorbing
+        traced = [c for c in conds if isinstance(c, Traced)]
+        if not traced:
+            return not absorbing
+        if len(traced) == 1:
+            return traced[0]
+        return self.g.line("(" + f" {word} ".join(c.name for c in traced) + ")")
+
+    def and_(self, *conds: Any) -> Any:
+        return self._join("and", False, conds)
+
+    def or_(self, *conds: Any) -> Any:
+        return self._join("or", True, conds)
+
+    def not_(self, cond: Any) -> Any:
+        if not isinstance(cond, Traced):
+            return FLOAT.not_(cond)
+        return self.g.line(f"(not {cond.name})")
+
+    def cases(self, index: Any, count: int, body: Callable[[int], Any]) -> Any:
+        if not isinstance(index, Traced):
+            return FLOAT.cases(index, count, body)
+        out = body(count - 1)
+        for i in range(count - 2, -1, -1):
+            out = self.ite(index == i, body(i), out)
+        return out
+
+    def finite(self, x: Any, name: str) -> Any:
+        return x  # checked in Python before the call (CompiledDecide)
+
+
+_HEADER = '''"""Generated by safeacc.control.compiled_decide from safeacc.core.hybrid.decide
+(do not edit: it is written again from the function it traces)."""
+import math
+
+import numba
+
+
+@numba.njit(inline="always")
+def _min(a, b):
+    return a if a <= b else (b if b < a else math.nan)
+
+
+@numba.njit(inline="always")
+def _max(a, b):
+    return a if a >= b else (b if b > a else math.nan)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+'''
+
+
+def source(p: DecisionParams) -> str:
+    """The generated module for ``p``: one function ``decide(level, u0, ..., gap, speed,
+    accel, lead_speed, v_mpc, u_mpc, mpc_ok, age)`` returning the fields of a
+    :class:`~safeacc.core.hybrid.Decision` flattened (the bounds' four in place of one)."""
+    g = Graph()
+    ops = TraceOps(g)
+    n = p.vmax.pending_count
+    names = ["level", *[f"u{i}" for i in range(n)], *Measured._fields, "v_mpc", "u_mpc",
+             "mpc_ok", "age"]  # fmt: skip
+    x = {name: Traced(g, name) for name in names}
+    d = hybrid.decide(
+        p, x["level"], tuple(x[f"u{i}"] for i in range(n)),
+        Measured(*(x[f] for f in Measured._fields)), x["v_mpc"], x["u_mpc"], x["mpc_ok"],
+        ops, age=x["age"],
+    )  # fmt: skip
+    outputs = [*d[:7], *d.bounds, d.inside, d.proposal]
+    body = [f"def decide({', '.join(names)}):", *(f"    {line}" for line in g.lines)]
+    body.append(f"    return ({', '.join(g.ref(o) for o in outputs)},)")
+    return _HEADER + "\n".join(body) + "\n"
+
+
+def cache_dir() -> Path:
+    """Where the generated modules live: ``$SAFEACC_CACHE``, else ``~/.cache/safeacc/decide``."""
+    root = os.environ.get("SAFEACC_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "safeacc" / "decide"
+
+
+def _module_file(text: str) -> Path:
+    """The module's file, written once (atomically: parallel processes may race); in a
+    temporary folder when the cache is not writable (then numba compiles it each time)."""
+    name = f"decide_{hashlib.sha256(text.encode()).hexdigest()[:20]}.py"
+    for folder in (cache_dir(), Path(tempfile.gettempdir()) / "safeacc-decide"):
+        path = folder / name
+        try:
+            if not path.is_file() or path.read_text() != text:
+                folder.mkdir(parents=True, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+                with os.fdopen(fd, "w") as f:
+                    f.write(text)
+                os.replace(tmp, path)
+            return path
+        except OSError:
+            continue
+    raise OSError(f"cannot write the compiled decision's module {name}")
+
+
+_LOADED: dict[Path, Callable[..., tuple[Any, ...]]] = {}
+
+
+def _load(path: Path) -> Callable[..., tuple[Any, ...]]:
+    if path not in _LOADED:
+        spec = importlib.util.spec_from_file_location(f"safeacc_generated_{path.stem}", path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # numba's disk cache imports it by name
+        spec.loader.exec_module(module)
+        _LOADED[path] = module.decide
+    return _LOADED[path]
+
+
+_DECISION, _BOUNDS = Decision._make, Bounds._make  # tuple.__new__: no keyword handling
+
+
+class CompiledDecide:
+    """``hybrid.decide`` for one :class:`DecisionParams`, compiled (module docstring):
+    called as ``decide(level, pending, m, v_mpc, u_mpc, mpc_ok, age)``, with FloatOps'
+    refusals (a non-finite input, a level outside the ladder: ``ValueError``)."""
+
+    def __init__(self, p: DecisionParams) -> None:
+        self.params = p
+        self.path = _module_file(source(p))
+        self._fn = _load(self.path)
+        self._levels = len(p.ladder.levels)
+
+    def __call__(
+        self,
+        level: int,
+        pending: Sequence[float],
+        m: Measured,
+        v_mpc: float,
+        u_mpc: float,
+        mpc_ok: bool,
+        age: float = 0.0,
+    ) -> Decision:
+        gap, speed, accel, lead_speed = m
+        try:  # the common case in one test: floats (not bools, not ints), all finite
+            plain = (
+                isinstance(gap, float) and isinstance(speed, float) and isinstance(accel, float)
+                and isinstance(lead_speed, float) and isinstance(v_mpc, float)
+                and isinstance(u_mpc, float) and isinstance(age, float)
+                and all(isinstance(u, float) for u in pending)
+                and math.isfinite(gap + speed + accel + lead_speed + v_mpc + u_mpc + age
+                                  + sum(pending))
+            )  # fmt: skip
+        except TypeError:
+            plain = False
+        if not plain:
+            self._refuse(level, pending, m, v_mpc, u_mpc, age)
+        if not 0 <= level < self._levels:  # FloatOps.cases, then vmax.envelope
+            raise ValueError(f"index {level} is outside range({self._levels})")
+        v = self.params.vmax
+        if len(pending) != v.pending_count:
+            raise ValueError(
+                f"{v.pending_count} pending requests expected (latency {v.latency} s, "
+                f"period {v.period} s), got {len(pending)}"
+            )
+        r = self._fn(  # level and mpc_ok converted: one compiled signature
+            float(level), *pending, gap, speed, accel, lead_speed, v_mpc, u_mpc, bool(mpc_ok), age
+        )
+        return _DECISION((
+            int(r[0]), r[1], r[2], r[3], int(r[4]), r[5], r[6], _BOUNDS(r[7:11]), r[11], r[12]
+        ))  # fmt: skip
+
+    def _refuse(
+        self,
+        level: int,
+        pending: Sequence[float],
+        m: Measured,
+        v_mpc: float,
+        u_mpc: float,
+        age: float,
+    ) -> None:
+        """FloatOps' checks of ``decide``, in its order (``ValueError`` naming the input)."""
+        finite = FLOAT.finite
+        for name, x in zip(Measured._fields, m, strict=True):
+            finite(x, name)
+        finite(v_mpc, "v_mpc"), finite(u_mpc, "u_mpc")
+        for i, u in enumerate(pending):
+            finite(u, f"pending[{i}]")
+        finite(age, "age")
+
+
+def unavailable() -> str | None:
+    """Why the compiled decision cannot run here (numba missing), or None."""
+    if importlib.util.find_spec("numba") is None:
+        return "No module named 'numba'"
+    return None
