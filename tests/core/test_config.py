@@ -133,6 +133,7 @@ BAD: list[tuple[str, str]] = [
     ('[safe]\nvmax_model = "exact"\n', "safe.vmax_model"),
     ("[safe]\nvmax_model = 1\n", "safe.vmax_model"),
     ('[safe]\nreading = "both"\n', "safe.reading"),
+    ('[control]\ndecide = "numba"\n', "control.decide"),
     ("[mpc]\nhorizon = 0\n", "mpc.horizon"),
     ("[mpc]\nhorizon = -3\n", "mpc.horizon"),
     ("[mpc]\nhorizon = 10.0\n", "mpc.horizon"),
