@@ -46,7 +46,8 @@ import numpy as np
 from safeacc.acc import layer, machine
 from safeacc.acc.controller import SENSOR_RANGE, Script
 from safeacc.acc.machine import ACTIVE, Conditions, Memory, State
-from safeacc.core import hybrid, safe_controller, switch, vmax
+from safeacc.control import compiled_decide
+from safeacc.core import safe_controller, switch, vmax
 from safeacc.core.config import Config, validate
 from safeacc.core.hybrid import state_bounds
 from safeacc.core.numpy_ops import NUMPY
@@ -85,6 +86,8 @@ class BatchACC:
     ) -> None:
         self.config = validate(config)
         self.params = p = layer.LayerParams.from_config(self.config)
+        self._decide, self.decide_name = compiled_decide.choose(self.config, p.decision, rows=True)
+        """The proved decision on arrays, or its compiled twin (``control.decide``), and which."""
         self.drivers = list(drivers)
         self.sensor_range = sensor_range
         self.mpc = BatchMPC(layer.mpc_config(self.config))
@@ -150,10 +153,9 @@ class BatchACC:
             ok[rows], v_mpc[rows], u0[rows] = self._proposal(rows, m, lead_accel, target)
         use = ok & np.isfinite(v_mpc) & np.isfinite(u0)  # controllers.usable
         pending = tuple(self.pending[:, j] for j in range(self.pending.shape[1]))
-        d = hybrid.decide(
-            p.decision, self.level, pending, m, np.where(use, v_mpc, 0.0),
-            np.where(use, u0, 0.0), use, ops=NUMPY,
-        )  # fmt: skip
+        d = self._decide(
+            self.level, pending, m, np.where(use, v_mpc, 0.0), np.where(use, u0, 0.0), use
+        )
         take_over = np.array([mem.take_over for mem in self.memory], dtype=bool)
         sel = layer.choose(
             p, active, state == State.HOLD, take_over, demand, d, ok, u0, pending, m.ego_speed,

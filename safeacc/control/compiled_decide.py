@@ -32,6 +32,7 @@ start nor the float path pays for it.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import math
@@ -43,9 +44,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from safeacc.core import hybrid
+from safeacc.core.config import Config
 from safeacc.core.hybrid import Decision, DecisionParams
 from safeacc.core.numeric import FLOAT
+from safeacc.core.numpy_ops import NUMPY
 from safeacc.core.uncertainty import Bounds, Measured
 
 _FOLD: dict[str, Callable[[Any, Any], Any]] = {
@@ -230,6 +235,11 @@ def _max(a, b):
 '''
 
 
+_FLAGS = (5, 11)
+"""The flattened Decision's truth values (emergency, inside); the rest are numbers."""
+_NUMBERS = tuple(i for i in range(13) if i not in _FLAGS)
+
+
 def source(p: DecisionParams) -> str:
     """The generated module for ``p``: one function ``decide(level, u0, ..., gap, speed,
     accel, lead_speed, v_mpc, u_mpc, mpc_ok, age)`` returning the fields of a
@@ -248,7 +258,19 @@ def source(p: DecisionParams) -> str:
     outputs = [*d[:7], *d.bounds, d.inside, d.proposal]
     body = [f"def decide({', '.join(names)}):", *(f"    {line}" for line in g.lines)]
     body.append(f"    return ({', '.join(g.ref(o) for o in outputs)},)")
-    return _HEADER + "\n".join(body) + "\n"
+    pending = "".join(f"pending[i, {j}], " for j in range(n))
+    rows = [
+        "", "",
+        '@numba.njit(cache=True, nogil=True, error_model="numpy")',
+        "def decide_rows(level, pending, gap, ego_speed, ego_accel, lead_speed, v_mpc, u_mpc,",
+        "                mpc_ok, age, out, flags):",
+        "    for i in range(gap.shape[0]):",
+        f"        r = decide(level[i], {pending}gap[i], ego_speed[i], ego_accel[i],",
+        "                   lead_speed[i], v_mpc[i], u_mpc[i], mpc_ok[i], age[i])",
+        *(f"        out[i, {k}] = r[{j}]" for k, j in enumerate(_NUMBERS)),
+        *(f"        flags[i, {k}] = r[{j}]" for k, j in enumerate(_FLAGS)),
+    ]  # fmt: skip
+    return _HEADER + "\n".join(body + rows) + "\n"
 
 
 def cache_dir() -> Path:
@@ -276,17 +298,18 @@ def _module_file(text: str) -> Path:
     raise OSError(f"cannot write the compiled decision's module {name}")
 
 
-_LOADED: dict[Path, Callable[..., tuple[Any, ...]]] = {}
+_LOADED: dict[Path, tuple[Callable[..., tuple[Any, ...]], Callable[..., None]]] = {}
 
 
-def _load(path: Path) -> Callable[..., tuple[Any, ...]]:
+def _load(path: Path) -> tuple[Callable[..., tuple[Any, ...]], Callable[..., None]]:
+    """The generated module's ``decide`` and ``decide_rows``, imported once a process."""
     if path not in _LOADED:
         spec = importlib.util.spec_from_file_location(f"safeacc_generated_{path.stem}", path)
         assert spec is not None and spec.loader is not None
         module = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = module  # numba's disk cache imports it by name
         spec.loader.exec_module(module)
-        _LOADED[path] = module.decide
+        _LOADED[path] = module.decide, module.decide_rows
     return _LOADED[path]
 
 
@@ -301,7 +324,7 @@ class CompiledDecide:
     def __init__(self, p: DecisionParams) -> None:
         self.params = p
         self.path = _module_file(source(p))
-        self._fn = _load(self.path)
+        self._fn, self._rows = _load(self.path)
         self._levels = len(p.ladder.levels)
 
     def __call__(
@@ -343,6 +366,40 @@ class CompiledDecide:
             int(r[0]), r[1], r[2], r[3], int(r[4]), r[5], r[6], _BOUNDS(r[7:11]), r[11], r[12]
         ))  # fmt: skip
 
+    def rows(
+        self,
+        level: np.ndarray,
+        pending: Sequence[np.ndarray],
+        m: Measured,
+        v_mpc: np.ndarray,
+        u_mpc: np.ndarray,
+        mpc_ok: np.ndarray,
+        age: float = 0.0,
+    ) -> Decision:
+        """``hybrid.decide`` on arrays, one row a scenario (the batched simulators' call
+        with :data:`~safeacc.core.numpy_ops.NUMPY`): a :class:`Decision` of arrays, the
+        level and the mode as integers.  An input that is not finite everywhere goes to
+        ``decide`` on numpy itself, which refuses it with its own message."""
+        numbers = np.broadcast_arrays(*m, v_mpc, u_mpc, age, *pending)
+        gap, speed, accel, lead, v, u, a = (np.ascontiguousarray(x, dtype=float)
+                                            for x in numbers[:7])  # fmt: skip
+        flat = np.stack([gap, speed, accel, lead, v, u, a, *numbers[7:]])
+        if not np.isfinite(flat).all():
+            return hybrid.decide(self.params, level, pending, m, v_mpc, u_mpc, mpc_ok,
+                                 ops=NUMPY, age=age)  # fmt: skip
+        n = gap.shape[0]
+        out, flags = np.empty((n, len(_NUMBERS))), np.empty((n, len(_FLAGS)), dtype=bool)
+        self._rows(
+            np.broadcast_to(np.asarray(level, dtype=np.int64), (n,)),
+            np.ascontiguousarray(flat[7:].T), gap, speed, accel, lead, v, u,
+            np.broadcast_to(np.asarray(mpc_ok, dtype=bool), (n,)), a, out, flags,
+        )  # fmt: skip
+        return Decision(
+            out[:, 0].astype(np.int64), out[:, 1], out[:, 2], out[:, 3],
+            out[:, 4].astype(np.int64), flags[:, 0], out[:, 5],
+            Bounds(out[:, 6], out[:, 7], out[:, 8], out[:, 9]), flags[:, 1], out[:, 10],
+        )  # fmt: skip
+
     def _refuse(
         self,
         level: int,
@@ -367,3 +424,21 @@ def unavailable() -> str | None:
     if importlib.util.find_spec("numba") is None:
         return "No module named 'numba'"
     return None
+
+
+def choose(
+    config: Config, params: DecisionParams, rows: bool = False
+) -> tuple[Callable[..., Decision], str]:
+    """(the decision ``control.decide`` asks for, its name): ``hybrid.decide`` on
+    ``params`` ("python"), or its compiled twin ("compiled"; "python (compiled
+    unavailable: ...)" without numba); called as ``decide(level, pending, m, v_mpc,
+    u_mpc, mpc_ok, age=...)``, on floats, or with ``rows`` on arrays (one row a scenario,
+    as with :data:`~safeacc.core.numpy_ops.NUMPY`)."""
+    python = functools.partial(hybrid.decide, params, ops=NUMPY if rows else FLOAT)
+    if config.control.decide != "compiled":
+        return python, "python"
+    missing = unavailable()
+    if missing is not None:
+        return python, f"python (compiled unavailable: {missing})"
+    twin = CompiledDecide(params)
+    return (twin.rows if rows else twin), "compiled"

@@ -11,11 +11,10 @@ proofs verify.
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable
 from typing import Protocol
 
+from safeacc.control import compiled_decide
 from safeacc.control.interface import Command, MPCResult, Observation
 from safeacc.control.mpc import MPC
 from safeacc.core import hybrid, uncertainty
@@ -75,19 +74,9 @@ class SafeController:
     def __init__(self, config: Config | None = None) -> None:
         self.config = validate(config or Config())
         self.params = DecisionParams.from_config(self.config)
-        self._decide: Callable[..., Decision] = functools.partial(hybrid.decide, self.params)
-        self.decide_name = "python"
-        """The decision that runs: ``control.decide``, or "python" when "compiled" is asked
-        for and numba is not installed (then with the reason in brackets)."""
-        if self.config.control.decide == "compiled":
-            from safeacc.control import compiled_decide
-
-            missing = compiled_decide.unavailable()
-            if missing is None:
-                self._decide = compiled_decide.CompiledDecide(self.params)
-                self.decide_name = "compiled"
-            else:
-                self.decide_name = f"python (compiled unavailable: {missing})"
+        self._decide, self.decide_name = compiled_decide.choose(self.config, self.params)
+        """The decision that runs, and its name: ``control.decide``, or "python" when
+        "compiled" is asked for and numba is not installed (then with the reason)."""
         self.reset()
 
     def reset(self) -> None:

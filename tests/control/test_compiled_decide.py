@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from safeacc.acc.batch import BatchACC
 from safeacc.acc.controller import ACCController
 from safeacc.acc.study import driver
 from safeacc.control import compiled_decide
@@ -20,8 +21,10 @@ from safeacc.control.controllers import HybridController, SafeController
 from safeacc.control.interface import Controller, Observation
 from safeacc.core import hybrid, switch
 from safeacc.core.config import Config, load_config
-from safeacc.core.hybrid import DecisionParams
+from safeacc.core.hybrid import Decision, DecisionParams
+from safeacc.core.numpy_ops import NUMPY
 from safeacc.core.uncertainty import Measured
+from safeacc.sim.batch.simulation import BatchResult, simulate_batch
 from safeacc.sim.scenarios import Scenario, from_profile, sinusoid, sudden_brake
 from safeacc.sim.simulation import Trace, simulate
 from safeacc.sim.world import World
@@ -185,3 +188,53 @@ def test_the_module_lives_in_the_cache_named_by_its_source(
     twin = CompiledDecide(PARAMS["defaults"])
     assert twin.path.parent == tmp_path and twin.path.read_text() == source(PARAMS["defaults"])
     assert twin.path.name.startswith("decide_") and twin.path.suffix == ".py"
+
+
+@pytest.mark.parametrize("name", ["defaults", "latency-ideal-closing"])
+def test_rows_equal_the_proved_function_on_arrays(name: str) -> None:
+    """One row a scenario, as the batched simulators call ``decide`` with NUMPY: every
+    field equal, element by element; a non-finite element refused with NUMPY's message."""
+    p, n = PARAMS[name], 3000
+    rng = np.random.default_rng(7)
+    level = rng.integers(0, len(p.ladder.levels), n)
+    pending = tuple(rng.uniform(-12.0, 4.0, n) for _ in range(p.vmax.pending_count))
+    m = Measured(rng.uniform(0.0, 300.0, n), rng.uniform(0.0, 40.0, n),
+                 rng.uniform(-12.0, 4.0, n), rng.uniform(0.0, 40.0, n))  # fmt: skip
+    v_mpc, u_mpc, ok = rng.uniform(0.0, 40.0, n), rng.uniform(-12.0, 4.0, n), rng.random(n) < 0.8
+    want = hybrid.decide(p, level, pending, m, v_mpc, u_mpc, ok, ops=NUMPY)
+    got = TWINS[name].rows(level, pending, m, v_mpc, u_mpc, ok)
+    for field, w, g in zip(Decision._fields, want, got, strict=True):
+        for a, b in zip(w, g, strict=True) if field == "bounds" else [(w, g)]:
+            assert np.array_equal(np.broadcast_to(a, (n,)), b), field
+    bad = m._replace(gap=np.where(np.arange(n) == 5, np.nan, m.gap))
+    with pytest.raises(ValueError, match="gap must be a finite number, got nan at element 5"):
+        TWINS[name].rows(level, pending, bad, v_mpc, u_mpc, ok)
+
+
+def _batch_arrays(result: BatchResult) -> dict[str, np.ndarray]:
+    out = {k: v for k, v in vars(result).items() if isinstance(v, np.ndarray)}
+    out.update({f"record.{k}": v for k, v in (result.record or {}).items()})
+    return out
+
+
+@pytest.mark.parametrize("controller", ["hybrid", "safe", "acc"])
+def test_the_batched_simulators_with_the_twin_are_identical(controller: str) -> None:
+    """``control.decide = "compiled"`` in the batched simulator (the Hybrid, the Safe
+    Controller, the ACC's batch): every metric and every recorded column identical."""
+    config = CONFIGS["defaults"]
+    twin = config.replace(control={"decide": "compiled"})
+    scenarios = [sudden_brake(6.0, 20.0, 8.0), from_profile([0.0, 40.0], [20.0, 5.0], 40.0, 25.0)]
+    world = World.inside(config, sensor="bias", lag="direction")
+
+    def run(c: Config) -> BatchResult:
+        ctl = (
+            BatchACC(c, [driver(s.initial_ego_speed) for s in scenarios])
+            if controller == "acc"
+            else controller
+        )
+        return simulate_batch(ctl, scenarios, c, world, record=True)
+
+    a, b = _batch_arrays(run(config)), _batch_arrays(run(twin))
+    assert a.keys() == b.keys() and a
+    for key in a:
+        assert np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"), key

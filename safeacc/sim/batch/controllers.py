@@ -16,7 +16,8 @@ period for all of them:
   (:class:`safeacc.control.learned.LearnedAdvanced`) in the MPC's place.
 
 The decision is :func:`safeacc.core.hybrid.decide` itself, run on arrays through
-:data:`safeacc.core.numpy_ops.NUMPY`.
+:data:`safeacc.core.numpy_ops.NUMPY`, or with ``control.decide = "compiled"`` its twin
+generated from it (:mod:`safeacc.control.compiled_decide`), row by row.
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ from typing import Protocol
 
 import numpy as np
 
+from safeacc.control import compiled_decide
 from safeacc.control.learned import Actor, LearnedAdvanced
-from safeacc.core import hybrid, switch, vmax
+from safeacc.core import switch, vmax
 from safeacc.core.config import Config
 from safeacc.core.hybrid import DecisionParams, state_bounds
 from safeacc.core.numpy_ops import NUMPY
@@ -87,6 +89,8 @@ class BatchController:
         self.controller = controller
         self.config = config
         self.params = DecisionParams.from_config(config)
+        self._decide, self.decide_name = compiled_decide.choose(config, self.params, rows=True)
+        """``hybrid.decide`` on arrays, or its compiled twin (``control.decide``), and which."""
         self.mpc = BatchMPC(config) if controller in ("mpc", "hybrid") else None
         self.learned = LearnedAdvanced(config, policy) if controller.startswith("learned") else None
         self.qp = QPStats()
@@ -151,10 +155,9 @@ class BatchController:
         advanced = self.controller in ("hybrid", "learned-hybrid")
         use = ok if advanced else np.zeros(n, dtype=bool)
         pending = tuple(self.pending[:, j] for j in range(self.pending.shape[1]))
-        d = hybrid.decide(
-            p, self.level, pending, m, np.where(use, v_mpc, 0.0), np.where(use, u0, 0.0), use,
-            ops=NUMPY,
-        )  # fmt: skip
+        d = self._decide(
+            self.level, pending, m, np.where(use, v_mpc, 0.0), np.where(use, u0, 0.0), use
+        )
         self.level = np.asarray(d.level, dtype=np.int64)
         accel = np.asarray(d.accel, dtype=float)
         if self.pending.shape[1]:
