@@ -74,6 +74,7 @@ import daqp
 import numpy as np
 
 import safeacc
+from safeacc.control import compiled_decide
 from safeacc.control.mpc import MPC
 from safeacc.control.qp_solvers import DAQP_OPTIMAL
 from safeacc.core.config import Config
@@ -551,6 +552,11 @@ def run(
     }
     _progress(f"target: {count} scenarios on {workers} workers")
     result["target"] = bench_target(chosen, config, workers, repeats)
+    twin = config.replace(control={"decide": "compiled"})
+    if compiled_decide.unavailable() is None:
+        _progress(f"target with the compiled decision: {count} scenarios on {workers} workers")
+        simulate_batch("hybrid", chosen[:2], twin)  # compiles the twin onto the disk cache
+        result["target_compiled_decide"] = bench_target(chosen, twin, workers, repeats)
     _progress(f"baseline: {baseline} scenarios one by one")
     result["baseline"], traces = bench_baseline(chosen[:baseline], config, workers, repeats)
     result["agreement"] = bench_agreement(chosen[:baseline], config, traces)

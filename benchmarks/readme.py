@@ -77,6 +77,7 @@ def rows(c: dict[str, Any], b: dict[str, Any], s: dict[str, Any]) -> list[list[s
          f"one by one {base['parallel_per_minute']:,.0f} on {base['parallel_workers']}",
          f"{b['ratios']['batched_workers_over_parallel_one_by_one']:.1f}x",
          _met(t["per_minute"] >= 60_000), b_load, ""],
+        *_compiled_decide_row(b, b_load),
         ["memory <= 5 KiB per scenario",
          f"{kib:.1f} KiB (traced peak, batch of {largest['scenarios'] if largest else '?'})",
          "", "", _met(kib <= 5.0), b_load, ""],
@@ -88,6 +89,22 @@ def rows(c: dict[str, Any], b: dict[str, Any], s: dict[str, Any]) -> list[list[s
          f"{pr['cpu_s']:.1f} s"],
     ]  # fmt: skip
     return out
+
+
+def _compiled_decide_row(b: dict[str, Any], load: str) -> list[list[str]]:
+    """The 60,000 a minute again with ``control.decide = "compiled"`` (none without numba)."""
+    tc = b.get("target_compiled_decide")
+    if tc is None:
+        return []
+    base = b["baseline"]
+    return [[
+        "the same, `control.decide = \"compiled\"`",
+        f"{tc['per_minute']:,.0f} per minute on {tc['workers']} workers",
+        f"one by one {base['parallel_per_minute']:,.0f} on {base['parallel_workers']} (python)",
+        f"{tc['per_minute'] / base['parallel_per_minute']:.1f}x",
+        _met(tc["per_minute"] >= 60_000), load,
+        f"{tc['cpu_seconds']:.1f} s for {tc['scenarios']:,}",
+    ]]  # fmt: skip
 
 
 def table(c: dict[str, Any], b: dict[str, Any], s: dict[str, Any]) -> str:

@@ -59,7 +59,9 @@ def test_the_table_from_one_quick_run_of_each_benchmark(tmp_path: Path) -> None:
     assert text.startswith("# x\n") and text.endswith("tail\n")
     body = text.split(readme.BEGIN)[1].split(readme.END)[0]
     rows = [line for line in body.splitlines() if line.startswith("| ") and "---" not in line]
-    assert len(rows) == 1 + 10  # the header and one row per target
+    b = json.loads((tmp_path / "batch.json").read_text())
+    # the header, one row per target, and the batch with the compiled decision (numba)
+    assert len(rows) == 1 + 10 + ("target_compiled_decide" in b)
     assert all(("met" in row) for row in rows[1:])
     s = json.loads((tmp_path / "start.json").read_text())
     assert s["prove_default"]["cpu_s"] > 0 and s["prove_relative"]["slowest_obligation"]["number"]
