@@ -28,8 +28,9 @@ MAX_CONFIG_BYTES = files.MIB
 """The largest configuration file read (the examples are 1-3 kB)."""
 CONFIG_HELP = (
     "TOML configuration: a file, or the name of a shipped example (acc, bounded_lead, "
-    "fine_levels, paper, realistic_brakes, relative_reading; paper is the paper's "
-    "idealisation). Default: the built-in defaults, with the declared uncertainty"
+    "fast, fine_levels, paper, realistic_brakes, relative_reading; paper is the paper's "
+    "idealisation, fast the compiled paths). Default: the built-in defaults, with the "
+    "declared uncertainty"
 )
 """The ``--config`` help of every command."""
 
