@@ -26,8 +26,10 @@ for bit, on random inputs across configurations and on closed-loop simulations
 The generated module is written to ``$SAFEACC_CACHE`` (default
 ``~/.cache/safeacc/decide``), named by the hash of its source, and compiled with
 ``cache=True``, so a configuration compiles once per machine (about 2-4 s), and a later
-process loads it.  Numba is imported only by the generated module: neither ``safeacc``'s
-start nor the float path pays for it.
+process loads it.  The folder keeps one module per configuration ever compiled (with
+numba's files, about 0.2 MB each) and is never pruned: delete it to clear it.  Numba is
+imported only by the generated module: neither ``safeacc``'s start nor the float path
+pays for it.
 """
 
 from __future__ import annotations
@@ -60,6 +62,17 @@ _FOLD: dict[str, Callable[[Any, Any], Any]] = {
 }  # fmt: skip
 
 
+def _binary(symbol: str, reflected: bool = False) -> Callable[[Traced, Any], Any]:
+    """The operator method ``symbol`` of :class:`Traced` (``reflected``: ``__radd__`` and
+    the like, the traced value on the right)."""
+
+    def method(self: Traced, other: Any) -> Any:
+        a, b = (other, self) if reflected else (self, other)
+        return self.graph.binop(symbol, a, b)
+
+    return method
+
+
 class Traced:
     """A value of the traced function: the name of the line that computes it."""
 
@@ -73,51 +86,17 @@ class Traced:
             "a traced value reached Python control flow (use ops.ite / ops.and_ / ops.or_)"
         )
 
-    def __add__(self, o: Any) -> Any:
-        return self.graph.binop("+", self, o)
-
-    def __radd__(self, o: Any) -> Any:
-        return self.graph.binop("+", o, self)
-
-    def __sub__(self, o: Any) -> Any:
-        return self.graph.binop("-", self, o)
-
-    def __rsub__(self, o: Any) -> Any:
-        return self.graph.binop("-", o, self)
-
-    def __mul__(self, o: Any) -> Any:
-        return self.graph.binop("*", self, o)
-
-    def __rmul__(self, o: Any) -> Any:
-        return self.graph.binop("*", o, self)
-
-    def __truediv__(self, o: Any) -> Any:
-        return self.graph.binop("/", self, o)
-
-    def __rtruediv__(self, o: Any) -> Any:
-        return self.graph.binop("/", o, self)
-
     def __neg__(self) -> Any:
         return self.graph.line(f"(-{self.name})")
 
-    def __lt__(self, o: Any) -> Any:
-        return self.graph.binop("<", self, o)
-
-    def __le__(self, o: Any) -> Any:
-        return self.graph.binop("<=", self, o)
-
-    def __gt__(self, o: Any) -> Any:
-        return self.graph.binop(">", self, o)
-
-    def __ge__(self, o: Any) -> Any:
-        return self.graph.binop(">=", self, o)
-
-    def __eq__(self, o: Any) -> Any:
-        return self.graph.binop("==", self, o)
-
-    def __ne__(self, o: Any) -> Any:
-        return self.graph.binop("!=", self, o)
-
+    # One line of code per operator (a binary operation: Graph.binop; reflected: the
+    # constant on the left).
+    __add__, __radd__ = _binary("+"), _binary("+", reflected=True)
+    __sub__, __rsub__ = _binary("-"), _binary("-", reflected=True)
+    __mul__, __rmul__ = _binary("*"), _binary("*", reflected=True)
+    __truediv__, __rtruediv__ = _binary("/"), _binary("/", reflected=True)
+    __lt__, __le__, __gt__, __ge__ = _binary("<"), _binary("<="), _binary(">"), _binary(">=")
+    __eq__, __ne__ = _binary("=="), _binary("!=")
     __hash__ = object.__hash__
 
 
