@@ -419,5 +419,9 @@ def choose(
     missing = unavailable()
     if missing is not None:
         return python, f"python (compiled unavailable: {missing})"
-    twin = CompiledDecide(params)
+    twin = _twin(params)
     return (twin.rows if rows else twin), "compiled"
+
+
+# One twin per configuration a process (a controller is made per scenario: no new trace).
+_twin = functools.lru_cache(maxsize=None)(CompiledDecide)

@@ -124,10 +124,11 @@ class ControlConfig:
     """k [1/s]: gain of the speed-tracking law u = k (v_target - v - a tau) (see
     :mod:`safeacc.core.tracking`)."""
     decide: str = "python"
-    """How the one-by-one controllers run :func:`safeacc.core.hybrid.decide`: "python" (the
-    function itself on floats) or "compiled" (a numba twin generated from it by tracing,
-    :mod:`safeacc.control.compiled_decide`; "python" where numba is not installed).  The
-    batched simulator runs the function on arrays either way."""
+    """How the controllers and the batched simulators run
+    :func:`safeacc.core.hybrid.decide`: "python" (the function itself, on floats or on
+    arrays) or "compiled" (a numba twin generated from it by tracing, row by row in a
+    batch, :mod:`safeacc.control.compiled_decide`; "python" where numba is not
+    installed).  The monitor runs the function itself either way."""
 
 
 @dataclass(frozen=True)
