@@ -371,29 +371,24 @@ def bench_steps(drives: Sequence[Drive], config: Config, repeats: int) -> dict[s
 
     results: dict[str, list[MPCResult]] = {}
     compiled_name = MPC(configs["compiled"]).solver_name  # compiles (or loads) the kernel
+    compiled_mpcs: list[MPC] = []  # of the pass: their fallbacks are summed after it
     fallbacks = 0
 
     def compiled_path() -> Callable[[ObsTuple, Observation], MPCResult]:
-        nonlocal fallbacks
         mpc = MPC(configs["compiled"])
+        compiled_mpcs.append(mpc)
         solve = mpc.solve
-
-        def step(o: ObsTuple, _obs: Observation) -> MPCResult:
-            nonlocal fallbacks
-            before = mpc.fallbacks
-            res = solve(*o)
-            fallbacks += mpc.fallbacks - before
-            return res
-
-        return step if compiled_name == "compiled" else (lambda o, _obs: solve(*o))
+        return lambda o, _obs: solve(*o)  # as the other solvers' paths: nothing around it
 
     u0_cvx = np.full(n, math.nan)
     pairs: list[tuple[Any, ...]] = []
     for r in range(repeats):  # the solvers are deterministic: every repeat is the same
         for name in SOLVER_PATHS:
             make = compiled_path if name == "compiled" else mpc_path(name)
-            fallbacks = 0
+            compiled_mpcs.clear()
             times[name][r], results[name] = _pass(drives, make, name)
+            if name == "compiled":
+                fallbacks = sum(mpc.fallbacks for mpc in compiled_mpcs)
         times["cvxopt"][r], out = _pass(drives, cvxopt_path, "cvxopt")
         u0_cvx = np.asarray(out, dtype=float)
         times["hybrid_step"][r], _ = _pass(drives, hybrid_path, "hybrid_step")

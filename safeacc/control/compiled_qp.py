@@ -31,7 +31,12 @@ per-call overhead (about 1 us per operation) is what a step cost, not arithmetic
 constant maps are stored transposed so that every product is a sequence of axpy loops
 over contiguous memory (vectorised by LLVM, no reassociation: the results do not depend
 on the vector width), and everything lives in one float64 array, the workspace: each
-array argument of a call from Python costs about 0.1 us.
+array argument of a call from Python costs about 0.1 us.  The helpers of a step
+(``_views``, ``fill``, ``solve_warm``) are inlined into their callers (numba's
+``inline="always"``, on its IR: the same operations in the same order, the results bit
+for bit those of the calls): passing a dozen array views from call to call cost 0.3 us
+of a 1.6 us step.  ``solve`` itself is not (solve_warm calls it three times: inlined,
+a cold compile took twice as long for 0.1 us more).
 
 Numba is imported only with this module, which only ``MPC`` with ``mpc.solver =
 "compiled"`` imports, and the kernels are compiled on their first call and cached on
@@ -57,45 +62,47 @@ THETA = 7
 """Length of theta = [v, a, gap, v_lead, a_lead, 1, travel] (``MPC._k``'s columns)."""
 
 WORKSPACE_BLOCKS = (
-    "kt", "times", "reach_hi", "reach_lo", "ct", "p_inv", "gt", "h",
+    "v1", "kt", "times", "reach_hi", "reach_lo", "ct", "p_inv", "gt", "h",
     "affine", "lower", "upper", "sides", "x", "scratch",
 )  # fmt: skip
-"""The workspace's blocks in order: the constant maps, then the step's buffers.  ``kt``
+"""The workspace's blocks in order: the constant maps, then the step's buffers.  ``v1``
+(3): the speed one period ahead, v_1 = v1[0] v + v1[1] a + v1[2] u0 (``MPC._v1``); ``kt``
 (N+1 x 7 x 3N): ``MPC._k`` transposed; ``ct`` (N x 2N): C'; ``p_inv``: P^-1; ``gt``
 (2N x N): C P^-1; ``h`` (2N x 2N): C P^-1 C'; ``affine`` (3N): q, then the unrelaxed
 speed bounds; ``sides`` (2N): the working set (+1 upper, -1 lower, 0 inactive);
 ``x`` (N): the solution; ``scratch``: the solver's work arrays."""
 
-_SIGNATURE = types.Tuple((int64, float64))(
+_SIGNATURE = types.Tuple((int64, float64, float64))(
     float64[::1], float64, float64, float64, float64, float64
 )
 _OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-@njit(types.UniTuple(int64, 15)(int64), **_OPTIONS)
+@njit(types.UniTuple(int64, 16)(int64), **_OPTIONS)
 def offsets(n: int) -> tuple[int, ...]:
     """Start of each block of the workspace (``WORKSPACE_BLOCKS``) and its end (work[0]
     holds N).  Spelled out: a list here would cost a step more than its arithmetic."""
     m = 2 * n
     o0 = 1
-    o1 = o0 + (n + 1) * THETA * 3 * n  # kt
-    o2 = o1 + n  # times
-    o3 = o2 + n  # reach_hi
-    o4 = o3 + n  # reach_lo
-    o5 = o4 + n * m  # ct
-    o6 = o5 + n * n  # p_inv
-    o7 = o6 + m * n  # gt
-    o8 = o7 + m * m  # h
-    o9 = o8 + 3 * n  # affine
-    o10 = o9 + m  # lower
-    o11 = o10 + m  # upper
-    o12 = o11 + m  # sides
-    o13 = o12 + n  # x
-    o14 = o13 + 2 * n + 4 * m + n * n  # scratch (scratch_size)
-    return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14)
+    o1 = o0 + 3  # v1
+    o2 = o1 + (n + 1) * THETA * 3 * n  # kt
+    o3 = o2 + n  # times
+    o4 = o3 + n  # reach_hi
+    o5 = o4 + n  # reach_lo
+    o6 = o5 + n * m  # ct
+    o7 = o6 + n * n  # p_inv
+    o8 = o7 + m * n  # gt
+    o9 = o8 + m * m  # h
+    o10 = o9 + 3 * n  # affine
+    o11 = o10 + m  # lower
+    o12 = o11 + m  # upper
+    o13 = o12 + m  # sides
+    o14 = o13 + n  # x
+    o15 = o14 + 2 * n + 4 * m + n * n  # scratch (scratch_size)
+    return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15)
 
 
-@njit(**_OPTIONS)
+@njit(inline="always", **_OPTIONS)
 def _views(work: np.ndarray) -> tuple[np.ndarray, ...]:
     """The blocks of ``work`` (``WORKSPACE_BLOCKS``), flat (the matrices row-major:
     indexing them by hand costs less than a reshape, 0.2 us a step for the five)."""
@@ -104,11 +111,11 @@ def _views(work: np.ndarray) -> tuple[np.ndarray, ...]:
         work[o[0] : o[1]], work[o[1] : o[2]], work[o[2] : o[3]], work[o[3] : o[4]],
         work[o[4] : o[5]], work[o[5] : o[6]], work[o[6] : o[7]], work[o[7] : o[8]],
         work[o[8] : o[9]], work[o[9] : o[10]], work[o[10] : o[11]], work[o[11] : o[12]],
-        work[o[12] : o[13]], work[o[13] : o[14]],
+        work[o[12] : o[13]], work[o[13] : o[14]], work[o[14] : o[15]],
     )  # fmt: skip
 
 
-@njit(**_OPTIONS)
+@njit(inline="always", **_OPTIONS)
 def fill(
     kt: np.ndarray,
     times: np.ndarray,
@@ -193,11 +200,15 @@ def solve(
         qj = q[j]
         for i in range(n):
             x_free[i] -= p_inv[j * n + i] * qj
-    for r in range(m):
+    # The first n rows of C are the identity: s_free there is x_free (the sum over C's
+    # row would add only zeros to it), the rest a product with C's other rows.
+    for r in range(n):
+        s_free[r] = x_free[r]
+    for r in range(n, m):
         s_free[r] = 0.0
     for j in range(n):
         xj = x_free[j]
-        for r in range(m):
+        for r in range(n, m):
             s_free[r] += ct[j * m + r] * xj
     for rounds in range(1, max_rounds + 1):
         k = 0
@@ -294,7 +305,7 @@ def solve(
 
 # solve's parameters again, not a bundle: a numba kernel takes each array as its own typed
 # argument, and a jitclass holding them could not be cached on disk (cache=True).
-@njit(**_OPTIONS)
+@njit(inline="always", **_OPTIONS)
 def solve_warm(
     n: int,
     m: int,
@@ -336,23 +347,27 @@ def solve_warm(
 @njit(_SIGNATURE, **_OPTIONS)
 def step(
     work: np.ndarray, gap: float, speed: float, accel: float, lead_speed: float, lead_accel: float
-) -> tuple[int, float]:
+) -> tuple[int, float, float]:
     """Fill the observation's program into ``work`` and solve it (lead_speed >= 0):
-    (rounds, u0) when certified, (-1, nan) when the caller must use DAQP."""
-    kt, times, reach_hi, reach_lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = (
+    (rounds, u0, v_1) when certified (v_1 [m/s]: the speed one period ahead under u0,
+    ``MPC.solve``'s v_mpc, the same operations in the same order), (-1, nan, nan) when
+    the caller must use DAQP."""
+    v1, kt, times, reach_hi, reach_lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = (
         _views(work)
     )
     fill(kt, times, reach_hi, reach_lo, gap, speed, accel, lead_speed, lead_accel,
          affine, lower, upper)  # fmt: skip
     n = times.size
     rounds = solve_warm(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
-    return rounds, x[0] if rounds > 0 else np.nan
+    if rounds <= 0:
+        return rounds, np.nan, np.nan
+    return rounds, x[0], v1[0] * speed + v1[1] * accel + v1[2] * x[0]
 
 
 @njit(types.Tuple((int64, float64))(float64[::1]), **_OPTIONS)
 def solve_filled(work: np.ndarray) -> tuple[int, float]:
     """:func:`step` for a program already in ``work`` (``MPC._fill``'s rare branch)."""
-    _kt, _t, _hi, _lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = _views(work)
+    _v1, _kt, _t, _hi, _lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = _views(work)
     n = x.size
     rounds = solve_warm(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
     return rounds, x[0] if rounds > 0 else np.nan
@@ -435,6 +450,7 @@ class Workspace:
 
     def __init__(
         self,
+        v1: tuple[float, float, float],
         k_stack: np.ndarray,
         times: np.ndarray,
         reach_hi: np.ndarray,
@@ -444,7 +460,8 @@ class Workspace:
         lower: np.ndarray,
         upper: np.ndarray,
     ) -> None:
-        """``k_stack``: ``MPC._k`` stacked (N+1 x 3N x 7); ``p``: the full Hessian; ``c``:
+        """``v1``: ``MPC._v1``; ``k_stack``: ``MPC._k`` stacked (N+1 x 3N x 7); ``p``: the
+        full Hessian; ``c``:
         A = [I; Gamma_v]; ``lower``, ``upper``: initial bounds (the input bounds kept)."""
         n = times.size
         if p.shape != (n, n) or c.shape != (2 * n, n) or k_stack.shape != (n + 1, 3 * n, THETA):
@@ -460,8 +477,9 @@ class Workspace:
         self.views = dict(zip(WORKSPACE_BLOCKS, _views(self.work), strict=True))
         ct, p_inv, gt, h = maps(p, c)
         for name, value in (
-            ("kt", flat_k(k_stack)), ("times", times), ("reach_hi", reach_hi),
-            ("reach_lo", reach_lo), ("ct", ct), ("p_inv", p_inv), ("gt", gt), ("h", h),
+            ("v1", np.asarray(v1)), ("kt", flat_k(k_stack)), ("times", times),
+            ("reach_hi", reach_hi), ("reach_lo", reach_lo), ("ct", ct), ("p_inv", p_inv),
+            ("gt", gt), ("h", h),
             ("lower", lower), ("upper", upper),
         ):  # fmt: skip
             self.views[name][...] = np.ascontiguousarray(value).ravel()

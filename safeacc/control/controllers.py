@@ -17,10 +17,11 @@ from typing import Protocol
 from safeacc.control import compiled_decide
 from safeacc.control.interface import Command, MPCResult, Observation
 from safeacc.control.mpc import MPC
-from safeacc.core import hybrid, uncertainty
+from safeacc.core import hybrid
 from safeacc.core.config import Config, validate
 from safeacc.core.hybrid import Decision, DecisionParams
 from safeacc.core.switch import MODE_NAMES
+from safeacc.core.uncertainty import Measured
 
 
 class MPCController:
@@ -60,7 +61,7 @@ class MPCController:
             v_max=hybrid.measured_vmax(self._params, obs.gap, obs.ego_speed, obs.ego_accel),
             v_mpc=res.v_mpc,
             solver_ok=res.ok,
-            diagnostics=_solver_diagnostics(res),
+            diagnostics=_solver_diagnostics(res, usable(res)),
         )
 
 
@@ -92,15 +93,10 @@ class SafeController:
         """
         ok = usable(mpc)
         v_mpc, u0 = (mpc.v_mpc, mpc.u0) if mpc is not None and ok else (0.0, 0.0)
-        d = self._decide(
-            self.level,
-            self.pending,
-            uncertainty.measured(obs),
-            v_mpc,
-            u0,
-            ok,
-            age=age,
-        )
+        # Measured without uncertainty.measured's checks: decide (and its twin) refuses a
+        # non-finite measurement itself, naming it as they would (0.7 us of a step).
+        m = Measured(obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed)
+        d = self._decide(self.level, self.pending, m, v_mpc, u0, ok, age=age)
         self.level = int(d.level)
         self.remember(float(d.accel))
         return d
@@ -159,27 +155,24 @@ def usable(res: MPCResult | None) -> bool:
     return res is not None and res.ok and math.isfinite(res.v_mpc) and math.isfinite(res.u0)
 
 
-def _solver_diagnostics(res: MPCResult) -> dict[str, object]:
-    status = res.status if usable(res) or not res.ok else "non-finite proposal"
+def _solver_diagnostics(res: MPCResult, ok: bool) -> dict[str, object]:
+    """The proposal's part of ``Command.diagnostics``; ``ok``: ``usable(res)``."""
     return {
-        "solver_status": status,
+        "solver_status": res.status if ok or not res.ok else "non-finite proposal",
         "solver_iterations": res.iterations,
         "solver_time_s": res.solve_time_s,
     }
 
 
 def _command(d: Decision, res: MPCResult | None) -> Command:
-    diagnostics: dict[str, object] = {"level": int(d.level)}
-    if res is not None:
-        diagnostics.update(_solver_diagnostics(res))
+    diagnostics: dict[str, object]
+    if res is None:
+        ok, v_mpc, diagnostics = True, math.nan, {"level": int(d.level)}
+    else:
+        ok, v_mpc = usable(res), res.v_mpc
+        diagnostics = {"level": int(d.level), **_solver_diagnostics(res, ok)}
+    # Positional, in Command's field order: keywords cost 0.3 us of a 7 us Hybrid step.
     return Command(
-        target_speed=float(d.target),
-        accel_request=float(d.accel),
-        mode=MODE_NAMES[int(d.mode)],
-        v_max=float(d.v_max),
-        v_safe=float(d.v_safe),
-        v_mpc=res.v_mpc if res is not None else math.nan,
-        emergency=bool(d.emergency),
-        solver_ok=usable(res) if res is not None else True,
-        diagnostics=diagnostics,
-    )
+        float(d.target), float(d.accel), MODE_NAMES[int(d.mode)], float(d.v_max),
+        float(d.v_safe), v_mpc, bool(d.emergency), ok, diagnostics,
+    )  # fmt: skip

@@ -51,6 +51,10 @@ if TYPE_CHECKING:
 
 COMPILED_STATUS = "solved"
 """Status of a step the compiled solver certified (DAQP's own text for a solved step)."""
+_clock = time.perf_counter
+_RESULT = MPCResult._make
+"""``MPCResult`` from a 7-tuple, for the compiled step (tuple.__new__: no keyword
+handling; 0.1 us of a 2.5 us step)."""
 
 
 @dataclass(frozen=True)
@@ -196,7 +200,7 @@ class MPC:
             self.solver_name = f"daqp (compiled unavailable: {exc})"
             return
         ws = compiled_qp.Workspace(
-            np.stack(self._k), self._times, self._reach_hi, self._reach_lo,
+            self._v1, np.stack(self._k), self._times, self._reach_hi, self._reach_lo,
             full_hessian(self._p_upper), self._a, self._l, self._u,
         )  # fmt: skip
         n = self.horizon
@@ -272,18 +276,17 @@ class MPC:
         if not math.isfinite(gap + speed + accel + lead_speed + lead_accel):
             return MPCResult(False, math.nan, math.nan, "non-finite observation", 0, 0.0)
         a_v, a_a, b_v = self._v1
-        if self._work is not None:  # the compiled solver
-            t0 = time.perf_counter()
-            if lead_speed >= 0.0:
-                rounds, u0 = self._step(self._work, gap, speed, accel, lead_speed, lead_accel)
+        work = self._work
+        if work is not None:  # the compiled solver
+            t0 = _clock()
+            if lead_speed >= 0.0:  # v_1 = a_v speed + a_a accel + b_v u0, by the kernel
+                rounds, u0, v_1 = self._step(work, gap, speed, accel, lead_speed, lead_accel)
             else:  # lead_prediction's clipping: the numpy fill, then the compiled solve
                 self._fill(gap, speed, accel, lead_speed, lead_accel)
-                rounds, u0 = self._solve_filled(self._work)
+                rounds, u0 = self._solve_filled(work)
+                v_1 = a_v * speed + a_a * accel + b_v * u0
             if rounds > 0:
-                return MPCResult(
-                    True, a_v * speed + a_a * accel + b_v * u0, u0, COMPILED_STATUS, rounds,
-                    time.perf_counter() - t0,
-                )  # fmt: skip
+                return _RESULT((True, v_1, u0, COMPILED_STATUS, rounds, _clock() - t0, False))
             # Not certified: DAQP on the same buffers; its multipliers' signs give the
             # working set of the next step.
             self.fallbacks += 1

@@ -79,6 +79,19 @@ def test_compiled_equals_daqp_on_closed_loop_drives(drives: list[list[tuple[floa
     assert counts[2:].sum() > 0  # certified after active-set updates
 
 
+def test_the_kernels_v_mpc_is_the_models_speed_one_period_ahead_bit_for_bit(
+    drives: list[list[tuple[float, ...]]],
+) -> None:
+    """The compiled step computes v_mpc itself (``MPC._v1`` in its workspace): the same
+    number, to the last bit, as the model's a_v v + a_a a + b_v u0 in Python."""
+    a_v, a_a, b_v = MPC(CONFIG)._v1
+    for observations in drives:
+        compiled = MPC(COMPILED)
+        for obs in observations:
+            res = compiled.solve(*obs)
+            assert res.v_mpc == a_v * obs[1] + a_a * obs[2] + b_v * res.u0, obs
+
+
 def test_compiled_build_is_the_program_daqp_solves() -> None:
     """The kernel's fill writes the program ``MPC.build`` returns, as the numpy fill."""
     daqp, compiled = MPC(CONFIG), MPC(COMPILED)
