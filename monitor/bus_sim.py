@@ -123,10 +123,14 @@ class BusErrors:
     def __post_init__(self) -> None:
         if self.kind not in SENSOR_KINDS:
             raise ValueError(f"kind must be one of {', '.join(SENSOR_KINDS)}, got {self.kind!r}")
-        for name in ("distance", "relative_speed", "speed", "accel", "switch_time"):
+        for name in ("distance", "relative_speed", "speed", "accel"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        # > 0, as SensorError's: a mean of 0 s would draw every switch at the same instant
+        # and the adversarial error's switching loop would never end.
+        if not (math.isfinite(self.switch_time) and self.switch_time > 0.0):
+            raise ValueError(f"switch_time must be a finite number > 0, got {self.switch_time!r}")
 
 
 class _BusSensors:

@@ -26,6 +26,8 @@ OBJECTIVES = ("min_gap", "min_ttc")
 """``safeacc.falsify.campaign.OBJECTIVES``."""
 WORLDS = ("declared", "model")
 """``safeacc.falsify.worlds.WORLDS``."""
+ADVANCED = ("mpc", "can", "learned")
+"""``safeacc.monitor.options.ADVANCED``: the monitor's advanced controllers."""
 EXECUTORS = ("local", "ray")
 """``safeacc.sim.executors.KINDS``."""
 INITIAL_GAP = 10.0

@@ -17,6 +17,7 @@ import sys
 import threading
 from pathlib import Path
 
+from safeacc.cli import choices
 from safeacc.cli.common import (
     bus_flags,
     mpc_fault_flag,
@@ -42,7 +43,7 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     bus_flags(p)
     p.add_argument(
         "--advanced",
-        choices=("mpc", "can", "learned"),
+        choices=choices.ADVANCED,
         default=None,
         help="advanced controller: built-in MPC, AdvancedCommand frames, or the learned policy "
         "(default: [monitor] advanced of the config, else mpc)",

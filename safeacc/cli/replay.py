@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from safeacc.cli import choices
 from safeacc.cli.common import add_config_flag, mpc_fault_flag, setup_logging, solver_factory
 
 if TYPE_CHECKING:
@@ -50,7 +51,7 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     add_config_flag(p, "TOML configuration (a file or a shipped example's name), with an "
                     "optional [monitor] table")  # fmt: skip
     p.add_argument(
-        "--advanced", choices=("mpc", "can", "learned"), default=None,
+        "--advanced", choices=choices.ADVANCED, default=None,
         help="advanced controller (default: [monitor] advanced of the config, else mpc)",
     )  # fmt: skip
     p.add_argument("--acc", action="store_true", help="run the ACC on the log's DriverInput")

@@ -37,6 +37,7 @@ def test_building_the_parser_imports_no_command_work() -> None:
 
 def test_the_choices_are_the_modules_names() -> None:
     from safeacc.falsify import batch, campaign, families, worlds
+    from safeacc.monitor import options
     from safeacc.sim import executors, scenarios, simulation
 
     assert tuple(simulation.CONTROLLERS) == choices.CONTROLLERS
@@ -47,6 +48,7 @@ def test_the_choices_are_the_modules_names() -> None:
     assert choices.BATCH_CHUNK == batch.BATCH_CHUNK
     assert choices.OBJECTIVES == campaign.OBJECTIVES
     assert choices.EXECUTORS == executors.KINDS
+    assert choices.ADVANCED == options.ADVANCED
     assert choices.WORLDS == worlds.WORLDS
     assert choices.INITIAL_GAP == scenarios.INITIAL_GAP
 

@@ -939,6 +939,8 @@ def test_bus_errors_are_checked() -> None:
         BusErrors(kind="gaussian")
     with pytest.raises(ValueError, match="distance"):
         BusErrors(distance=-1.0)
+    with pytest.raises(ValueError, match="switch_time must be a finite number > 0"):
+        BusErrors(kind="adversarial", switch_time=0.0)
     world, errors = bus_world(CONFIG)
     assert world.latency == CONFIG.uncertainty.latency
     assert world.actuator_lag == CONFIG.uncertainty.actuator_lag_max
