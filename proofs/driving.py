@@ -1,4 +1,4 @@
-"""Obligations D1-D3: the driver-facing ACC layer keeps the proved invariant (issue 14).
+"""Obligations D1-D4: the driver-facing ACC layer keeps the proved invariant (issue 14).
 
 The ACC (:mod:`safeacc.acc.layer`) sits on top of the proved decision
 (:func:`safeacc.core.hybrid.decide`) and changes only the request it sends.  Each
@@ -25,6 +25,21 @@ obligation runs the very function the simulator and the monitor run, on z3 terms
   the admissibility test (with 6d/6e every request in [-b, a_m] does): the ACC engages
   only inside the invariant, and never where it would have to brake at once.
 
+* D4 (no phantom braking below v_max): in an ACTIVE state while moving (not HOLD), with a
+  successful proposal whose first input u0 lies within the comfort limits at every true
+  speed the measured one allows (:func:`safeacc.acc.layer.comfort_limits`), and the
+  proposal's v_mpc, the Safe Controller's v_safe and the measured speed at most the
+  decision's v_max: the emergency rule does not fire, the request sent is u0 itself
+  (:func:`safeacc.acc.layer.active_selection` after :func:`safeacc.core.hybrid.decide`,
+  the code path that runs), and neither the take-over request nor the collision
+  warning is raised.  So the safety layer never brakes harder than the ACC's comfort
+  limit below v_max, in MPC mode or in SAFE mode, whatever the measurements, the
+  pending requests and the automaton's level.  That steady following keeps the speed
+  below v_max is the gap reference's construction (:func:`safeacc.acc.layer.envelope_gap`:
+  the smallest gap at which v_max is ``acc.vmax_margin`` above the speed, the sampling
+  offset budget and the comfort acceleration counted), not an obligation: it is
+  measured (README "Driving it").
+
 What is *not* proved here: the state machine's transitions themselves (they are Python
 control flow over the driver's buttons, tested transition by transition in
 ``tests/acc/test_machine.py`` and per period in the simulator and on the bus), the
@@ -44,7 +59,13 @@ from safeacc.core import hybrid, uncertainty, vmax
 from safeacc.core.config import Config
 from safeacc.core.numeric import clip
 from safeacc.proofs.core import Obligation, Query
-from safeacc.proofs.symbols import exact_params, fresh_ops, pending_vars, reals
+from safeacc.proofs.symbols import (
+    exact_params,
+    fresh_ops,
+    pending_vars,
+    reals,
+    symbolic_decision,
+)
 from safeacc.proofs.z3ops import Z3Ops, real
 
 
@@ -138,6 +159,52 @@ def engage_inside(config: Config) -> Query:
     return Query(ops, assume, ok, show)
 
 
+def no_phantom_braking(config: Config) -> Query:
+    """Assume any level, measurements, age, pending requests in [-b, a_m] and a successful
+    proposal (v_mpc, u0) with u0 within the comfort limits at the measured speed; the
+    ACC ACTIVE and not in HOLD; v_mpc, the decision's v_safe and the measured speed at
+    most the decision's v_max.  Claim: no emergency, the request sent is u0, no take-over
+    request, no collision warning."""
+    ops = fresh_ops()
+    dec_p, dec, inputs, domain = symbolic_decision(config, ops)
+    p = dataclasses.replace(
+        _params(config), decision=dec_p, brake=dec_p.vmax.brake, max_accel=dec_p.vmax.max_accel
+    )
+    pending = [inputs[f"pending{i + 1}"] for i in range(dec_p.vmax.pending_count)]
+    u0, speed = inputs["u_mpc"], inputs["v"]
+    sel = layer.active_selection(
+        p, z3.BoolVal(False), z3.BoolVal(False), dec, inputs["mpc_ok"], u0, speed, pending, ops
+    )
+    comfort_accel, comfort_brake = layer.comfort_limits(p, speed, ops)
+    v_limit = real(dec.v_max)
+    # Below v_max every request in [-b, a_m] is admissible (6a, then 6d and 6e): assumed
+    # here of the two requests the code tests, the mode's proposal and the ACC's own
+    # request, each built as the code builds it (the same terms).  Asked to derive it
+    # from "speed <= v_max" in this query, z3 answered unknown within 60 s.
+    cap = ops.ite(inputs["mpc_ok"], u0, dec.accel)
+    own = clip(cap, -p.brake, p.max_accel, ops)
+    premise = [
+        inputs["mpc_ok"],
+        u0 >= -real(comfort_brake),
+        u0 <= real(comfort_accel),
+        inputs["v_mpc"] < v_limit,  # at v_max the Switch takes VMAX mode (the paper's rule)
+        real(dec.v_safe) <= v_limit,
+        speed <= v_limit,
+        vmax.admissible(dec.bounds, dec.proposal, pending, dec_p.vmax, ops),
+        vmax.admissible(dec.bounds, own, pending, dec_p.vmax, ops),
+    ]
+    sent = real(clip(u0, -p.brake, p.max_accel, ops))  # the comfort limit may exceed a_m
+    claim = z3.And(
+        z3.Not(dec.emergency),
+        real(sel.request) == sent,
+        real(sel.request) >= -real(comfort_brake),
+        z3.Not(sel.take_over),
+        z3.Not(sel.fcw),
+    )
+    show = {**inputs, "v_max": v_limit, "request": real(sel.request)}
+    return Query(ops, [*domain, *premise], claim, show)
+
+
 OBLIGATIONS = (
     Obligation(
         "D1",
@@ -146,4 +213,9 @@ OBLIGATIONS = (
     ),
     Obligation("D2", "ACC off/standby/override: driver's demand iff admissible", driver_kept),
     Obligation("D3", "ACC engages only inside the invariant", engage_inside),
+    Obligation(
+        "D4",
+        "ACC below v_max: its comfort request is sent, no emergency, no TOR",
+        no_phantom_braking,
+    ),
 )

@@ -1,4 +1,4 @@
-"""Obligations D1-D3 (proofs/driving.py): proved for the shipped configurations, and each
+"""Obligations D1-D4 (proofs/driving.py): proved for the shipped configurations, and each
 catches a mutant of the function it is about."""
 
 from __future__ import annotations
@@ -49,3 +49,30 @@ def test_d3_catches_engagement_above_v_max(monkeypatch: pytest.MonkeyPatch) -> N
 
     monkeypatch.setattr(layer, "inside", loose)
     assert prove(OBLIGATIONS["D3"], Config()).status == COUNTEREXAMPLE
+
+
+def test_d4_catches_safe_modes_nominal_braking_reaching_the_bus(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    real = layer.driver_request
+
+    def never(p, bounds, demand, pending, decided, ops):  # the ACC's own request never passes
+        _, ok = real(p, bounds, demand, pending, decided, ops)
+        return decided, ops.and_(ok, False)
+
+    monkeypatch.setattr(layer, "driver_request", never)
+    assert prove(OBLIGATIONS["D4"], Config()).status == COUNTEREXAMPLE
+
+
+def test_d4_catches_a_switch_that_caps_early(monkeypatch: pytest.MonkeyPatch) -> None:
+    from safeacc.core import switch
+
+    real = switch.switch
+
+    def early(v_mpc, v_safe, v_max, ops):  # VMAX mode 1 m/s below v_max
+        target, mode = real(v_mpc, v_safe, v_max, ops)
+        near = ops.and_(mode == switch.MPC, v_mpc >= v_max - 1.0)
+        return ops.ite(near, v_max, target), ops.ite(near, switch.VMAX, mode)
+
+    monkeypatch.setattr(switch, "switch", early)
+    assert prove(OBLIGATIONS["D4"], Config()).status == COUNTEREXAMPLE
