@@ -34,11 +34,20 @@ obligation runs the very function the simulator and the monitor run, on z3 terms
   the code path that runs), and neither the take-over request nor the collision
   warning is raised.  So the safety layer never brakes harder than the ACC's comfort
   limit below v_max, in MPC mode or in SAFE mode, whatever the measurements, the
-  pending requests and the automaton's level.  That steady following keeps the speed
-  below v_max is the gap reference's construction (:func:`safeacc.acc.layer.envelope_gap`:
-  the smallest gap at which v_max is ``acc.vmax_margin`` above the speed, the sampling
-  offset budget and the comfort acceleration counted), not an obligation: it is
-  measured (README "Driving it").
+  pending requests and the automaton's level.
+* D5, D6 (steady following is below v_max): the ACC's gap reference is at least
+  :func:`safeacc.acc.layer.envelope_gap`, a bisection for the smallest gap that passes
+  the envelope test :func:`safeacc.acc.layer.envelope_holds` (v_max ``acc.vmax_margin``
+  above the speed, the sampling offset budget and the comfort acceleration counted).
+  D5: a gap that passes the test, every larger gap passes it (so does every gap at or
+  above the one the bisection returns: its invariant, tested in
+  ``tests/acc/test_layer.py``).  D6: with the measured gap at or beyond such a gap,
+  the measured speed at most the speed the test was made for raised by the offset's
+  rise, the measured acceleration at most the test's and the measured lead speed at
+  least that speed, the measured speed is ``acc.vmax_margin`` below the decision's
+  v_max: D4's premise on the speed.  D4's other premises (v_mpc below v_max, v_safe at
+  most v_max) and that the car stays at or beyond the reference are not proved
+  (measured, README "Driving it").
 
 What is *not* proved here: the state machine's transitions themselves (they are Python
 control flow over the driver's buttons, tested transition by transition in
@@ -205,6 +214,46 @@ def no_phantom_braking(config: Config) -> Query:
     return Query(ops, [*domain, *premise], claim, show)
 
 
+def envelope_monotone(config: Config) -> Query:
+    """Assume any speed s >= 0 and gaps g2 >= g1 >= 0 with the envelope test true at g1.
+    Claim: it is true at g2 (:func:`safeacc.acc.layer.envelope_holds`), so every gap at or
+    above the one :func:`safeacc.acc.layer.envelope_gap`'s bisection returns passes it."""
+    ops = fresh_ops()
+    # the decision's constants exact; the layer's own (a_m, B for the offset's speed rise)
+    # stay the floats the code computes with
+    p = dataclasses.replace(layer.LayerParams.from_config(config), decision=exact_params(config))
+    s, g1, g2 = reals("speed gap1 gap2")
+    holds_1 = layer.envelope_holds(p, g1, s, ops)
+    holds_2 = layer.envelope_holds(p, g2, s, ops)
+    assume = [s >= 0, g1 >= 0, g2 >= g1, holds_1]
+    return Query(ops, assume, holds_2, {"speed": s, "gap1": g1, "gap2": g2})
+
+
+def envelope_below_vmax(config: Config) -> Query:
+    """Assume a speed s >= 0 and a gap g >= 0 that passes the envelope test at s, and any
+    measurements with the gap at least g, the speed at most s raised by the sampling
+    offset's rise (max(a_m, B) times ``acc.offset_budget``, as the test counts it), the
+    acceleration at most the test's (the comfort limit plus the comfort rate times the
+    budget) and the lead speed at least s, age 0.  Claim: the measured speed is at least
+    ``acc.vmax_margin`` below the decision's v_max."""
+    ops = fresh_ops()
+    p = dataclasses.replace(layer.LayerParams.from_config(config), decision=exact_params(config))
+    acc = p.acc
+    s, g, gap, v, a, lead = reals("speed g gap_m v_m a_m lead_m")
+    raised = s + max(p.max_accel, p.max_brake) * acc.offset_budget
+    accel = acc.comfort(s, ops)[0] + p.comfort_rate * acc.offset_budget
+    obs = SimpleNamespace(gap=gap, ego_speed=v, ego_accel=a, lead_speed=lead)
+    m = uncertainty.measured(obs, ops)
+    limit = vmax.v_max(hybrid.state_bounds(p.decision, m, 0.0, ops), v, p.decision.vmax, ops)
+    assume = [
+        s >= 0, g >= 0, layer.envelope_holds(p, g, s, ops), gap >= g,
+        v >= 0, real(v) <= real(raised), real(a) <= real(accel), lead >= s,
+    ]  # fmt: skip
+    claim = real(v) + real(acc.vmax_margin) <= real(limit)
+    show = {"speed": s, "g": g, "gap_m": gap, "v_m": v, "a_m": a, "lead_m": lead}
+    return Query(ops, assume, claim, {**show, "v_max": real(limit)})
+
+
 OBLIGATIONS = (
     Obligation(
         "D1",
@@ -217,5 +266,13 @@ OBLIGATIONS = (
         "D4",
         "ACC below v_max: its comfort request is sent, no emergency, no TOR",
         no_phantom_braking,
+    ),
+    Obligation(
+        "D5", "ACC envelope test: true at a gap, true at every larger one", envelope_monotone
+    ),
+    Obligation(
+        "D6",
+        "ACC steady following beyond the envelope gap: margin below v_max",
+        envelope_below_vmax,
     ),
 )

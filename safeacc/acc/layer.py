@@ -240,6 +240,23 @@ down to ENVELOPE_TOLERANCE (every width is ENVELOPE_GAP_MAX / 2^k exactly, so ea
 bisection of it takes exactly this many steps)."""
 
 
+def envelope_holds(p: LayerParams, gap: Num, speed: Num, ops: Ops = FLOAT) -> Bool:
+    """True when at ``gap`` [m] v_max is at least ``speed + acc.vmax_margin`` [m/s] for
+    steady following at ``speed`` with the acceleration at the comfort limit and the
+    sampling offset ``acc.offset_budget`` (:func:`envelope_gap`'s test, which D5 of
+    ``proofs/driving.py`` proves monotone in the gap)."""
+    acc = p.acc
+    budget = acc.offset_budget
+    accel = acc.comfort(speed, ops)[0] + p.comfort_rate * budget
+    raised = speed + max(p.max_accel, p.max_brake) * budget
+    # steady following: the car ahead at the ego's speed (its stopping distance counts
+    # when uncertainty.lead_brake_max bounds its braking; vmax.room)
+    bnd = state_bounds(p.decision, Measured(gap, raised, accel, speed), ops=ops)
+    return vmax.v_max(bnd, raised, p.decision.vmax, ops) - (raised - speed) >= (
+        speed + acc.vmax_margin
+    )
+
+
 def envelope_gap(p: LayerParams, speed: Num, ops: Ops = FLOAT) -> Num:
     """The smallest gap [m] (to ``ENVELOPE_TOLERANCE``, rounded up) at which v_max, for
     the acceleration at the comfort limit and the sampling offset ``acc.offset_budget``,
@@ -257,17 +274,9 @@ def envelope_gap(p: LayerParams, speed: Num, ops: Ops = FLOAT) -> Num:
     the half with the sought gap by ``ops.ite``, so the same arithmetic runs on floats
     and on an array of speeds (:data:`~safeacc.core.numpy_ops.NUMPY`); 0 when the gap 0
     is enough."""
-    acc = p.acc
-    budget = acc.offset_budget
-    accel = acc.comfort(speed, ops)[0] + p.comfort_rate * budget
-    raised = speed + max(p.max_accel, p.max_brake) * budget
-    want = speed + acc.vmax_margin
 
     def enough(gap: Num) -> Bool:
-        # steady following: the car ahead at the ego's speed (its stopping distance counts
-        # when uncertainty.lead_brake_max bounds its braking; vmax.room)
-        bnd = state_bounds(p.decision, Measured(gap, raised, accel, speed), ops=ops)
-        return vmax.v_max(bnd, raised, p.decision.vmax, ops) - (raised - speed) >= want
+        return envelope_holds(p, gap, speed, ops)
 
     lo: Num = 0.0
     hi: Num = ENVELOPE_GAP_MAX

@@ -176,3 +176,30 @@ def test_estimate_filters_and_restarts_on_a_new_target() -> None:
     restarted = layer.estimate(P, prev, cut_out, 0.0)
     assert (restarted.gap, restarted.lead_speed, restarted.lead_accel) == (90.0, 25.0, 0.0)
     assert layer.estimate(P, None, noisy, 0.0) is noisy
+
+
+@pytest.mark.parametrize(
+    "config", ["default", "paper.toml", "bounded_lead.toml", "realistic_brakes.toml"]
+)
+def test_the_envelope_gap_passes_its_test_and_is_the_smallest_to_the_tolerance(
+    config: str,
+) -> None:
+    """The bisection's invariant, which D5 and D6 of proofs/driving.py build on: at the gap
+    envelope_gap returns the envelope test passes, one tolerance below it fails (where
+    the gap is not 0 and the search found one)."""
+    from safeacc.core.config import load_config
+    from tests.conftest import REPO_ROOT
+
+    cfg = CONFIG if config == "default" else load_config(REPO_ROOT / "examples" / config)
+    p = layer.LayerParams.from_config(cfg)
+    found = 0
+    for speed in np.arange(0.0, 40.5, 0.5):
+        gap = layer.envelope_gap(p, float(speed))
+        if gap >= layer.ENVELOPE_GAP_MAX:
+            continue
+        found += 1
+        assert layer.envelope_holds(p, gap, float(speed)), (speed, gap)
+        if gap > 0.0:
+            below = gap - layer.ENVELOPE_TOLERANCE
+            assert not layer.envelope_holds(p, below, float(speed)), (speed, gap)
+    assert found > 60

@@ -1,4 +1,4 @@
-"""Obligations D1-D4 (proofs/driving.py): proved for the shipped configurations, and each
+"""Obligations D1-D6 (proofs/driving.py): proved for the shipped configurations, and each
 catches a mutant of the function it is about."""
 
 from __future__ import annotations
@@ -76,3 +76,28 @@ def test_d4_catches_a_switch_that_caps_early(monkeypatch: pytest.MonkeyPatch) ->
 
     monkeypatch.setattr(switch, "switch", early)
     assert prove(OBLIGATIONS["D4"], Config()).status == COUNTEREXAMPLE
+
+
+def test_d5_catches_an_envelope_test_that_is_not_monotone(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = layer.envelope_holds
+
+    def folded(p, gap, speed, ops):  # the gap read from 100 m back: larger gaps fail
+        return real(p, 100.0 - gap, speed, ops)
+
+    monkeypatch.setattr(layer, "envelope_holds", folded)
+    assert prove(OBLIGATIONS["D5"], Config()).status == COUNTEREXAMPLE
+
+
+def test_d6_catches_an_envelope_without_the_sampling_offset(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import dataclasses
+
+    real = layer.envelope_holds
+
+    def no_offset(p, gap, speed, ops):
+        return real(dataclasses.replace(p, acc=dataclasses.replace(p.acc, offset_budget=0.0)),
+                    gap, speed, ops)  # fmt: skip
+
+    monkeypatch.setattr(layer, "envelope_holds", no_offset)
+    assert prove(OBLIGATIONS["D6"], Config()).status == COUNTEREXAMPLE
