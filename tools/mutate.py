@@ -63,6 +63,11 @@ TARGETS = {
     "safeacc/core/safe_controller.py": None,
     "safeacc/core/braking.py": None,
     "safeacc/core/tracking.py": None,
+    # the ACC layer's functions that D1-D6 (proofs/driving.py) are about
+    "safeacc/acc/layer.py": (
+        "active_request", "driver_request", "active_selection", "inside", "envelope_holds",
+        "comfort_limits",
+    ),
 }
 """Module -> functions to mutate (None: every function and method in it)."""
 MODULE_CONSTANTS = {"ROUNDING_MARGIN"}
@@ -98,6 +103,7 @@ JUDGE_TESTS = (
     "tests/control/test_controllers.py",
     "tests/proofs/test_differential.py",
     "tests/sim/test_robust.py",
+    "tests/acc/test_layer.py",
 )
 """The behaviour checks, the second judge of the prover's survivors: the fast tests of the
 core (a survivor they kill changes behaviour the proofs do not claim, such as how high
@@ -109,6 +115,7 @@ DRIVE_SCRIPT = """
 import hashlib
 import json
 import numpy as np
+from safeacc.acc.controller import ACCController, script
 from safeacc.core.config import Config, load_config
 from safeacc.falsify import families, worlds
 from safeacc.sim import scenarios
@@ -137,6 +144,12 @@ for cfg in (Config(), load_config("examples/paper.toml")):
             speed, gap = round(float(np.mean(t.ego_speed)), 6), round(float(np.min(t.gap)), 6)
             row = [controller, lead.name, bool(t.collided), speed, int(np.sum(t.emergency))]
             out.append([*row, modes, gap])
+        acc = ACCController(cfg, script((0.0, "main_on"), (0.5, "set"), (3.0, "speed_up")))
+        t = traced(simulate(acc, lead, cfg, world))
+        row = ["acc", lead.name, bool(t.collided), round(float(np.mean(t.ego_speed)), 6)]
+        out.append([*row, int(np.sum(t.emergency)), round(float(np.min(t.gap)), 6)])
+        states = [(r.state, r.request, r.take_over, r.fcw) for r in acc.records]
+        digest.update(repr(states).encode())
 cfg = Config()
 ctx = families.Context(cfg, (), worlds.params(cfg))
 for index in range(16):
@@ -144,9 +157,11 @@ for index in range(16):
     traced(simulate("hybrid", spec.scenario(), cfg, worlds.world(spec, cfg)))
 print(json.dumps({"summary": out, "digest": digest.hexdigest()}))
 """
-"""How the car drives, for the behaviour judge of the prover's survivors: the Hybrid and
-the Safe Controller on three leads (a sinusoid, one with an instant stop, a sudden
-brake), on the defaults in the declared world and on the paper's idealisation, plus the
+"""How the car drives, for the behaviour judge of the prover's survivors: the Hybrid,
+the Safe Controller and the ACC (a driver who engages at once, sets and raises the set
+speed; its states, requests, take-over requests and warnings hashed too) on three leads
+(a sinusoid, one with an instant stop, a sudden brake), on the defaults in the declared
+world and on the paper's idealisation, plus the
 Hybrid on the first 16 scenarios of the falsifier's random campaign with seed 0 in the
 declared world (every family, a world drawn per scenario).  It prints a summary
 (collided, mean speed [m/s], emergency periods, periods per mode, smallest gap [m],

@@ -203,3 +203,30 @@ def test_the_envelope_gap_passes_its_test_and_is_the_smallest_to_the_tolerance(
             below = gap - layer.ENVELOPE_TOLERANCE
             assert not layer.envelope_holds(p, below, float(speed)), (speed, gap)
     assert found > 60
+
+
+def _decision(mode: int, accel: float, emergency: bool = False):
+    from safeacc.core.hybrid import Decision, state_bounds
+
+    bnd = state_bounds(P.decision, Measured(60.0, 15.0, 0.0, 15.0))
+    return Decision(2, 14.0, 20.0, 15.0, mode, emergency, accel, bnd, True, accel)
+
+
+@pytest.mark.parametrize(
+    ("mode", "decided", "u0", "sent", "reported"),
+    [
+        (switch.VMAX, -2.0, 1.0, -2.0, switch.VMAX),  # the decision's tracking of v_max is sent
+        (switch.VMAX, 1.0, -1.0, -1.0, switch.MPC),  # the ACC lowered it: its own request
+        (switch.SAFE, -2.0, -1.0, -1.0, switch.MPC),  # admissible: the ACC's own request
+        (switch.MPC, 0.5, 0.5, 0.5, switch.MPC),
+    ],
+)
+def test_active_selection_reports_whose_request_was_sent(
+    mode: int, decided: float, u0: float, sent: float, reported: int
+) -> None:
+    """The mode reported is MPC exactly when the ACC's own request was sent (the bus's
+    Mode signal and the comfort study's mode changes count on it)."""
+    sel = layer.active_selection(P, False, False, _decision(mode, decided), True, u0, 15.0, (0.0,))
+    assert sel.request == sent
+    assert sel.mode == reported
+    assert not sel.take_over and not sel.fcw
