@@ -65,7 +65,11 @@ TARGETS = {
     "safeacc/core/tracking.py": None,
     # the ACC layer's functions that D1-D6 (proofs/driving.py) are about
     "safeacc/acc/layer.py": (
-        "active_request", "driver_request", "active_selection", "inside", "envelope_holds",
+        "active_request",
+        "driver_request",
+        "active_selection",
+        "inside",
+        "envelope_holds",
         "comfort_limits",
     ),
 }
