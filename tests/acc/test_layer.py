@@ -230,3 +230,17 @@ def test_active_selection_reports_whose_request_was_sent(
     assert sel.request == sent
     assert sel.mode == reported
     assert not sel.take_over and not sel.fcw
+
+
+@pytest.mark.parametrize(("speed", "take_over"), [(15.0, True), (0.0, False)])
+def test_braking_below_comfort_while_moving_raises_the_take_over_request(
+    speed: float, take_over: bool
+) -> None:
+    """The decision's -6 m/s^2 is below the comfort deceleration: while moving the driver
+    is asked to take over (ISO 15622: the system's authority ends there); at a standstill
+    a hold's braking is no such request."""
+    d = _decision(switch.VMAX, -6.0)
+    sel = layer.active_selection(P, False, False, d, True, 0.0, speed, (0.0,))
+    assert sel.request == -6.0
+    assert sel.take_over is take_over
+    assert not sel.fcw
