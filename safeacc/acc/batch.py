@@ -127,7 +127,8 @@ class BatchACC:
         n = self.level.size
         inputs = [d.input(t) for d in self.drivers]  # per row: the scripted driver
         target = m.gap <= self.sensor_range
-        inside = np.asarray(layer.inside(p, m, ops=NUMPY), dtype=bool)
+        # age 0, as ACCController's conditions: the simulator's frames are never late
+        inside = np.asarray(layer.inside(p, m, 0.0, ops=NUMPY), dtype=bool)
         departing = target & (m.lead_speed > 0.5)
         # The state machine: Python control flow over the buttons, one row at a time.
         self.memory = [
