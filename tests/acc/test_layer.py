@@ -244,3 +244,17 @@ def test_braking_below_comfort_while_moving_raises_the_take_over_request(
     assert sel.request == -6.0
     assert sel.take_over is take_over
     assert not sel.fcw
+
+
+def test_comfort_limits_take_the_least_end_whichever_way_the_table_slopes() -> None:
+    """The shipped limits fall with the speed (the least at speed + error); a table whose
+    limits rise with it (here 1.5 -> 2 m/s^2 and 3 -> 3.5 m/s^2) has its least at speed -
+    error, and comfort_limits must take that end too."""
+    rising = {"comfort_accel_low": 1.5, "comfort_accel_high": 2.0,
+              "comfort_brake_low": 3.0, "comfort_brake_high": 3.5}  # fmt: skip
+    for cfg in (CONFIG, CONFIG.replace(acc=rising)):
+        p = layer.LayerParams.from_config(cfg)
+        accel, brake = layer.comfort_limits(p, 12.0)
+        trues = np.linspace(12.0 - p.speed_error, 12.0 + p.speed_error, 21)
+        assert accel == pytest.approx(min(cfg.acc.comfort(float(v))[0] for v in trues))
+        assert brake == pytest.approx(min(cfg.acc.comfort(float(v))[1] for v in trues))
