@@ -1,4 +1,4 @@
-"""Obligations D1-D4: the driver-facing ACC layer keeps the proved invariant (issue 14).
+"""Obligations D1-D6: the driver-facing ACC layer keeps the proved invariant (issue 14).
 
 The ACC (:mod:`safeacc.acc.layer`) sits on top of the proved decision
 (:func:`safeacc.core.hybrid.decide`) and changes only the request it sends.  Each
@@ -85,6 +85,12 @@ def _params(config: Config) -> layer.LayerParams:
     return dataclasses.replace(
         p, decision=exact, brake=exact.vmax.brake, max_accel=exact.vmax.max_accel
     )
+
+
+def _float_params(config: Config) -> layer.LayerParams:
+    """The ACC layer's parameters with the decision's constants exact and the layer's own
+    (a_m, B for the offset's speed rise) the floats the code computes with."""
+    return dataclasses.replace(layer.LayerParams.from_config(config), decision=exact_params(config))
 
 
 def _state(config: Config, ops: Z3Ops) -> tuple[Any, ...]:
@@ -219,9 +225,7 @@ def envelope_monotone(config: Config) -> Query:
     Claim: it is true at g2 (:func:`safeacc.acc.layer.envelope_holds`), so every gap at or
     above the one :func:`safeacc.acc.layer.envelope_gap`'s bisection returns passes it."""
     ops = fresh_ops()
-    # the decision's constants exact; the layer's own (a_m, B for the offset's speed rise)
-    # stay the floats the code computes with
-    p = dataclasses.replace(layer.LayerParams.from_config(config), decision=exact_params(config))
+    p = _float_params(config)
     s, g1, g2 = reals("speed gap1 gap2")
     holds_1 = layer.envelope_holds(p, g1, s, ops)
     holds_2 = layer.envelope_holds(p, g2, s, ops)
@@ -231,17 +235,15 @@ def envelope_monotone(config: Config) -> Query:
 
 def envelope_below_vmax(config: Config) -> Query:
     """Assume a speed s >= 0 and a gap g >= 0 that passes the envelope test at s, and any
-    measurements with the gap at least g, the speed at most s raised by the sampling
-    offset's rise (max(a_m, B) times ``acc.offset_budget``, as the test counts it), the
-    acceleration at most the test's (the comfort limit plus the comfort rate times the
-    budget) and the lead speed at least s, age 0.  Claim: the measured speed is at least
+    measurements with the gap at least g, the speed and the acceleration at most the
+    test's (:func:`safeacc.acc.layer.envelope_measured`: the sampling offset counted)
+    and the lead speed at least s, age 0.  Claim: the measured speed is at least
     ``acc.vmax_margin`` below the decision's v_max."""
     ops = fresh_ops()
-    p = dataclasses.replace(layer.LayerParams.from_config(config), decision=exact_params(config))
+    p = _float_params(config)
     acc = p.acc
     s, g, gap, v, a, lead = reals("speed g gap_m v_m a_m lead_m")
-    raised = s + max(p.max_accel, p.max_brake) * acc.offset_budget
-    accel = acc.comfort(s, ops)[0] + p.comfort_rate * acc.offset_budget
+    raised, accel = layer.envelope_measured(p, s, ops)
     obs = SimpleNamespace(gap=gap, ego_speed=v, ego_accel=a, lead_speed=lead)
     m = uncertainty.measured(obs, ops)
     limit = vmax.v_max(hybrid.state_bounds(p.decision, m, 0.0, ops), v, p.decision.vmax, ops)

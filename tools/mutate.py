@@ -69,6 +69,7 @@ TARGETS = {
         "driver_request",
         "active_selection",
         "inside",
+        "envelope_measured",
         "envelope_holds",
         "comfort_limits",
     ),
@@ -110,8 +111,8 @@ JUDGE_TESTS = (
     "tests/acc/test_layer.py",
 )
 """The behaviour checks, the second judge of the prover's survivors: the fast tests of the
-core (a survivor they kill changes behaviour the proofs do not claim, such as how high
-the Safe Controller climbs or how hard SAFE mode brakes)."""
+core and of the ACC layer (a survivor they kill changes behaviour the proofs do not
+claim, such as how high the Safe Controller climbs or how hard SAFE mode brakes)."""
 TESTS_TIMEOUT = 120.0
 """[s] of wall time for :data:`JUDGE_TESTS`, and for :data:`DRIVE_SCRIPT`, on one mutant
 (about 11 s and 3 s on the unmutated code on one core)."""
@@ -134,6 +135,7 @@ def traced(t):
     digest.update(repr((t.collided, t.collision_time)).encode())
     return t
 out = []
+DRIVER = script((0.0, "main_on"), (0.5, "set"), (3.0, "speed_up"))
 for cfg in (Config(), load_config("examples/paper.toml")):
     world = World.inside(cfg)
     leads = [
@@ -142,18 +144,16 @@ for cfg in (Config(), load_config("examples/paper.toml")):
         scenarios.sudden_brake(12.0, 30.0, 8.0),
     ]
     for lead in leads:
-        for controller in ("hybrid", "safe"):
-            t = traced(simulate(controller, lead, cfg, world))
+        for controller in ("hybrid", "safe", "acc"):
+            ctrl = ACCController(cfg, DRIVER) if controller == "acc" else controller
+            t = traced(simulate(ctrl, lead, cfg, world))
             modes = {m: int(np.sum(t.mode == m)) for m in ("mpc", "safe", "vmax")}
             speed, gap = round(float(np.mean(t.ego_speed)), 6), round(float(np.min(t.gap)), 6)
             row = [controller, lead.name, bool(t.collided), speed, int(np.sum(t.emergency))]
             out.append([*row, modes, gap])
-        acc = ACCController(cfg, script((0.0, "main_on"), (0.5, "set"), (3.0, "speed_up")))
-        t = traced(simulate(acc, lead, cfg, world))
-        row = ["acc", lead.name, bool(t.collided), round(float(np.mean(t.ego_speed)), 6)]
-        out.append([*row, int(np.sum(t.emergency)), round(float(np.min(t.gap)), 6)])
-        states = [(r.state, r.request, r.take_over, r.fcw) for r in acc.records]
-        digest.update(repr(states).encode())
+            if isinstance(ctrl, ACCController):
+                states = [(r.state, r.request, r.take_over, r.fcw) for r in ctrl.records]
+                digest.update(repr(states).encode())
 cfg = Config()
 ctx = families.Context(cfg, (), worlds.params(cfg))
 for index in range(16):

@@ -14,12 +14,11 @@ from dataclasses import dataclass
 
 from safeacc.acc import layer, machine
 from safeacc.acc.machine import ACTIVE, DriverInput, Memory, State
-from safeacc.control.controllers import MPCController, SafeController
+from safeacc.control.controllers import MPCController, SafeController, measurements
 from safeacc.control.interface import Command, MPCResult, Observation
 from safeacc.core import safe_controller, switch
 from safeacc.core.config import Config, validate
 from safeacc.core.switch import MODE_NAMES
-from safeacc.core.uncertainty import Measured
 
 SENSOR_RANGE = 150.0
 """[m]: a lead beyond this gap is not detected (the monitor's default sensor_range)."""
@@ -150,7 +149,7 @@ class ACCController:
         ahead = layer.predict(p, filtered, self._last)
         res = self.mpc.solve(layer.advanced_observation(p, mem, ahead, target))
         res = layer.shape(p, res, obs.ego_speed)
-        bnd, v_max = layer.vmax_of(p, _measured(obs))
+        bnd, v_max = layer.vmax_of(p, measurements(obs))
         _, v_safe = safe_controller.safe_step(
             p.decision.ladder, self.safe.level, bnd.gap, bnd.lead_speed
         )
@@ -162,7 +161,7 @@ class ACCController:
         self._k += 1
         inp = self.driver.input(t)
         target = obs.gap <= self.sensor_range
-        cond = layer.conditions(p, _measured(obs), target, fault=False)
+        cond = layer.conditions(p, measurements(obs), target, fault=False)
         self.memory = mem = machine.step(self.memory, inp, cond, p.acc, p.period, p.max_speed)
         pending = self.safe.pending
         res = self._proposal(obs, target, inp)
@@ -193,8 +192,3 @@ class ACCController:
             diagnostics={"acc_state": mem.state.name, "take_over": sel.take_over,
                          "fcw": sel.fcw},
         )  # fmt: skip
-
-
-def _measured(obs: Observation) -> Measured:
-    """The decision's measurements of an observation (finite: Observation checks)."""
-    return Measured(obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed)

@@ -240,20 +240,26 @@ down to ENVELOPE_TOLERANCE (every width is ENVELOPE_GAP_MAX / 2^k exactly, so ea
 bisection of it takes exactly this many steps)."""
 
 
+def envelope_measured(p: LayerParams, speed: Num, ops: Ops = FLOAT) -> tuple[Num, Num]:
+    """(speed [m/s], acceleration [m/s^2]): the largest the decision may read in steady
+    following at ``speed`` after the sampling offset ``acc.offset_budget`` (as
+    :func:`envelope_gap`'s docstring explains): the speed raised by max(a_m, B) times the
+    budget, the acceleration at the comfort limit plus the comfort rate times it."""
+    budget = p.acc.offset_budget
+    raised = speed + max(p.max_accel, p.max_brake) * budget
+    return raised, p.acc.comfort(speed, ops)[0] + p.comfort_rate * budget
+
+
 def envelope_holds(p: LayerParams, gap: Num, speed: Num, ops: Ops = FLOAT) -> Bool:
     """True when at ``gap`` [m] v_max is at least ``speed + acc.vmax_margin`` [m/s] for
-    steady following at ``speed`` with the acceleration at the comfort limit and the
-    sampling offset ``acc.offset_budget`` (:func:`envelope_gap`'s test, which D5 of
-    ``proofs/driving.py`` proves monotone in the gap)."""
-    acc = p.acc
-    budget = acc.offset_budget
-    accel = acc.comfort(speed, ops)[0] + p.comfort_rate * budget
-    raised = speed + max(p.max_accel, p.max_brake) * budget
+    steady following at ``speed``, read as :func:`envelope_measured` (:func:`envelope_gap`'s
+    test; D5 and D6 of ``proofs/driving.py``)."""
+    raised, accel = envelope_measured(p, speed, ops)
     # steady following: the car ahead at the ego's speed (its stopping distance counts
     # when uncertainty.lead_brake_max bounds its braking; vmax.room)
     bnd = state_bounds(p.decision, Measured(gap, raised, accel, speed), ops=ops)
     return vmax.v_max(bnd, raised, p.decision.vmax, ops) - (raised - speed) >= (
-        speed + acc.vmax_margin
+        speed + p.acc.vmax_margin
     )
 
 

@@ -461,8 +461,8 @@ class Workspace:
         upper: np.ndarray,
     ) -> None:
         """``v1``: ``MPC._v1``; ``k_stack``: ``MPC._k`` stacked (N+1 x 3N x 7); ``p``: the
-        full Hessian; ``c``:
-        A = [I; Gamma_v]; ``lower``, ``upper``: initial bounds (the input bounds kept)."""
+        full Hessian; ``c``: A = [I; Gamma_v]; ``lower``, ``upper``: initial bounds (the
+        input bounds kept)."""
         n = times.size
         if p.shape != (n, n) or c.shape != (2 * n, n) or k_stack.shape != (n + 1, 3 * n, THETA):
             raise ValueError(

@@ -93,9 +93,7 @@ class SafeController:
         """
         ok = usable(mpc)
         v_mpc, u0 = (mpc.v_mpc, mpc.u0) if mpc is not None and ok else (0.0, 0.0)
-        # Measured without uncertainty.measured's checks: decide (and its twin) refuses a
-        # non-finite measurement itself, naming it as they would (0.7 us of a step).
-        m = Measured(obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed)
+        m = measurements(obs)
         d = self._decide(self.level, self.pending, m, v_mpc, u0, ok, age=age)
         self.level = int(d.level)
         self.remember(float(d.accel))
@@ -146,6 +144,14 @@ class HybridController:
     def step(self, obs: Observation) -> Command:
         res = self.mpc.solve(obs)
         return _command(self.safe.decide(obs, res), res)
+
+
+def measurements(obs: Observation) -> Measured:
+    """The decision's measurements of an observation, without
+    :func:`safeacc.core.uncertainty.measured`'s finiteness checks: ``Observation`` checks
+    its fields, and ``decide`` (and its twin) refuses a non-finite measurement itself,
+    naming it as they would (0.7 us of a 7 us Hybrid step)."""
+    return Measured(obs.gap, obs.ego_speed, obs.ego_accel, obs.lead_speed)
 
 
 def usable(res: MPCResult | None) -> bool:
