@@ -21,8 +21,10 @@ Pacing:
 
 * lock-step (a :class:`safeacc.monitor.clock.LockstepClock` shared with a Monitor in the same
   process): after sending period k's frames bus-sim releases the monitor's period k at
-  the simulated instant k Delta and waits (up to ``answer_timeout`` of wall time) for its
-  SpeedCommand and MonitorStatus.  Deterministic, faster than real time: the monitor's
+  the simulated instant k Delta, waits until every monitor has finished it (up to
+  ``answer_timeout`` of wall time: only a hung monitor takes that long) and takes its
+  SpeedCommand and MonitorStatus (the frames on the bus by then, or within
+  ``ANSWER_GRACE`` for a kernel's delivery).  Deterministic, faster than real time: the monitor's
   advanced controller runs on the same virtual time (a slow or hung solve costs its
   injected duration in periods, :mod:`safeacc.monitor.advanced`).
 * real time (any other case, e.g. monitor and bus-sim in two processes on vcan0): the
@@ -73,6 +75,10 @@ from safeacc.sim.world import SENSOR_KINDS, World
 
 log = logging.getLogger("monitor.bus_sim")
 
+ANSWER_GRACE = 1.0
+"""[s] of wall time, lock-step: how long after every monitor has finished the period
+bus-sim still waits for its answer (on the virtual bus it is already there; a kernel
+delivers a vcan frame within microseconds)."""
 LEAD_TIME = 0.3
 """Real time: bus-sim sends its frames this many periods before the monitor's tick."""
 RELOCK_PERIODS = 2
@@ -247,7 +253,9 @@ class BusSim:
         clock: the monitor's :class:`LockstepClock` for lock-step, None for real time.
         faults: :class:`safeacc.monitor.faults.Fault` to apply to the frames before sending.
         errors: :class:`BusErrors` of the sensor signals (default none).
-        answer_timeout: lock-step: longest wait [s] of wall time for the monitor's answer.
+        answer_timeout: lock-step: longest wait [s] of wall time for the monitors to
+            finish a period (only a hung monitor reaches it: a period waits up to
+            ``safeacc.monitor.advanced.ANSWER_TIMEOUT`` for its worker).
         start_timeout: real time: longest wait [s] for the monitor's first command.
         record: a python-can ``Listener`` (e.g. ``can.Logger(path)``) handed every frame
             sent and received, stamped on the run's time base (lock-step: the simulated
@@ -266,7 +274,7 @@ class BusSim:
         clock: LockstepClock | None = None,
         faults: Sequence[Fault] = (),
         errors: BusErrors | None = None,
-        answer_timeout: float = 5.0,
+        answer_timeout: float = 120.0,
         start_timeout: float = 30.0,
         record: can.Listener | None = None,
     ) -> None:
@@ -461,7 +469,6 @@ class BusSim:
                 deadline = min(deadline, self._last_arrival + self._timeout)
         else:
             at = k * period
-            deadline = time.monotonic() + self._answer_timeout
         frames = apply_all(self._faults, k, self._sensor_frames(obs, at), at)
         sent_at = time.monotonic()
         for frame in frames:
@@ -472,11 +479,16 @@ class BusSim:
                           for f in frames)  # fmt: skip
         if self._clock is not None:
             self._clock.tick(self._sent, at)
+            # Lock-step: once the clock settles every monitor has finished the period, so
+            # what it sent is on the bus; the simulated time does not move meanwhile, so
+            # however long a loaded machine takes for the period, no command is missing
+            # for it (a wall-clock deadline here made one missing at 5 s).
+            if not self._clock.settle(self._answer_timeout):
+                log.warning(event("monitor_late", period=k))  # a monitor still in its period
+            deadline = time.monotonic() + ANSWER_GRACE
         command, status, arrived = self._answer(
             deadline, at, sent_at if self._clock is not None else -math.inf
         )
-        if self._clock is not None and not self._clock.settle(self._answer_timeout):
-            log.warning(event("follower_late", period=k))  # a standby still in its period
         if command is not None:
             self._last_arrival = arrived
         self.records.append(
