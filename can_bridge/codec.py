@@ -76,6 +76,7 @@ class _MessageSpec:
     max_delta: int  # E2E Profile 2 MaxDeltaCounter
     signals: tuple[_SignalSpec, ...]  # payload signals: all but CRC and Counter
     names: frozenset[str]
+    defaults: dict[str, int | float]  # signals with a GenSigStartValue: omitted, they take it
     stamped: bool  # has SampleTime: the CRC covers the freshness epoch
     mac_for: str | None  # a SecOC MAC message: the message it authenticates (no E2E)
 
@@ -163,12 +164,14 @@ def _message_spec(message: Message) -> _MessageSpec:
         if s.name not in (CRC_SIGNAL, COUNTER_SIGNAL)
     )
     names = frozenset(s.signal.name for s in signals)
+    defaults = {s.signal.name: s.signal.initial for s in signals if s.signal.initial is not None}
     return _MessageSpec(
         message,
         data_id(message) if mac_for is None else 0,
         max_delta_counter(message),
         signals,
         names,
+        defaults,
         SAMPLE_TIME_SIGNAL in names,
         mac_for,
     )
@@ -259,7 +262,9 @@ class Codec:
 
         Args:
             message_name: a DBC message name, e.g. ``"SpeedCommand"``.
-            signals: every signal of the message except ``CRC`` and ``Counter``, in DBC units
+            signals: every signal of the message except ``CRC`` and ``Counter`` (a signal
+                with a ``GenSigStartValue`` in the DBC may be omitted: it takes that value,
+                e.g. LeadObject's ``TrackId`` 0), in DBC units
                 (SI: m, m/s, m/s^2). Numbers are quantised to the DBC resolution (round to
                 nearest). Choice signals also take the choice name (``Mode="SAFE"``); flags
                 take 0/1 or bool.
@@ -290,13 +295,15 @@ class Codec:
             raise ValueError(
                 f"{message_name}: {sorted(reserved)} are filled in by the codec, do not pass them"
             )
-        unknown, missing = given - spec.names, spec.names - given
+        unknown, missing = given - spec.names, spec.names - given - spec.defaults.keys()
         if unknown or missing:
             raise ValueError(
                 f"{message_name}: unknown signals {sorted(unknown)}, missing {sorted(missing)}"
             )
         values: dict[str, int | float] = {
-            s.signal.name: self._encode_value(spec, s.signal, signals[s.signal.name])
+            s.signal.name: self._encode_value(
+                spec, s.signal, signals.get(s.signal.name, spec.defaults.get(s.signal.name))
+            )
             for s in spec.signals
         }
         frame_id = spec.message.frame_id

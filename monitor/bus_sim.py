@@ -9,8 +9,9 @@ collision detection, the :class:`safeacc.Trace` and its metrics are exactly thos
 on it".
 
 Sensor frames: ``Distance`` = gap clipped to the DBC range, ``Valid`` = 0 when there is
-no object within the sensor range (``monitor.sensor_range``); ``RelativeSpeed`` = lead -
-ego; ``Speed``; ``Accel`` = the plant's measured acceleration (0 standing still);
+no object within the sensor range (``monitor.sensor_range``); ``TrackId`` = the
+scenario's lead index modulo 8 (it changes at a cut-in or cut-out); ``RelativeSpeed`` =
+lead - ego; ``Speed``; ``Accel`` = the plant's measured acceleration (0 standing still);
 ``SampleTime`` = the sample instant (:func:`can_bridge.stamp`): the simulated time k Delta
 in lock-step, ``time.time()`` when the frames are sent in real time.  The codec quantises
 the values to 0.01.  :class:`BusErrors` adds sensor error to the *bus signals* (Distance,
@@ -51,7 +52,7 @@ import logging
 import math
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -260,6 +261,9 @@ class BusSim:
         record: a python-can ``Listener`` (e.g. ``can.Logger(path)``) handed every frame
             sent and received, stamped on the run's time base (lock-step: the simulated
             instant, so :mod:`safeacc.monitor.shadow` replays the log on its own clock).
+        lead_index: which car is the lead at a simulated instant [s]
+            (:meth:`safeacc.sim.scenarios.Scenario.lead_index`; None: always one): its
+            value modulo 8 is the LeadObject's ``TrackId``, as a radar's object id.
 
     ``step`` raises :class:`BusSimError` (real time, no monitor) and python-can's
     ``CanError`` when a frame cannot be sent.
@@ -277,8 +281,10 @@ class BusSim:
         answer_timeout: float = 120.0,
         start_timeout: float = 30.0,
         record: can.Listener | None = None,
+        lead_index: Callable[[float], int] | None = None,
     ) -> None:
         self.config = validate(config or Config())
+        self._lead_index = lead_index
         self.options = validate_options(options or MonitorOptions(), self.config)
         self._bus = bus
         self._clock = clock
@@ -410,7 +416,7 @@ class BusSim:
 
     # ------------------------------------------------------------------ one period
 
-    def _sensor_frames(self, obs: Observation, t: float) -> list[can.Message]:
+    def _sensor_frames(self, obs: Observation, t: float, track: int) -> list[can.Message]:
         e = self._sensors
         gap = obs.gap + e.error("Distance", t)
         valid = 0.0 <= obs.gap <= self.options.sensor_range
@@ -419,6 +425,7 @@ class BusSim:
             "LeadObject",
             {
                 "Valid": int(valid),
+                "TrackId": track % 8,
                 "Distance": _in_range(gap if valid else 0.0, "LeadObject", "Distance"),
                 "RelativeSpeed": _in_range(
                     obs.lead_speed - obs.ego_speed + e.error("RelativeSpeed", t) if valid else 0.0,
@@ -469,7 +476,8 @@ class BusSim:
                 deadline = min(deadline, self._last_arrival + self._timeout)
         else:
             at = k * period
-        frames = apply_all(self._faults, k, self._sensor_frames(obs, at), at)
+        track = self._lead_index(k * period) if self._lead_index is not None else 0
+        frames = apply_all(self._faults, k, self._sensor_frames(obs, at, track), at)
         sent_at = time.monotonic()
         for frame in frames:
             self._bus.send(frame)
@@ -565,8 +573,9 @@ def run_bus_sim(
     cannot be sent).
     """
     sim = BusSim(
-        bus, config, options, clock=clock, faults=faults, errors=errors, record=record, **kwargs
-    )
+        bus, config, options, clock=clock, faults=faults, errors=errors, record=record,
+        lead_index=scenario.lead_index, **kwargs,
+    )  # fmt: skip
     if clock is None:  # real time: nothing may load mid-run
         model.preload()
     trace = simulate(sim, scenario, sim.config, world)

@@ -16,7 +16,8 @@ is a fault for the ACC: the monitor cannot see the brake pedal, so an engaged AC
 disengages with a take-over request, and the input is taken as "buttons and pedals
 released".  Any fault bit of :data:`safeacc.monitor.loop.WITHHOLD` but FaultLead does the
 same.  FaultLead (an implausible lead stream: among others a gap that grows faster than
-the lead can drive away, which is what a cut-out looks like) withholds the advanced
+the lead can drive away, which is what a cut-out looks like from a sender whose
+``TrackId`` does not change) withholds the advanced
 controller as before, and the proved decision drives on the plausibility check's
 corrected gap, but the ACC stays engaged: when the fault clears it follows the new
 target, or resumes towards the set speed, without the driver.

@@ -260,6 +260,8 @@ class MonitorStats:
     violations_by_check: dict[str, int] = field(default_factory=dict)
     cut_ins: int = 0
     """Isolated unexplained shrinks of the gap, taken without a fault (a cut-in)."""
+    track_changes: int = 0
+    """LeadObject TrackId changes taken as a new lead object (a cut-in or cut-out)."""
     lead_stale_periods: int = 0
     ego_stale_periods: int = 0
     advanced_stale_periods: int = 0
@@ -509,6 +511,7 @@ class Monitor:
         s.ignored_frames = snap.ignored
         s.bus_errors = self._store.bus_errors
         s.cut_ins = self._gap.cut_ins
+        s.track_changes = self._gap.track_changes
         if self._watch is not None:
             s.takeovers, s.yields = self._watch.takeovers, self._watch.yields
             s.watched_refused = self._watch.refused
@@ -651,10 +654,13 @@ class Monitor:
             valid = int(s["Valid"]) == 1
             if not valid:
                 self._count("lead_invalid")
+            changes = self._gap.track_changes
             verdict, more = self._gap.update(
-                t, valid, float(s["Distance"]), float(s["RelativeSpeed"])
+                t, valid, float(s["Distance"]), float(s["RelativeSpeed"]), int(s["TrackId"])
             )
             found += more
+            if self._gap.track_changes != changes:  # a new object: no acceleration from
+                self._lead_speed = None  # the old one's speed to the new one's
             self._track_lead_accel(t, frame, valid)
             self._lead = (frame, t, verdict)
             self._new_lead = frame

@@ -106,7 +106,21 @@ at 0 (the decision falls back to the car ahead that may stop dead: no credit) un
 request and forward-collision warning.
 
 Valid = 0 means no object within ``sensor_range``: the true gap is at least the range.
-The observer restarts there (a new track), without a fault.
+The observer restarts there (a new track), without a fault.  So it does where the frame's
+``TrackId`` differs from the last one's: the fusion says the lead object changed (a cut-in,
+or a cut-out: the lead left the lane and the next car is the lead), so the gap and the
+lead speed may jump either way; the frame is the new track's first (no ``gap_rate``,
+``gap_drift`` or ``lead_accel`` against the old object, the correction dropped as after
+Valid = 0; a ``lead_brake`` verdict stays for its ``recovery``).  Like Valid = 0 it is
+taken as the sensor says: a change is a single source's word, so a lie told that way is
+a lie of the sensor (README, the monitor's threats).  What bounds it:
+
+``track_churn`` (FaultLead)
+    a TrackId change within ``DRIFT_WINDOW`` of the previous change is not believed: the
+    frame is judged as the same object (so a gap that jumped is ``gap_rate``, with the
+    correction), and a sensor that changes the id every frame to escape the accumulated
+    checks gets this fault instead.  A real cut-in followed by a cut-out within 5 s is
+    judged as today without a tracker.
 
 Cost on healthy inputs: none in a world inside the declared class (the intersections
 cannot be empty); measured on the paper's grid and the drive cycles (README).
@@ -145,6 +159,7 @@ FAULT_OF = {
     "lead_accel": "FaultLead",
     "lead_brake": "FaultLead",
     "second_disagree": "FaultLead",
+    "track_churn": "FaultLead",
 }
 """The MonitorStatus fault bit of each check."""
 
@@ -522,19 +537,37 @@ class GapObserver:
         self._lead_cap: float | None = None
         self._lead_negative = False
         self.cut_ins = 0
+        self.track_changes = 0
+        """TrackId changes believed (a new lead object; module docstring)."""
+        self._track: int | None = None  # the TrackId of the last valid frame
+        self._track_changed = -math.inf  # [s]: when the TrackId last changed
         self._b_class = config.uncertainty.lead_brake_max  # 0: no class to check
         self._recovery = options.recovery
         self._lead_lo: float | None = None  # lower bound on the lead speed at the last frame
         self._beyond_until = -math.inf  # [s]: the credit withheld until then (lead_brake)
 
     def update(
-        self, t: float, valid: bool, distance: float, relative_speed: float
+        self, t: float, valid: bool, distance: float, relative_speed: float, track: int = 0
     ) -> tuple[LeadVerdict, list[Violation]]:
-        """Take the LeadObject sampled at ``t`` [s]; the verdict and the failed checks."""
+        """Take the LeadObject sampled at ``t`` [s] (``track``: its TrackId); the verdict
+        and the failed checks."""
         if not valid:
             self._restart_empty(t)
             return LeadVerdict(), []
         out: list[Violation] = []
+        if self._track is not None and track != self._track and self._t is not None:
+            if t - self._track_changed <= DRIFT_WINDOW:
+                out.append(
+                    Violation(
+                        "track_churn",
+                        f"TrackId {self._track} -> {track} within {DRIFT_WINDOW} s of the "
+                        f"last change: judged as the same object",
+                    )
+                )
+            else:
+                self._new_track()
+            self._track_changed = t
+        self._track = track
         prev_t, prev_rel = self._t, self._rel
         corrected = distance - self.correction
         m_lo, m_hi = corrected - self._e_g, corrected + self._e_g
@@ -631,7 +664,7 @@ class GapObserver:
 
     def _restart_empty(self, t: float) -> None:
         """Valid = 0: no object within the sensor range; a new track starts after it."""
-        self._t, self._rel, self._raw = t, None, None
+        self._t, self._rel, self._raw, self._track = t, None, None, None
         self._lo, self._hi = self._range, math.inf
         self.correction = 0.0
         self._last_shrink = -math.inf
@@ -643,6 +676,14 @@ class GapObserver:
         self._lead_negative = False
         self._lead_lo = None
         self._beyond_until = -math.inf
+
+    def _new_track(self) -> None:
+        """A believed TrackId change: the next frame is the new object's first (module
+        docstring); a ``lead_brake`` verdict stays until its time is up."""
+        beyond = self._beyond_until
+        self._restart_empty(math.nan)
+        self._t, self._beyond_until = None, beyond
+        self.track_changes += 1
 
     def _start_window(self, t: float, corrected: float) -> None:
         self._window.clear()

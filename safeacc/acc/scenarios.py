@@ -36,8 +36,11 @@ class Traffic(Scenario):
             raise ScenarioError(f"{self.name}: speeds must be >= 0")
 
     def lead(self, t: float) -> tuple[float, float, float]:
-        i = bisect.bisect_right(self.times, t) - 1
+        i = self.lead_index(t)
         return self.starts[i] + self.speeds[i] * t, self.speeds[i], 0.0
+
+    def lead_index(self, t: float) -> int:
+        return bisect.bisect_right(self.times, t) - 1
 
 
 def cut(

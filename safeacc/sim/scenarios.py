@@ -76,6 +76,12 @@ class Scenario:
         """(position [m], speed [m/s], acceleration [m/s^2]) of the lead at time ``t`` [s]."""
         raise NotImplementedError
 
+    def lead_index(self, t: float) -> int:
+        """Which car is the lead at ``t`` [s]: 0 for a scenario with one lead; a scenario
+        whose lead changes (:class:`safeacc.acc.scenarios.Traffic`) counts the changes,
+        as a radar's object id does (bus-sim's LeadObject ``TrackId``)."""
+        return 0
+
     def describe(self) -> dict[str, object]:
         """The scenario's identity, as stored in metrics records."""
         return {

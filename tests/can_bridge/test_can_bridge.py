@@ -32,7 +32,7 @@ LEAD_SIGNALS = {
 # name -> signal -> (unit, minimum, maximum, resolution); the public contract of the DBC,
 # written out signal by signal (not read from the DBC or the code): what the DBC is held to.
 REQUIRED: dict[str, dict[str, tuple[str, float, float, float]]] = {
-    "LeadObject": LEAD_SIGNALS,
+    "LeadObject": {**LEAD_SIGNALS, "TrackId": ("-", 0, 7, 1)},
     "LeadCamera": LEAD_SIGNALS,
     "EgoState": {
         "Speed": ("m/s", 0, 80, 0.01),
@@ -336,6 +336,22 @@ def test_range_edges_are_accepted():
         got = rx.decode(tx.encode("LeadObject", values))
         assert got["Distance"] == values["Distance"]
         assert got["RelativeSpeed"] == values["RelativeSpeed"]
+
+
+def test_a_signal_with_a_start_value_may_be_omitted():
+    """LeadObject's TrackId has GenSigStartValue 0 in the DBC: a sender without a tracker
+    (and every frame recorded before the signal existed) leaves it out; the frame is
+    byte for byte the one with TrackId 0. Signals without a start value stay required."""
+    lead = {"Valid": 1, "Distance": 42.0, "RelativeSpeed": -1.5, "SampleTime": 1234}
+    without, with_0 = (
+        Codec().encode("LeadObject", lead),
+        Codec().encode("LeadObject", {**lead, "TrackId": 0}),
+    )
+    assert without.data == with_0.data
+    assert Codec().decode(without)["TrackId"] == 0
+    assert Codec().decode(Codec().encode("LeadObject", {**lead, "TrackId": 5}))["TrackId"] == 5
+    with pytest.raises(ValueError, match="missing \\['Distance'\\]"):
+        Codec().encode("LeadObject", {k: v for k, v in lead.items() if k != "Distance"})
 
 
 @pytest.mark.parametrize(

@@ -36,7 +36,7 @@ def raw(t: float, counter: int, sample_time: float | None = None, **signals: flo
     (cantools directly: values outside the DBC ranges are written too)."""
     m = database().get_message_by_name("LeadObject")
     stamp_ms = stamp(t) if sample_time is None else sample_time
-    values = {**LEAD, **signals, "SampleTime": stamp_ms, "CRC": 0, "Counter": counter}
+    values = {"TrackId": 0, **LEAD, **signals, "SampleTime": stamp_ms, "CRC": 0, "Counter": counter}
     data = bytearray(m.encode(values, scaling=True, strict=False))
     data[0] = crc(data, 0x12, epoch(t))
     return can.Message(arbitration_id=m.frame_id, is_extended_id=False, data=bytes(data))

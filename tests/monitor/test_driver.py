@@ -21,6 +21,7 @@ from safeacc.acc import layer
 from safeacc.acc.comfort import figures
 from safeacc.acc.controller import Action, Script, script
 from safeacc.acc.machine import State
+from safeacc.acc.scenarios import cut
 from safeacc.can_bridge import Codec, FrameError
 from safeacc.core.config import Config
 from safeacc.monitor import LockstepClock, Monitor, run_bus_sim
@@ -220,6 +221,25 @@ def test_transitions_on_the_bus_each_period() -> None:
             == pytest.approx(gaps[(CONFIG.acc.time_gap_default + (t >= 3.0)) % len(gaps)])
             or expected == State.OFF
         )
+    assert not r.trace.collided
+
+
+def test_a_cut_out_on_the_bus_is_a_new_target_not_a_fault() -> None:
+    """Issue 14: the lead leaves the lane at 15 s and the next car, 100 m ahead at 25 m/s,
+    becomes the lead; bus-sim's LeadObject says so by its TrackId (a radar's object id).
+    Before the monitor read it, the jump was FaultLead (gap_rate, then lead_accel: 4
+    periods). The ACC follows the new target and accelerates at its comfort limit."""
+    sc = cut("cut-out", 20.0, following().initial_gap, 15.0, 100.0, 25.0, duration=40.0)
+    r = run(sc, engaged(10))
+    assert r.monitor.stats.track_changes == 1
+    assert r.monitor.stats.violations_by_check == {}
+    assert not any("FaultLead" in rec.faults for rec in r.records)
+    assert all(s["State"] == "FOLLOW" and s["TargetDetected"] == 1 for s in r.status[10:])
+    after = list(zip(r.records[150:], r.trace.ego_speed[150:], strict=False))
+    # 0.006: half the AccelRequest's DBC resolution
+    assert all(rec.accel_request <= CONFIG.acc.comfort(v)[0] + 0.006 for rec, v in after)
+    assert max(rec.accel_request for rec, _ in after) > 1.5  # resumes, not held
+    assert r.trace.ego_speed[-1] == pytest.approx(25.0, abs=0.5)
     assert not r.trace.collided
 
 

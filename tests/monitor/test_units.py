@@ -42,7 +42,7 @@ from safeacc.monitor.faults import values
 from safeacc.monitor.inputs import KEEP, InputStore, can_filters
 from safeacc.monitor.options import MonitorOptions, load, options_from_dict, validate_options
 from safeacc.monitor.outputs import FAULT_BITS, Output, floor_to
-from safeacc.monitor.plausibility import EgoObserver, GapObserver
+from safeacc.monitor.plausibility import DRIFT_WINDOW, EgoObserver, GapObserver
 from safeacc.proofs import glue as glue_proofs
 from safeacc.proofs.core import COUNTEREXAMPLE, PROVED, prove
 from safeacc.sim.scenarios import sinusoid, sudden_brake, with_instant_stop
@@ -282,11 +282,13 @@ def observe(frames: Frames, config: Config = CONFIG, options: MonitorOptions = O
     found, verdicts = [], []
     for k, t in enumerate(frames.t):
         f = {"distance": frames.distance[k], "rel": frames.rel[k], "speed": frames.speed[k],
-             "accel": frames.accel[k], "valid": True}  # fmt: skip
+             "accel": frames.accel[k], "valid": True, "track": 0}  # fmt: skip
         if change is not None:
             change(k, f)
         out = ego.update(float(t), float(f["speed"]), float(f["accel"]))
-        verdict, more = gap.update(float(t), f["valid"], float(f["distance"]), float(f["rel"]))
+        verdict, more = gap.update(
+            float(t), f["valid"], float(f["distance"]), float(f["rel"]), f["track"]
+        )
         found.append(out + more)
         verdicts.append(verdict)
         ego.requests.add(float(t), float(frames.requests[k]))
@@ -404,6 +406,66 @@ def test_an_isolated_shrink_is_a_cut_in_repeated_ones_a_fault(clean_traces) -> N
 
     found, _ego, gap, _verdicts = observe(frames, change=rel_lies)
     assert "gap_shrink" in checks(found)
+
+
+def _cut_out(at: int, track: bool, jump: float = 60.0, faster: float = 5.0):
+    """From period ``at`` on a car ``jump`` m farther and ``faster`` m/s faster is the
+    lead (the old one left the lane); ``track``: the frames say so by a new TrackId."""
+    t0 = at * CONFIG.control.period
+
+    def change(k, f):
+        if k >= at:
+            f["distance"] += jump + faster * (k * CONFIG.control.period - t0)
+            f["rel"] += faster
+            f["track"] = 1 if track else 0
+
+    return change
+
+
+def test_a_new_track_id_is_a_new_object_not_a_fault(clean_traces) -> None:
+    """Issue 14: a cut-out read as FaultLead (gap_rate, then lead_accel for 3 periods on
+    the bus). With the fusion's TrackId changed at the jump it is a new track."""
+    frames = frames_of(clean_traces["sinusoid"])
+    found, _ego, gap, verdicts = observe(frames, change=_cut_out(200, track=True))
+    assert checks(found) == Counter() and not any(v.faults for v in verdicts)
+    assert gap.track_changes == 1 and gap.correction == 0.0 and gap.cut_ins == 0
+    # the same frames without the TrackId change: the jump is implausible
+    found, _ego, gap, verdicts = observe(frames, change=_cut_out(200, track=False))
+    assert {"gap_rate", "lead_accel"} <= set(checks(found))
+    assert gap.track_changes == 0 and any("FaultLead" in v.faults for v in verdicts)
+
+
+def test_a_cut_in_with_a_new_track_id_and_churn_within_the_window(clean_traces) -> None:
+    frames = frames_of(clean_traces["sinusoid"])
+
+    def cut_in(k, f):
+        if k >= 200:
+            f["distance"] -= 8.0
+            f["track"] = 3
+
+    found, _ego, gap, verdicts = observe(frames, change=cut_in)
+    assert checks(found) == Counter() and gap.track_changes == 1 and gap.cut_ins == 0
+
+    def churn(k, f):  # back to the old object 2 s later: not believed
+        cut_in(k, f)
+        if k >= 220:
+            f["distance"] += 8.0
+            f["track"] = 0
+
+    found, _ego, gap, verdicts = observe(frames, change=churn)
+    assert checks(found)["track_churn"] == 1 and gap.track_changes == 1
+    assert "gap_rate" in checks(found) and "FaultLead" in verdicts[220].faults
+    # the same return after the drift window is believed
+    late = 200 + round(DRIFT_WINDOW / CONFIG.control.period) + 1
+
+    def slow(k, f):
+        cut_in(k, f)
+        if k >= late:
+            f["distance"] += 8.0
+            f["track"] = 0
+
+    found, _ego, gap, verdicts = observe(frames, change=slow)
+    assert checks(found) == Counter() and gap.track_changes == 2
 
 
 def test_valid_0_is_an_empty_road_and_a_new_track_after_it(clean_traces) -> None:
