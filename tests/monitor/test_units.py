@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from safeacc.can_bridge import Codec, Reason, database, stamp
@@ -466,6 +466,38 @@ def test_a_cut_in_with_a_new_track_id_and_churn_within_the_window(clean_traces) 
 
     found, _ego, gap, verdicts = observe(frames, change=slow)
     assert checks(found) == Counter() and gap.track_changes == 2
+
+
+_APART = round(DRIFT_WINDOW / CONFIG.control.period) + 1
+"""Periods between two TrackId changes that are both believed."""
+
+
+@given(
+    first=st.integers(5, 60),
+    cars=st.lists(st.tuples(st.floats(-5.0, 60.0), st.floats(0.0, 5.0)), min_size=1, max_size=6),
+)
+def test_new_tracks_apart_raise_no_check(clean_traces, first: int, cars: list) -> None:
+    """Fuzzed traffic: every ``_APART`` periods from ``first`` another car becomes the lead
+    (its gap ``jump`` m beyond the last one's, -5 m a cut-in, and ``faster`` m/s faster, so
+    the frames stay inside the declared class), each with its own TrackId: no check
+    fails, every change is a new track, nothing is corrected."""
+    frames = frames_of(clean_traces["sinusoid"])
+    dt = CONFIG.control.period
+    starts = [first + i * _APART for i in range(len(cars)) if first + i * _APART < len(frames.t)]
+
+    def traffic(k, f):
+        for i, at in enumerate(starts):
+            if k >= at:
+                jump, faster = cars[i]
+                f["distance"] += jump + faster * (k - at) * dt
+                f["rel"] += faster
+                f["track"] = (i + 1) % 8
+
+    jumps = [sum(c[0] for c in cars[: i + 1]) for i in range(len(starts))]
+    assume(min(frames.distance[at] + j for at, j in zip(starts, jumps, strict=True)) > 1.0)
+    found, _ego, gap, verdicts = observe(frames, change=traffic)
+    assert checks(found) == Counter() and not any(v.faults for v in verdicts)
+    assert gap.track_changes == len(starts) and gap.correction == 0.0
 
 
 def test_valid_0_is_an_empty_road_and_a_new_track_after_it(clean_traces) -> None:
