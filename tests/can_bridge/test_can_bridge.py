@@ -108,7 +108,13 @@ EGO = {"Speed": 1.0, "Accel": 0.0, "SampleTime": 0.0}
 
 # One valid, physically plausible value set per message.
 SAMPLES: dict[str, dict[str, float | int | str]] = {
-    "LeadObject": {"Valid": 1, "Distance": 42.17, "RelativeSpeed": -3.21, "SampleTime": 1234},
+    "LeadObject": {
+        "Valid": 1,
+        "TrackId": 5,
+        "Distance": 42.17,
+        "RelativeSpeed": -3.21,
+        "SampleTime": 1234,
+    },
     "LeadCamera": {"Valid": 1, "Distance": 42.17, "RelativeSpeed": -3.21, "SampleTime": 1234},
     "EgoState": {"Speed": 27.78, "Accel": -1.5, "SampleTime": 65535},
     "AdvancedCommand": {"TargetSpeed": 60.0},

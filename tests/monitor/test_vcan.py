@@ -129,7 +129,8 @@ def bus_pair():
 
 
 SAMPLES = {
-    "LeadObject": {"Valid": 1, "Distance": 123.45, "RelativeSpeed": -12.34, "SampleTime": 4321},
+    "LeadObject": {"Valid": 1, "TrackId": 6, "Distance": 123.45, "RelativeSpeed": -12.34,
+                   "SampleTime": 4321},
     "LeadCamera": {"Valid": 1, "Distance": 123.4, "RelativeSpeed": -12.3, "SampleTime": 4321},
     "EgoState": {"Speed": 27.78, "Accel": -3.21, "SampleTime": 65535},
     "AdvancedCommand": {"TargetSpeed": 60.0},
