@@ -15,13 +15,14 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 import can
+import numpy as np
 import pytest
 
 from safeacc.acc import layer
 from safeacc.acc.comfort import figures
 from safeacc.acc.controller import Action, Script, script
 from safeacc.acc.machine import State
-from safeacc.acc.scenarios import cut
+from safeacc.acc.scenarios import Traffic, cut
 from safeacc.can_bridge import Codec, FrameError
 from safeacc.core.config import Config
 from safeacc.monitor import LockstepClock, Monitor, run_bus_sim
@@ -241,6 +242,44 @@ def test_a_cut_out_on_the_bus_is_a_new_target_not_a_fault() -> None:
     assert max(rec.accel_request for rec, _ in after) > 1.5  # resumes, not held
     assert r.trace.ego_speed[-1] == pytest.approx(25.0, abs=0.5)
     assert not r.trace.collided
+
+
+def traffic(seed: int, duration: float = 45.0) -> Traffic:
+    """Steady following at 20 m/s, then at 12 s and 28 s another car becomes the lead: a
+    cut-in 5-15 m in front of the lead (its speed within 2 m/s of the lead's) or a
+    cut-out (the next car 20-60 m beyond the lead, up to 5 m/s faster), random by
+    ``seed``; every new lead within the sensor range."""
+    rng = np.random.default_rng(seed)
+    gap = following().initial_gap
+    times, starts, speeds = [0.0], [0.0], [20.0]
+    for at in (12.0, 28.0):
+        lead_pos, lead_speed = starts[-1] + speeds[-1] * at, speeds[-1]
+        if rng.random() < 0.5:
+            pos, speed = lead_pos - rng.uniform(5.0, 15.0), lead_speed + rng.uniform(-2.0, 2.0)
+        else:
+            pos, speed = lead_pos + rng.uniform(20.0, 60.0), lead_speed + rng.uniform(0.0, 5.0)
+        times.append(at)
+        starts.append(pos - speed * at)
+        speeds.append(speed)
+    return Traffic(
+        name=f"traffic {seed}", duration=duration, initial_gap=gap, initial_ego_speed=20.0,
+        times=tuple(times), starts=tuple(starts), speeds=tuple(speeds),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_cut_ins_and_cut_outs_on_the_bus_are_no_lead_fault(seed: int) -> None:
+    """Two target changes a drive, each announced by the TrackId, in the declared world
+    at its bounds: the lead stream stays plausible (no violation, no FaultLead), both
+    changes are tracks, no collision. A cut-in inside the envelope may fire the
+    emergency rule: that is the other car breaking the invariant, not a sensor fault."""
+    sc = traffic(seed)
+    r = run(sc, engaged(10))
+    assert r.monitor.stats.violations_by_check == {}
+    assert not any("FaultLead" in rec.faults for rec in r.records)
+    assert r.monitor.stats.track_changes == 2
+    assert not r.trace.collided
+    assert all(s["TargetDetected"] == 1 for s in r.status[10:])
 
 
 def test_stale_driver_input_disengages_with_a_take_over_request() -> None:
