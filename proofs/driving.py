@@ -45,9 +45,13 @@ obligation runs the very function the simulator and the monitor run, on z3 terms
   the measured speed at most the speed the test was made for raised by the offset's
   rise, the measured acceleration at most the test's and the measured lead speed at
   least that speed, the measured speed is ``acc.vmax_margin`` below the decision's
-  v_max: D4's premise on the speed.  D4's other premises (v_mpc below v_max, v_safe at
-  most v_max) and that the car stays at or beyond the reference are not proved
-  (measured, README "Driving it").
+  v_max: D4's premise on the speed.
+* D4b (slow: ``safeacc prove --slow``, ``make test-slow``): D4's claim where v_safe is
+  above v_max (the Switch caps it and takes VMAX mode), with the measured speed
+  ``acc.vmax_margin`` below v_max, D6's conclusion.  With D4, under D6's conclusion the
+  claim holds whatever v_safe.  Not proved: D4's premise that v_mpc is below v_max (a
+  property of the MPC's solution), and that the car stays at or beyond the reference
+  (both measured, README "Driving it").
 
 What is *not* proved here: the state machine's transitions themselves (they are Python
 control flow over the driver's buttons, tested transition by transition in
@@ -180,6 +184,19 @@ def no_phantom_braking(config: Config) -> Query:
     ACC ACTIVE and not in HOLD; v_mpc, the decision's v_safe and the measured speed at
     most the decision's v_max.  Claim: no emergency, the request sent is u0, no take-over
     request, no collision warning."""
+    return _phantom_braking(config, capped=False)
+
+
+def no_phantom_braking_capped(config: Config) -> Query:
+    """D4's other case.  Assume as D4, but the decision's v_safe above its v_max (the
+    Switch caps it: VMAX mode) and the measured speed ``acc.vmax_margin`` below v_max
+    (what D6 gives in steady following).  Claim: as D4."""
+    return _phantom_braking(config, capped=True)
+
+
+def _phantom_braking(config: Config, capped: bool) -> Query:
+    """D4 (``capped`` False: v_safe and the speed at most v_max) and D4b (``capped``: v_safe
+    above v_max, the speed the ACC's margin below it)."""
     ops = fresh_ops()
     dec_p, dec, inputs, domain = symbolic_decision(config, ops)
     p = dataclasses.replace(
@@ -203,8 +220,11 @@ def no_phantom_braking(config: Config) -> Query:
         u0 >= -real(comfort_brake),
         u0 <= real(comfort_accel),
         inputs["v_mpc"] < v_limit,  # at v_max the Switch takes VMAX mode (the paper's rule)
-        real(dec.v_safe) <= v_limit,
-        speed <= v_limit,
+        *(
+            [real(dec.v_safe) > v_limit, real(speed) + real(p.acc.vmax_margin) <= v_limit]
+            if capped
+            else [real(dec.v_safe) <= v_limit, speed <= v_limit]
+        ),
         vmax.admissible(dec.bounds, dec.proposal, pending, dec_p.vmax, ops),
         vmax.admissible(dec.bounds, own, pending, dec_p.vmax, ops),
     ]
@@ -255,6 +275,16 @@ def envelope_below_vmax(config: Config) -> Query:
     show = {"speed": s, "g": g, "gap_m": gap, "v_m": v, "a_m": a, "lead_m": lead}
     return Query(ops, assume, claim, {**show, "v_max": real(limit)})
 
+
+SLOW_OBLIGATIONS = (
+    Obligation(
+        "D4b",
+        "ACC, v_safe capped, speed margin below v_max: comfort request sent",
+        no_phantom_braking_capped,
+    ),
+)
+"""Proved by ``safeacc prove --slow`` and ``make test-slow`` only: 14-16 s each on the
+shipped configurations (``safeacc prove``'s own budget is 1.5 s for all the others)."""
 
 OBLIGATIONS = (
     Obligation(

@@ -36,6 +36,9 @@ OBLIGATIONS: tuple[Obligation, ...] = (
     *driving.OBLIGATIONS,
 )
 
+EXTENDED: tuple[Obligation, ...] = (*OBLIGATIONS, *driving.SLOW_OBLIGATIONS)
+"""Every obligation and then the slow ones (``run_all(..., slow=True)``)."""
+
 
 def run_all(
     config: Config,
@@ -43,14 +46,17 @@ def run_all(
     only: str | None = None,
     fail_fast: bool = False,
     jobs: int = 1,
+    slow: bool = False,
 ) -> list[Result]:
     """Prove every obligation (or those whose number starts with ``only``) for ``config``,
-    in order; with ``fail_fast``, stop after the first that does not pass.  ``jobs`` > 1
+    in order, with ``slow`` the slow ones too (:data:`EXTENDED`); with ``fail_fast``, stop
+    after the first that does not pass.  ``jobs`` > 1
     proves them in that many processes, each with a fixed share (:func:`_parallel`): the
     same statuses, in the same order, as one process; the values z3 picks for an expected
     counterexample (4c) may differ from one process's, where they depend on the
     obligations proved before.  Either is deterministic."""
-    chosen = [i for i, ob in enumerate(OBLIGATIONS) if not only or ob.number.startswith(only)]
+    pool = EXTENDED if slow else OBLIGATIONS
+    chosen = [i for i, ob in enumerate(pool) if not only or ob.number.startswith(only)]
     if jobs <= 1 or len(chosen) < 2:
         return _prove_share(chosen, config, timeout_s, fail_fast)
     return _parallel(chosen, config, timeout_s, fail_fast, jobs)
@@ -59,11 +65,11 @@ def run_all(
 def _prove_share(
     indices: list[int], config: Config, timeout_s: float, fail_fast: bool
 ) -> list[Result]:
-    """The obligations at ``indices`` of :data:`OBLIGATIONS`, in order (``fail_fast``: up
+    """The obligations at ``indices`` of :data:`EXTENDED`, in order (``fail_fast``: up
     to the first that does not pass)."""
     results: list[Result] = []
     for i in indices:
-        results.append(prove(OBLIGATIONS[i], config, timeout_s))
+        results.append(prove(EXTENDED[i], config, timeout_s))
         if fail_fast and not results[-1].passed:
             break
     return results
@@ -85,7 +91,7 @@ def _parallel(
     found = {r.number: r for part in parts for r in part}
     results = []
     for i in chosen:  # in order, up to the first failure (every share stops at its own)
-        number = OBLIGATIONS[i].number
+        number = EXTENDED[i].number
         if number not in found:
             break
         results.append(found[number])

@@ -24,6 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--fail-fast", action="store_true", help="stop at the first obligation that fails"
     )
     p.add_argument(
+        "--slow", action="store_true",
+        help="also the slow obligations (D4b, about 15 s each; make test-slow runs them)",
+    )  # fmt: skip
+    p.add_argument(
         "--jobs", type=count(1), default=2, metavar="N",
         help="prove in N processes (default 2; 1: in this process)",
     )  # fmt: skip
@@ -59,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     results = run_all(
         config, timeout_s=args.timeout, only=args.only, fail_fast=args.fail_fast,
-        jobs=args.jobs,
+        jobs=args.jobs, slow=args.slow,
     )  # fmt: skip
     if not results:
         print(f"safeacc prove: error: no obligation matches --only {args.only}", file=sys.stderr)

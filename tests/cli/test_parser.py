@@ -102,6 +102,17 @@ def test_a_shipped_example_by_name(tmp_path: Path) -> None:
     assert [r["number"] for r in json.loads(out.read_text())] == ["4a"]
 
 
+def test_slow_adds_the_slow_obligations(tmp_path: Path) -> None:
+    """``--slow`` proves D4b too (0.4 s on the paper's settings); without it D4b is not run."""
+    out = tmp_path / "proofs.json"
+    assert main(["prove", "--config", "paper", "--only", "D4", "--slow", "--json", str(out)]) == 0
+    assert [(r["number"], r["status"]) for r in json.loads(out.read_text())] == [
+        ("D4", "proved"), ("D4b", "proved"),
+    ]  # fmt: skip
+    assert main(["prove", "--config", "paper", "--only", "D4", "--json", str(out)]) == 0
+    assert [r["number"] for r in json.loads(out.read_text())] == ["D4"]
+
+
 def test_the_config_help_names_every_shipped_example() -> None:
     from importlib.resources import files as resources
 

@@ -78,6 +78,34 @@ def test_d4_catches_a_switch_that_caps_early(monkeypatch: pytest.MonkeyPatch) ->
     assert prove(OBLIGATIONS["D4"], Config()).status == COUNTEREXAMPLE
 
 
+SLOW = {ob.number: ob for ob in driving.SLOW_OBLIGATIONS}
+EXAMPLES = sorted(p.name for p in (REPO_ROOT / "examples").glob("*.toml"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config", ["default", *EXAMPLES])
+def test_d4b_proved(config: str) -> None:
+    """14-16 s each (module docstring of proofs/driving.py: not in ``safeacc prove``)."""
+    cfg = Config() if config == "default" else load_config(REPO_ROOT / "examples" / config)
+    assert prove(SLOW["D4b"], cfg).status == PROVED
+
+
+@pytest.mark.slow
+def test_d4b_catches_a_capped_switch_that_targets_below_v_max(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from safeacc.core import switch
+
+    real = switch.switch
+
+    def low(v_mpc, v_safe, v_max, ops):  # v_safe capped: VMAX mode towards v_max - 2 m/s
+        target, mode = real(v_mpc, v_safe, v_max, ops)
+        return ops.ite(v_safe > v_max, v_max - 2.0, target), mode
+
+    monkeypatch.setattr(switch, "switch", low)
+    assert prove(SLOW["D4b"], Config()).status == COUNTEREXAMPLE
+
+
 def test_d5_catches_an_envelope_test_that_is_not_monotone(monkeypatch: pytest.MonkeyPatch) -> None:
     real = layer.envelope_holds
 
