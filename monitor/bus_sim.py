@@ -361,11 +361,12 @@ class BusSim:
             f"{self._start_timeout} s: start `safeacc monitor` on the same bus first"
         )
 
-    def _drain(self) -> int:
+    def _drain(self, now: float | None = None) -> int:
         """Decode (for the counters) and drop the frames already received; count commands
-        (the arrival of the last one in ``_late_arrival``)."""
+        (the arrival of the last one in ``_late_arrival``); ``now`` [s]: lock-step, the
+        instant they are recorded at (the period they answered)."""
         late = 0
-        while (frame := self._recv(time.monotonic())) is not None:
+        while (frame := self._recv(time.monotonic(), now)) is not None:
             if frame[0] == "SpeedCommand":
                 late += 1
                 self._late_arrival = frame[2]
@@ -394,19 +395,13 @@ class BusSim:
             self._record.on_message_received(copy)
 
     def _answer(
-        self, deadline: float, now: float, sent_at: float = -math.inf
+        self, deadline: float, now: float
     ) -> tuple[dict[str, float | int | str] | None, dict[str, float | int | str] | None, float]:
         """(SpeedCommand, the MonitorStatus after it, arrival of the command) by deadline;
-        ``now`` [s]: the period's instant on the run's time base (for the recorder); a
-        SpeedCommand that arrived before ``sent_at`` (monotonic: this period's frames were
-        sent then; lock-step) answered an earlier period (a second monitor's, a hot
-        standby beside the primary) and is counted late, not taken."""
+        ``now`` [s]: the period's instant on the run's time base (for the recorder)."""
         command, arrived = None, math.nan
         while (frame := self._recv(deadline, now)) is not None:
             name, signals, at = frame
-            if name == "SpeedCommand" and command is None and at < sent_at:
-                self.stats.late_frames += 1
-                continue
             if name == "SpeedCommand" and command is None:
                 command, arrived = signals, at
                 deadline = max(deadline, at + 0.5 * self.config.control.period)
@@ -476,6 +471,13 @@ class BusSim:
                 deadline = min(deadline, self._last_arrival + self._timeout)
         else:
             at = k * period
+            # Every monitor finished the last period (settle below), so a command on the
+            # bus now answered it (a hot standby's beside the primary's): late, not this
+            # period's answer.  Until 2026-12-25 this was judged by comparing its arrival
+            # stamp with this period's send; the stamp, converted from the bus's wall-clock
+            # timestamp, read across a thread switch, made a prompt answer look earlier
+            # than the send on a loaded machine: a missing command (test-slow, 1 in 3390).
+            self.stats.late_frames += self._drain(max(at - period, 0.0))
         track = self._lead_index(k * period) if self._lead_index is not None else 0
         frames = apply_all(self._faults, k, self._sensor_frames(obs, at, track), at)
         sent_at = time.monotonic()
@@ -494,9 +496,7 @@ class BusSim:
             if not self._clock.settle(self._answer_timeout):
                 log.warning(event("monitor_late", period=k))  # a monitor still in its period
             deadline = time.monotonic() + ANSWER_GRACE
-        command, status, arrived = self._answer(
-            deadline, at, sent_at if self._clock is not None else -math.inf
-        )
+        command, status, arrived = self._answer(deadline, at)
         if command is not None:
             self._last_arrival = arrived
         self.records.append(
