@@ -654,13 +654,12 @@ class Monitor:
             valid = int(s["Valid"]) == 1
             if not valid:
                 self._count("lead_invalid")
-            changes = self._gap.track_changes
             verdict, more = self._gap.update(
                 t, valid, float(s["Distance"]), float(s["RelativeSpeed"]), int(s["TrackId"])
             )
             found += more
-            if self._gap.track_changes != changes:  # a new object: no acceleration from
-                self._lead_speed = None  # the old one's speed to the new one's
+            if verdict.new_track:  # a new object: no acceleration from the old one's speed
+                self._lead_speed = None  # to the new one's
             self._track_lead_accel(t, frame, valid)
             self._lead = (frame, t, verdict)
             self._new_lead = frame

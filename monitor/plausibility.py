@@ -496,6 +496,8 @@ class LeadVerdict:
     """[m] to subtract from Distance (correction, frozen)."""
     lead_cap: float | None = None
     """[m/s]: the lead speed is at most this (None: no cap)."""
+    new_track: bool = False
+    """The frame is a new track's first (a believed TrackId change)."""
     frozen: bool = False
     beyond: bool = False
     """The car ahead braked harder than ``uncertainty.lead_brake_max`` within the last
@@ -555,6 +557,7 @@ class GapObserver:
             self._restart_empty(t)
             return LeadVerdict(), []
         out: list[Violation] = []
+        new = False
         if self._track is not None and track != self._track and self._t is not None:
             if t - self._track_changed <= DRIFT_WINDOW:
                 out.append(
@@ -566,6 +569,7 @@ class GapObserver:
                 )
             else:
                 self._new_track()
+                new = True
             self._track_changed = t
         self._track = track
         prev_t, prev_rel = self._t, self._rel
@@ -583,7 +587,9 @@ class GapObserver:
                 self._lo, self._hi = m_lo, m_hi
                 self._start_window(t, corrected)
             self._raw, self._rel, self._t = raw, relative_speed, t
-            return self._verdict(t, relative_speed, out)
+            verdict, out = self._verdict(t, relative_speed, out)
+            verdict.new_track = new  # a new track's first frame takes this path
+            return verdict, out
         dt = t - prev_t
         if prev_rel is None:  # after Valid = 0: the true gap was at least the range
             lo_p = self._lo - self._ego_travel(prev_t, t)[1]  # the object may stand

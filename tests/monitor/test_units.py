@@ -429,6 +429,7 @@ def test_a_new_track_id_is_a_new_object_not_a_fault(clean_traces) -> None:
     found, _ego, gap, verdicts = observe(frames, change=_cut_out(200, track=True))
     assert checks(found) == Counter() and not any(v.faults for v in verdicts)
     assert gap.track_changes == 1 and gap.correction == 0.0 and gap.cut_ins == 0
+    assert [k for k, v in enumerate(verdicts) if v.new_track] == [200]
     # the same frames without the TrackId change: the jump is implausible
     found, _ego, gap, verdicts = observe(frames, change=_cut_out(200, track=False))
     assert {"gap_rate", "lead_accel"} <= set(checks(found))
