@@ -27,11 +27,15 @@ warm-started primal active-set iteration on the working set of the previous step
 The same method as the batched solver (:mod:`safeacc.sim.batch.qp`), one program at a
 time.  A closed loop changes its optimal working set seldom, so step 1 certifies most
 programs at once.  Why compiled code rather than numpy: the program is 10 x 10; numpy's
-per-call overhead (about 1 us per operation) is what a step cost, not arithmetic.  The
-constant maps are stored transposed so that every product is a sequence of axpy loops
-over contiguous memory (vectorised by LLVM, no reassociation: the results do not depend
-on the vector width), and everything lives in one float64 array, the workspace: each
-array argument of a call from Python costs about 0.1 us.  The helpers of a step
+per-call overhead (about 1 us per operation) is what a step cost, not arithmetic.  Each of
+the solver's products is a dot product per entry, summed in a local in a fixed order
+(no reassociation: numba without ``fastmath``), which the loop keeps in a register: as
+axpy loops over the constant maps (the same operations in the same order, the results
+bit for bit these), each entry was stored and reloaded once per term, 5-8 % of the
+batch's solve and 3 % of a step (measured on 600,000 recorded programs and 3,000 steps,
+the same answers); ``fill`` keeps its axpy loops over the transposed ``MPC._k``.
+Everything lives in one float64 array, the workspace: each array argument of a call
+from Python costs about 0.1 us.  The helpers of a step
 (``_views``, ``fill``, ``solve_warm``) are inlined into their callers (numba's
 ``inline="always"``, on its IR: the same operations in the same order, the results bit
 for bit those of the calls): passing a dozen array views from call to call cost 0.3 us
@@ -39,8 +43,10 @@ of a 1.6 us step.  ``solve`` itself is not (solve_warm calls it three times: inl
 a cold compile took twice as long for 0.1 us more).
 
 Numba is imported only with this module, which only ``MPC`` with ``mpc.solver =
-"compiled"`` imports, and the kernels are compiled on their first call and cached on
-disk (``cache=True``), so neither ``safeacc``'s start nor the other solvers pay for it.
+"compiled"`` and the batched simulator import, and the kernels are compiled on their
+first call (``step`` and ``solve_filled`` when an MPC sets up, :func:`load_step`) and
+cached on disk (``cache=True``), so neither ``safeacc``'s start nor the other solvers
+pay for it.
 """
 
 from __future__ import annotations
@@ -72,13 +78,14 @@ WORKSPACE_BLOCKS = (
 speed bounds; ``sides`` (2N): the working set (+1 upper, -1 lower, 0 inactive);
 ``x`` (N): the solution; ``scratch``: the solver's work arrays."""
 
-_SIGNATURE = types.Tuple((int64, float64, float64))(
+_STEP_SIGNATURE = types.Tuple((int64, float64, float64))(
     float64[::1], float64, float64, float64, float64, float64
 )
+_FILLED_SIGNATURE = types.Tuple((int64, float64))(float64[::1])
 _OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-@njit(types.UniTuple(int64, 16)(int64), **_OPTIONS)
+@njit(**_OPTIONS)
 def offsets(n: int) -> tuple[int, ...]:
     """Start of each block of the workspace (``WORKSPACE_BLOCKS``) and its end (work[0]
     holds N).  Spelled out: a list here would cost a step more than its arithmetic."""
@@ -195,21 +202,19 @@ def solve(
             return -1  # crossed (or nan) bounds: DAQP tells infeasible from the rest
     # x_free = -P^-1 q (column j of P^-1 is its row j), s_free = C x_free.
     for i in range(n):
-        x_free[i] = 0.0
-    for j in range(n):
-        qj = q[j]
-        for i in range(n):
-            x_free[i] -= p_inv[j * n + i] * qj
+        acc = 0.0
+        for j in range(n):
+            acc -= p_inv[j * n + i] * q[j]
+        x_free[i] = acc
     # The first n rows of C are the identity: s_free there is x_free (the sum over C's
     # row would add only zeros to it), the rest a product with C's other rows.
     for r in range(n):
         s_free[r] = x_free[r]
     for r in range(n, m):
-        s_free[r] = 0.0
-    for j in range(n):
-        xj = x_free[j]
-        for r in range(n, m):
-            s_free[r] += ct[j * m + r] * xj
+        acc = 0.0
+        for j in range(n):
+            acc += ct[j * m + r] * x_free[j]
+        s_free[r] = acc
     for rounds in range(1, max_rounds + 1):
         k = 0
         for r in range(m):
@@ -248,18 +253,15 @@ def solve(
             rhs[a] = acc / chol[a * n + a]
         # x = x_free - (P^-1 C')_W lambda_W and s = C x = s_free - H_W lambda_W.
         for i in range(n):
-            x[i] = x_free[i]
+            acc = x_free[i]
+            for a in range(k):
+                acc -= gt[int(idx[a]) * n + i] * rhs[a]  # gt[ra]
+            x[i] = acc
         for r in range(m):
-            s[r] = s_free[r]
-        for a in range(k):
-            ra = int(idx[a])
-            row = ra * n  # gt[ra]
-            col = ra * m  # h[ra]: H is symmetric, its row is its column
-            la = rhs[a]
-            for i in range(n):
-                x[i] -= gt[row + i] * la
-            for r in range(m):
-                s[r] -= h[col + r] * la
+            acc = s_free[r]
+            for a in range(k):
+                acc -= h[int(idx[a]) * m + r] * rhs[a]  # h[ra]: H is symmetric
+            s[r] = acc
         # KKT check, and the update of the working set with it: every violated inactive
         # constraint added, every multiplier of the wrong sign dropped (``single``: the
         # worst violation only, a primal one first).
@@ -344,7 +346,7 @@ def solve_warm(
     return again + 2 * (UPDATE_ROUNDS + 1) if again > 0 else -1
 
 
-@njit(_SIGNATURE, **_OPTIONS)
+@njit(**_OPTIONS)
 def step(
     work: np.ndarray, gap: float, speed: float, accel: float, lead_speed: float, lead_accel: float
 ) -> tuple[int, float, float]:
@@ -364,13 +366,27 @@ def step(
     return rounds, x[0], v1[0] * speed + v1[1] * accel + v1[2] * x[0]
 
 
-@njit(types.Tuple((int64, float64))(float64[::1]), **_OPTIONS)
+@njit(**_OPTIONS)
 def solve_filled(work: np.ndarray) -> tuple[int, float]:
     """:func:`step` for a program already in ``work`` (``MPC._fill``'s rare branch)."""
     _v1, _kt, _t, _hi, _lo, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch = _views(work)
     n = x.size
     rounds = solve_warm(n, 2 * n, ct, p_inv, gt, h, affine, lower, upper, sides, x, scratch)
     return rounds, x[0] if rounds > 0 else np.nan
+
+
+def load_step() -> None:
+    """Compile :func:`step` and :func:`solve_filled` for their one signature each (or
+    load them from the disk cache) and allow no other, as a signature at the decorator
+    would (an int argument is converted, not compiled for): ``MPC`` calls it when it sets
+    up the compiled solver, so its first step costs no load.  Not at import: the batched
+    simulator's workers import this module for :func:`solve_rows` and :func:`fill_rows`
+    only, and typed at the decorator the two (with :func:`offsets`) cost each worker
+    0.2 s of CPU to load."""
+    for kernel, signature in ((step, _STEP_SIGNATURE), (solve_filled, _FILLED_SIGNATURE)):
+        if not kernel.signatures:
+            kernel.compile(signature.args)
+            kernel.disable_compile()
 
 
 # solve's parameters again, for the reason given at solve_warm (numba: typed arrays, cached).

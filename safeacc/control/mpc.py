@@ -211,6 +211,7 @@ class MPC:
         self._l, self._u = ws.views["lower"], ws.views["upper"]
         self._l_speed, self._u_speed = self._l[n:], self._u[n:]
         self._sides = ws.views["sides"]
+        compiled_qp.load_step()
         self._step = compiled_qp.step
         self._solve_filled = compiled_qp.solve_filled
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -175,3 +176,22 @@ def test_solver_name_is_reported_without_building_an_mpc(
     monkeypatch.setitem(sys.modules, "numba", None)
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
     assert solver_name(COMPILED).startswith("daqp (compiled unavailable")
+
+
+def test_the_step_kernels_load_with_the_mpc_not_at_import() -> None:
+    """Importing the kernels loads neither ``step`` nor ``solve_filled`` (the batched
+    simulator's workers never call them); an MPC's set-up loads each for its one
+    signature and allows no other: an int observation is converted, not compiled for."""
+    probe = (
+        "import safeacc.control.compiled_qp as q\n"
+        "before = (len(q.step.signatures), len(q.solve_filled.signatures))\n"
+        "from safeacc import Config\n"
+        "from safeacc.control.mpc import MPC\n"
+        "mpc = MPC(Config().replace(mpc={'solver': 'compiled'}))\n"
+        "res = mpc.solve(20, 10, 0, 10, 0)\n"
+        "print(before, len(q.step.signatures), len(q.solve_filled.signatures), res.status)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=300
+    ).stdout.split("\n")[-2]
+    assert out == "(0, 0) 1 1 solved"
