@@ -26,14 +26,16 @@ for bit, on random inputs across configurations and on closed-loop simulations
 The generated module is written to ``$SAFEACC_CACHE`` (default
 ``~/.cache/safeacc/decide``), named by the hash of its source, and compiled with
 ``cache=True``, so a configuration compiles once per machine (about 2-4 s), and a later
-process loads it.  The folder keeps one module per configuration ever compiled (with
-numba's files, about 0.2 MB each) and is never pruned: delete it to clear it.  Numba is
+process loads it.  The folder keeps one module per configuration (with numba's files,
+about 0.2 MB each), the :data:`CACHE_KEEP` most recently written or loaded: writing a
+new one removes the least recently used beyond them, numba's files with them.  Numba is
 imported only by the generated module: neither ``safeacc``'s start nor the float path
 pays for it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.util
@@ -258,23 +260,49 @@ def cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "safeacc" / "decide"
 
 
+CACHE_KEEP = 64
+"""Generated modules the cache folder keeps (module docstring): about 13 MB with numba's
+files."""
+
+
 def _module_file(text: str) -> Path:
-    """The module's file, written once (atomically: parallel processes may race); in a
-    temporary folder when the cache is not writable (then numba compiles it each time)."""
+    """The module's file, written once (atomically: parallel processes may race) and its
+    time of use renewed; in a temporary folder when the cache is not writable (then
+    numba compiles it each time).  Writing one prunes the folder (:func:`prune`)."""
     name = f"decide_{hashlib.sha256(text.encode()).hexdigest()[:20]}.py"
     for folder in (cache_dir(), Path(tempfile.gettempdir()) / "safeacc-decide"):
         path = folder / name
         try:
-            if not path.is_file() or path.read_text() != text:
+            if path.is_file() and path.read_text() == text:
+                os.utime(path)  # used: the last to be pruned
+            else:
                 folder.mkdir(parents=True, exist_ok=True)
                 fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
                 with os.fdopen(fd, "w") as f:
                     f.write(text)
                 os.replace(tmp, path)
+                prune(folder)
             return path
         except OSError:
             continue
     raise OSError(f"cannot write the compiled decision's module {name}")
+
+
+def prune(folder: Path, keep: int = CACHE_KEEP) -> int:
+    """Remove the generated modules of ``folder`` beyond the ``keep`` most recently used
+    (by modification time: written, or renewed when loaded), each with numba's index and
+    object files (``__pycache__/<module>.*``); the number removed.  A file another process
+    removed first is skipped."""
+    used = []
+    for path in folder.glob("decide_*.py"):
+        with contextlib.suppress(OSError):
+            used.append((path.stat().st_mtime, path))
+    used.sort(reverse=True)
+    for _, path in used[keep:]:
+        for f in (path, *(folder / "__pycache__").glob(f"{path.stem}.*")):
+            with contextlib.suppress(OSError):
+                f.unlink()
+    return max(len(used) - keep, 0)
 
 
 _LOADED: dict[Path, tuple[Callable[..., tuple[Any, ...]], Callable[..., None]]] = {}

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import os
 import re
 from pathlib import Path
 
@@ -188,6 +189,37 @@ def test_the_module_lives_in_the_cache_named_by_its_source(
     twin = CompiledDecide(PARAMS["defaults"])
     assert twin.path.parent == tmp_path and twin.path.read_text() == source(PARAMS["defaults"])
     assert twin.path.name.startswith("decide_") and twin.path.suffix == ".py"
+
+
+def test_the_cache_keeps_the_most_recently_used_modules(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """70 modules, each with numba's files: pruning to 64 removes the six used longest
+    ago, files and all.  Then, by ``_module_file``: a module loaded again counts as used
+    now, and writing a new one prunes the folder to :data:`CACHE_KEEP`."""
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    for i in range(70):
+        module = tmp_path / f"decide_{i:020d}.py"
+        module.write_text("")
+        (cache / f"{module.stem}.decide-1.py311.nbi").write_text("")
+        (cache / f"{module.stem}.decide-1.py311.1.nbc").write_text("")
+        os.utime(module, (1000.0 + i, 1000.0 + i))  # module i used at 1000 + i s
+    assert compiled_decide.prune(tmp_path) == 6
+    left = sorted(p.stem for p in tmp_path.glob("decide_*.py"))
+    assert left == [f"decide_{i:020d}" for i in range(6, 70)]
+    assert len(list(cache.iterdir())) == 2 * 64 and not list(cache.glob("decide_*0005.*"))
+    monkeypatch.setenv("SAFEACC_CACHE", str(tmp_path))
+    texts = [f"# module {i}\n" for i in range(3)]
+    paths = [compiled_decide._module_file(t) for t in texts]  # the newest: 67 now, 3 gone
+    assert len(list(tmp_path.glob("decide_*.py"))) == 64
+    for when, path in enumerate(paths):
+        os.utime(path, (1.0 + when, 1.0 + when))  # used longest ago of all, 0 first
+    assert compiled_decide._module_file(texts[0]) == paths[0]  # loaded again: renewed
+    newest = compiled_decide._module_file("# module 3\n")  # written: the oldest goes
+    left = {p.name for p in tmp_path.glob("decide_*.py")}
+    assert len(left) == 64 and {paths[0].name, paths[2].name, newest.name} <= left
+    assert paths[1].name not in left
 
 
 @pytest.mark.parametrize("name", ["defaults", "latency-ideal-closing"])
