@@ -17,6 +17,10 @@ third sudden brakes (rate 2-12 m/s^2 at 5-50 s), a third sinusoids with an insta
    ``workers`` (default 2) processes, wall time of the call (worker start-up included) ->
    scenarios per minute, the fastest of ``--repeats`` (default 3) runs; the workers' CPU
    time; peak RSS of the workers.
+   **1b. On warm workers**: the same scenarios on ``workers`` processes started and
+   warmed (imports, numba's kernels, one scenario) before each one's share is timed in
+   it by ``process_time``, as measure 2 counts the one-by-one loop: the per-CPU ratio
+   compares these (the workers' start, the rest of their CPU, is given beside it).
 2. **Baseline**: the one-by-one loop, ``safeacc.simulate("hybrid", s)`` for each of the
    first ``--baseline`` scenarios (default 200), in this process and on ``workers``
    processes (a process pool mapping ``simulate``, the fastest of ``--repeats``),
@@ -56,6 +60,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import itertools
 import json
 import math
 import multiprocessing
@@ -243,6 +248,43 @@ def bench_target(
             "working_sets": qp.working_sets,
             "method": qp.method,
         },
+    }
+
+
+def _warm_worker(scenario: Scenario, config: Config) -> None:
+    """Measure 1b's worker initializer: its imports and numba's kernels loaded by a
+    one-scenario batch before any share is timed (measure 2 starts its workers so)."""
+    simulate_batch("hybrid", [scenario], config)
+
+
+def _timed_share(args: tuple[list[Scenario], Config]) -> float:
+    """[s] CPU time of one worker's share of the scenarios, one batch (in a worker)."""
+    start = time.process_time()
+    simulate_batch("hybrid", args[0], args[1])
+    return time.process_time() - start
+
+
+def bench_warm(chosen: list[Scenario], config: Config, workers: int) -> dict[str, Any]:
+    """Measure 1b: measure 1's work counted as measure 2 counts the one-by-one loop's.
+    Each worker is started and warmed (:func:`_warm_worker`) before its share (split as
+    ``simulate_batch`` splits the scenarios) is timed by ``process_time`` in the worker;
+    the rest of the workers' CPU is their start, which measure 1 counts beside the work
+    and measure 2 does not."""
+    bounds = np.linspace(0, len(chosen), workers + 1).round().astype(int)
+    shares = [(chosen[a:b], config) for a, b in itertools.pairwise(bounds)]
+    before = _children_cpu()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_warm_worker, initargs=(chosen[0], config)
+    ) as pool:
+        cpus = list(pool.map(_timed_share, shares))
+    work = sum(cpus)
+    return {
+        "scenarios": len(chosen),
+        "workers": workers,
+        "work_cpu_seconds": work,
+        "per_cpu_minute": _per_minute(len(chosen), work),
+        "start_cpu_seconds": _children_cpu() - before - work,
     }
 
 
@@ -552,6 +594,8 @@ def run(
     }
     _progress(f"target: {count} scenarios on {workers} workers")
     result["target"] = bench_target(chosen, config, workers, repeats)
+    _progress(f"target's work on warm workers: {count} scenarios on {workers} workers")
+    result["target_warm"] = bench_warm(chosen, config, workers)
     twin = config.replace(control={"decide": "compiled"})
     if compiled_decide.unavailable() is None:
         _progress(f"target with the compiled decision: {count} scenarios on {workers} workers")
@@ -574,6 +618,9 @@ def run(
             t["per_minute"], b["parallel_per_minute"]
         ),
         "batched_over_one_by_one_per_cpu": _ratio(
+            result["target_warm"]["per_cpu_minute"], b["parallel_per_cpu_minute"]
+        ),
+        "batched_with_start_over_one_by_one_per_cpu": _ratio(
             t["per_cpu_minute"], b["parallel_per_cpu_minute"]
         ),
     }
@@ -583,6 +630,7 @@ def run(
 
 def format_report(r: dict[str, Any]) -> str:
     t, b, a, s = r["target"], r["baseline"], r["agreement"], r["solvers"]
+    w = r["target_warm"]
     lines = [
         f"Batched simulator, {r['meta']['duration_s']:g}-s Hybrid scenarios "
         f"(load average {r['meta']['loadavg_start'][0]:.2f} at the start, "
@@ -598,10 +646,13 @@ def format_report(r: dict[str, Any]) -> str:
         f"{r['ratios']['batched_workers_over_serial_one_by_one']:.1f}x (1 process), "
         f"{r['ratios']['batched_workers_over_parallel_one_by_one']:.1f}x "
         f"({b['parallel_workers']} processes)",
-        f"per CPU-minute (load-independent): batched {t['per_cpu_minute']:,.0f}, one by one "
-        f"{b['parallel_per_cpu_minute']:,.0f} (in workers), {b['serial_per_cpu_minute']:,.0f} "
-        f"(here): {r['ratios']['batched_over_one_by_one_per_cpu']:.1f}x; the {t['workers']} "
-        f"workers used {t['cpu_seconds']:.1f} CPU-s in {t['seconds']:.1f} s",
+        f"per CPU-minute (load-independent), both on warm workers: batched "
+        f"{w['per_cpu_minute']:,.0f}, one by one {b['parallel_per_cpu_minute']:,.0f} (in "
+        f"workers), {b['serial_per_cpu_minute']:,.0f} (here): "
+        f"{r['ratios']['batched_over_one_by_one_per_cpu']:.1f}x; the batch's workers' start "
+        f"{w['start_cpu_seconds']:.1f} CPU-s more (with it {t['per_cpu_minute']:,.0f}: "
+        f"{r['ratios']['batched_with_start_over_one_by_one_per_cpu']:.1f}x); measure 1's "
+        f"{t['workers']} workers used {t['cpu_seconds']:.1f} CPU-s in {t['seconds']:.1f} s",
         f"MPC programs: {t['qp']['warm_share']:.1%} certified on the previous working set, "
         f"{t['qp']['updated_share']:.1%} after updates, {t['qp']['fallback_share']:.1%} by DAQP; "
         f"{t['qp']['working_sets']} working sets cached; QP method {t['qp']['method']}",

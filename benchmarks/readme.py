@@ -41,6 +41,7 @@ def rows(c: dict[str, Any], b: dict[str, Any], s: dict[str, Any]) -> list[list[s
     hy, hy_daqp = ctl["hybrid_step_compiled"], ctl["hybrid_step"]
     t, base = b["target"], b["baseline"]
     per_cpu = b["ratios"]["batched_over_one_by_one_per_cpu"]
+    warm, with_start = b["target_warm"], b["ratios"]["batched_with_start_over_one_by_one_per_cpu"]
     largest = max(b["sizes"], key=lambda x: x["scenarios"]) if b.get("sizes") else None
     kib = largest["traced_peak_mib"] * 1024 / largest["scenarios"] if largest else float("nan")
     b_load = _load(b["meta"])
@@ -69,9 +70,12 @@ def rows(c: dict[str, Any], b: dict[str, Any], s: dict[str, Any]) -> list[list[s
          f"{hy_daqp['median_us'] / hy['median_us']:.2f}x", _met(hy["median_us"] <= 8.0), c_load,
          f"{1e6 * ctl['cpu_s']['hybrid_step_compiled'] / mpc['steps']:.1f} µs mean a step"],
         ["batched >= 25x one by one per CPU-second",
-         f"{t['per_cpu_minute']:,.0f} scenarios per CPU-minute (QP {t['qp'].get('method', '?')})",
-         f"one by one {base['parallel_per_cpu_minute']:,.0f} per CPU-minute", f"{per_cpu:.1f}x",
-         _met(per_cpu >= 25.0), b_load, f"{t['cpu_seconds']:.1f} s for {t['scenarios']:,}"],
+         f"{warm['per_cpu_minute']:,.0f} scenarios per CPU-minute on warm workers (QP "
+         f"{t['qp'].get('method', '?')})",
+         f"one by one {base['parallel_per_cpu_minute']:,.0f} per CPU-minute on warm workers",
+         f"{per_cpu:.1f}x", _met(per_cpu >= 25.0), b_load,
+         f"{warm['work_cpu_seconds']:.1f} s for {warm['scenarios']:,}; the workers' start "
+         f"{warm['start_cpu_seconds']:.1f} s more (with it {with_start:.1f}x)"],
         [">= 60,000 sixty-second scenarios per minute (2 cores)",
          f"{t['per_minute']:,.0f} per minute on {t['workers']} workers",
          f"one by one {base['parallel_per_minute']:,.0f} on {base['parallel_workers']}",

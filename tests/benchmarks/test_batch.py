@@ -19,14 +19,23 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], str
 
 def test_structure(quick: tuple[dict[str, Any], str]) -> None:
     r, text = quick
-    assert set(r) >= {"meta", "target", "baseline", "agreement", "sizes", "world", "solvers",
-                      "leads", "ratios"}  # fmt: skip
+    assert set(r) >= {"meta", "target", "target_warm", "baseline", "agreement", "sizes",
+                      "world", "solvers", "leads", "ratios"}  # fmt: skip
     assert r["meta"]["quick"] is True
     t, b = r["target"], r["baseline"]
     assert t["scenarios"] == 12 and t["workers"] == 2
     assert positive(t["per_minute"]) and positive(b["serial_per_minute"])
     assert r["ratios"]["batched_workers_over_serial_one_by_one"] == pytest.approx(
         t["per_minute"] / b["serial_per_minute"]
+    )
+    w = r["target_warm"]
+    assert w["scenarios"] == 12 and w["workers"] == 2
+    assert positive(w["work_cpu_seconds"]) and positive(w["start_cpu_seconds"])
+    assert r["ratios"]["batched_over_one_by_one_per_cpu"] == pytest.approx(
+        w["per_cpu_minute"] / b["parallel_per_cpu_minute"]
+    )
+    assert r["ratios"]["batched_with_start_over_one_by_one_per_cpu"] == pytest.approx(
+        t["per_cpu_minute"] / b["parallel_per_cpu_minute"]
     )
     qp = t["qp"]
     assert qp["warm_share"] + qp["updated_share"] + qp["fallback_share"] == pytest.approx(1.0)
