@@ -54,6 +54,7 @@ def figures(trace: Trace, start: float = 0.0) -> dict[str, Any]:
         "mode_changes": changes,
         "mode_changes_per_min": changes / minutes if minutes > 0 else 0.0,
         "mode_share": {m: n / modes.size for m, n in sorted(count.items())},
+        "periods": int(modes.size),
         "emergency_periods": int((trace.emergency[commanded] & (speeds > 0.0)).sum()),
         "requests_below": int((requests < limit - 1e-9).sum()),
         "collided": bool(trace.collided),

@@ -8,7 +8,8 @@ Two parts, both printed as Markdown tables (the README's "Driving it" figures):
   sudden brakes), the drive cycles (when the folder is there) and Euro NCAP CCR
   (:func:`safeacc.acc.scenarios.ccr`), in the declared world (:meth:`World.inside`: full
   latency, largest lag, sensor errors at their bounds); per group the worst of each
-  comfort figure (:func:`safeacc.acc.comfort.figures`) and the collisions.
+  comfort figure (:func:`safeacc.acc.comfort.figures`), the share of the group's
+  periods in each of the Switch's modes, and the collisions.
 * :func:`bus_table`: the monitor on a python-can virtual bus in lock-step with bus-sim,
   with and without the ACC, steady following at 20 m/s for 75 s with the LeadObject
   sampled 0, 25 or 50 ms before the EgoState (:class:`safeacc.monitor.faults.Delay`) and
@@ -35,6 +36,7 @@ from safeacc.acc.comfort import figures
 from safeacc.acc.controller import ACCController, Script, script
 from safeacc.acc.scenarios import ccr
 from safeacc.core.config import Config
+from safeacc.core.switch import MODE_NAMES
 from safeacc.paper.evaluate import AMPLITUDES, BRAKE_RATES, PERIODS
 from safeacc.sim import scenarios
 from safeacc.sim.scenarios import Scenario, from_csv, from_profile
@@ -84,8 +86,15 @@ def groups(cycles: Path | None) -> dict[str, list[Scenario]]:
 
 
 def _worst(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The worst of each figure over ``rows`` (one run each), their collisions, and the
+    share of the group's periods in each of the Switch's modes."""
     out = {key: max(r[key] for r in rows) for key, _ in FIGURES}
     out["collisions"] = sum(r["collided"] for r in rows)
+    periods = sum(r["periods"] for r in rows)
+    out["time_in_modes"] = " / ".join(
+        f"{100.0 * sum(r['mode_share'].get(m, 0.0) * r['periods'] for r in rows) / periods:.1f}"
+        for m in MODE_NAMES
+    )
     return out
 
 
@@ -116,10 +125,13 @@ def _markdown(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
 def comfort_table(config: Config, cycles: Path | None) -> str:
     """The comfort table (module docstring) in the declared world."""
     rows = comfort_rows(config, cycles, lambda: World.inside(config, sensor="bias", lag="max"))
-    header = ["scenarios", "controller", *(label for _, label in FIGURES), "collisions"]
+    header = ["scenarios", "controller", *(label for _, label in FIGURES),
+              "time in MPC / SAFE / VMAX [%]", "collisions"]  # fmt: skip
     return _markdown(
-        header, [(g, c, *(f[k] for k, _ in FIGURES), f["collisions"]) for g, c, f in rows]
-    )
+        header,
+        [(g, c, *(f[k] for k, _ in FIGURES), f["time_in_modes"], f["collisions"])
+         for g, c, f in rows],
+    )  # fmt: skip
 
 
 def bus_run(
