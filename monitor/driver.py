@@ -276,7 +276,9 @@ class DriverSender(Fault):
         if stamp is None:
             return frames
         inp = self.script.input(period * self.period)
-        frame = self._codec.encode("DriverInput", signals_of(inp, float(stamp)))
+        # the CRC covers the stamp's epoch: the period's instant (else epoch 0, refused
+        # after the first 65.536 s of the time base, and at once on the wall clock)
+        frame = self._codec.encode("DriverInput", signals_of(inp, float(stamp)), sampled=self.at)
         return [*frames, frame]
 
 
@@ -304,8 +306,8 @@ def send_script(bus: can.BusABC, drive: Script, duration: float, period: float =
         delay = start + k * period - time.monotonic()
         if delay > 0.0:
             time.sleep(delay)
-        inp = drive.input(k * period)
-        bus.send(codec.encode("DriverInput", signals_of(inp, stamp(time.time()))))
+        inp, now = drive.input(k * period), time.time()
+        bus.send(codec.encode("DriverInput", signals_of(inp, stamp(now)), sampled=now))
     return count
 
 

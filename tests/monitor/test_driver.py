@@ -9,6 +9,7 @@ EgoState), the sensor errors at the declared bounds (:func:`bus_world`).
 
 from __future__ import annotations
 
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -23,7 +24,7 @@ from safeacc.acc.comfort import figures
 from safeacc.acc.controller import Action, Script, script
 from safeacc.acc.machine import State
 from safeacc.acc.scenarios import Traffic, cut
-from safeacc.can_bridge import Codec, FrameError
+from safeacc.can_bridge import Codec, FrameError, stamp
 from safeacc.core.config import Config
 from safeacc.monitor import LockstepClock, Monitor, run_bus_sim
 from safeacc.monitor import faults as F
@@ -347,8 +348,24 @@ def test_script_text_and_real_time_sender() -> None:
         sent = send_script(tx, drive, 0.3, period=0.05)
         codec = Codec()
         frames = [rx.recv(1.0) for _ in range(sent)]
-    decoded = [input_of(codec.decode(f)) for f in frames if f is not None]
+    # The CRC covers the stamp's epoch on the wall clock (65.536-s wraps since 1970): a
+    # receiver on that clock accepts the frames (with epoch 0 it refused every one).
+    decoded = [input_of(codec.decode(f, now=time.time())) for f in frames if f is not None]
     assert sent == 7 and len(decoded) == sent and all(d.main_switch for d in decoded)
+
+
+@pytest.mark.parametrize("at", [0.25, 70.25, 1.8e9])
+def test_the_scripted_driver_stamps_its_frames_on_the_period_instant(at: float) -> None:
+    """bus-sim's driver: its DriverInput carries the EgoState's SampleTime, and its CRC the
+    epoch of the period's instant: accepted by a receiver at that instant, also after the
+    first wrap of the time base (70.25 s and the wall clock: refused before)."""
+    ego = Codec().encode("EgoState", {"Speed": 20.0, "Accel": 0.0, "SampleTime": stamp(at)},
+                         sampled=at)  # fmt: skip
+    sender = DriverSender(script=parse_script("0:main_on"))
+    frames = sender.apply(2, [ego], at)
+    checked = Codec().check(frames[-1], now=at)
+    assert checked.name == "DriverInput" and checked.signals["MainSwitch"] == 1
+    assert checked.signals["SampleTime"] == stamp(at)
 
 
 def test_hold_resume_and_cancel_on_the_bus() -> None:
