@@ -40,7 +40,12 @@ The vehicle's contract (the DBC's file comment), implemented at the granularity 
 period: a valid SpeedCommand is applied; when none has arrived within
 ``monitor.command_timeout`` of the last one (real time: by the last arrival plus the
 timeout; lock-step: the period's command is missing) the vehicle brakes at
-``safe.emergency_brake`` for that period, and until a valid command arrives again.
+``safe.emergency_brake`` for that period, and until a valid command arrives again.  In
+real time a period whose command has not come when bus-sim stops waiting for it (0.9
+period after sending its frames), while the last one is younger than the timeout,
+keeps the last request (``held_periods``): until 2026-12-25 it braked, which on the
+vcan guest's 0.25-s timeout came before the contract's and let one late command set the
+monitor's FaultModel (the braking it had not asked for).
 Frames from the monitor are decoded with bus-sim's own :class:`can_bridge.Codec`
 (refused ones are counted and ignored).
 """
@@ -59,7 +64,7 @@ from typing import Any
 import can
 import numpy as np
 
-from safeacc.can_bridge import Codec, FrameError, signal, stamp
+from safeacc.can_bridge import Codec, FrameError, database, signal, stamp
 from safeacc.control.interface import Command, Observation
 from safeacc.core import model
 from safeacc.core.config import Config, validate
@@ -234,6 +239,9 @@ class BusSimStats:
     missing_commands: int = 0
     fallback_periods: int = 0
     """Periods braking at the vehicle's own fallback (no valid command in time)."""
+    held_periods: int = 0
+    """Real time: periods without a new command, the last one younger than
+    ``command_timeout``: the vehicle kept its request (the contract)."""
     late_frames: int = 0
     """SpeedCommands that arrived after their period's deadline (real time)."""
     relocks: int = 0
@@ -241,6 +249,20 @@ class BusSimStats:
     restarted monitor, a standby that took over)."""
     rejected: dict[str, int] = field(default_factory=dict)
     """Frames from the bus that bus-sim's codec refused, by reason."""
+
+
+def monitor_messages() -> tuple[str, ...]:
+    """The messages the monitor sends (the DBC's sender MONITOR), whose alive counters
+    bus-sim supervises."""
+    return tuple(m.name for m in database().messages if "MONITOR" in m.senders)
+
+
+def keeps_last(deadline: float, last_arrival: float, timeout: float, braking: bool) -> bool:
+    """The vehicle's contract in real time for a period without a new command: True when
+    bus-sim stopped waiting (``deadline`` [s]) before ``timeout`` [s] had run out since
+    the ``last_arrival`` [s] of a command (the vehicle keeps applying it), False when it
+    had (it brakes) or when it is already ``braking`` at its fallback."""
+    return not braking and deadline < last_arrival + timeout
 
 
 class BusSim:
@@ -309,12 +331,13 @@ class BusSim:
         self._last_accel = 0.0
         self._last_arrival = -math.inf
         self._fallback = False
+        self._last_command: Command | None = None  # the last applied (a hold keeps it)
 
     def reset(self) -> None:
         """Start a new run (called by :func:`safeacc.simulate`)."""
         self.records, self.stats, self._rejected = [], BusSimStats(), Counter()
         self._k, self._last_accel, self._fallback = 0, 0.0, False
-        self._last_arrival = -math.inf
+        self._last_arrival, self._last_command = -math.inf, None
         self._late_run = 0
         self._sensors = _BusSensors(self._errors)
         for fault in self._faults:
@@ -338,17 +361,34 @@ class BusSim:
             arrived = mono - min(max(age, 0.0), 1.0)
             if now is not None:  # the monitor's answer: lock-step, just after the instant
                 self._log(msg, now + 1e-4 if self._clock is not None else msg.timestamp)
+            # A stamped frame (another node's DriverInput) is checked against the epoch of
+            # the run's instant: lock-step, the period's; real time, the wall clock's.
+            at = now if self._clock is not None else time.time()
             try:
-                signals = self._codec.decode(msg)
+                signals = self._codec.decode(msg, now=at)
             except FrameError as exc:
                 self._rejected[exc.reason.value] += 1
+                log.debug(event("frame_refused", id=hex(msg.arbitration_id),
+                                reason=exc.reason.value, detail=str(exc)))  # fmt: skip
                 continue
             name = self._codec.database.get_message_by_frame_id(msg.arbitration_id).name
             return name, signals, arrived
 
+    def _start_links(self) -> None:
+        """Real time, before the lock: decode and drop what the socket holds from before the
+        drive, then forget the monitor's alive counters, so that its next frames are taken
+        with any counter (E2E at start-up).  The monitor sends from its own start, and
+        bus-sim's start in a slow guest takes seconds, in which a full socket buffer drops
+        frames: a backlog across such a drop left the references before the gap, and every
+        later frame of each message read COUNTER_SKIPPED until the 4-bit counter came
+        round (1.3 s; until 2026-12-25, 14-37 frames a run in the guest)."""
+        self._drain()
+        for name in monitor_messages():
+            self._codec.reset(name)
+
     def _lock_phase(self) -> None:
         """Real time: put the first sensor send ``LEAD_TIME`` periods before a monitor tick."""
-        self._drain()
+        self._start_links()
         deadline = time.monotonic() + self._start_timeout
         period = self.config.control.period
         while (frame := self._recv(deadline)) is not None:
@@ -497,6 +537,11 @@ class BusSim:
                 log.warning(event("monitor_late", period=k))  # a monitor still in its period
             deadline = time.monotonic() + ANSWER_GRACE
         command, status, arrived = self._answer(deadline, at)
+        held = (
+            command is None
+            and self._clock is None
+            and keeps_last(deadline, self._last_arrival, self._timeout, self._fallback)
+        )
         if command is not None:
             self._last_arrival = arrived
         self.records.append(
@@ -506,12 +551,18 @@ class BusSim:
                 command=command,
                 status=status,
                 round_trip=arrived - sent_at if command is not None else None,
-                fallback=command is None,
+                fallback=command is None and not held,
             )
         )
         self.stats.periods += 1
         self.stats.frames_sent += len(frames)
         self.stats.rejected = dict(self._rejected)
+        if held:
+            assert self._last_command is not None  # a command arrived (_last_arrival)
+            self.stats.missing_commands += 1
+            self.stats.held_periods += 1
+            log.warning(event("command_missing", period=k, action="hold"))
+            return self._last_command
         return self._command(command, status)
 
     def _command(
@@ -520,10 +571,10 @@ class BusSim:
         status: dict[str, float | int | str] | None,
     ) -> Command:
         if command is None:
-            # E2E after a timeout: the next valid command is taken with any counter (a
-            # monitor that restarted starts its counters again)
-            self._codec.reset("SpeedCommand")
-            self._codec.reset("MonitorStatus")
+            # E2E after a timeout: the monitor's next valid frames are taken with any
+            # counter (a monitor that restarted starts its counters again)
+            for name in monitor_messages():
+                self._codec.reset(name)
             self.stats.missing_commands += 1
             self.stats.fallback_periods += 1
             self._fallback = True
@@ -534,7 +585,7 @@ class BusSim:
         self._last_accel = float(command["AccelRequest"])
         mode = str(command["Mode"])
         faults = {k: int(v) for k, v in (status or {}).items() if k.startswith("Fault")}
-        return Command(
+        self._last_command = Command(
             target_speed=float(command["TargetSpeed"]),
             accel_request=self._last_accel,
             mode=mode.lower(),
@@ -545,6 +596,7 @@ class BusSim:
             solver_ok=not faults.get("FaultMpc", 0),
             diagnostics={"faults": faults},
         )
+        return self._last_command
 
 
 def run_bus_sim(

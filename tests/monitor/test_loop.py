@@ -31,12 +31,13 @@ from safeacc.control.interface import Observation
 from safeacc.core.config import Config, ConfigError
 from safeacc.monitor import LockstepClock, Monitor, MonitorOptions, run_bus_sim
 from safeacc.monitor import faults as F
-from safeacc.monitor.bus_sim import BusErrors
+from safeacc.monitor.bus_sim import BusErrors, BusSim, keeps_last, monitor_messages
 from safeacc.monitor.loop import PeriodRecord
 from safeacc.monitor.outputs import FAULT_BITS
 from safeacc.sim.scenarios import Scenario, sinusoid, sudden_brake
 from safeacc.sim.simulation import Trace, simulate
 from safeacc.sim.world import World
+from tests.can_bridge.test_can_bridge import SAMPLES
 
 CONFIG = Config()
 BRAKE = CONFIG.safe.emergency_brake
@@ -556,3 +557,56 @@ def test_a_decision_on_an_old_frame_reaches_the_emergency_rate() -> None:
     assert all(b2 < b1 for b1, b2 in itertools.pairwise(bounds))
     d = SafeController(CONFIG).decide(obs, None, age=2.0)
     assert d.emergency and float(d.v_max) == 0.0 and float(d.accel) == -BRAKE
+
+
+@pytest.mark.parametrize(
+    ("timeout", "deadline", "braking", "keeps"),
+    [
+        (0.25, 10.09, False, True),  # the guest's contract: the last command still holds
+        (0.25, 10.25, False, False),  # waited the whole timeout: brake
+        (0.11, 10.11, False, False),  # the defaults: bus-sim waits until the timeout
+        (0.25, 10.09, True, False),  # braking at the fallback already: until a command
+    ],
+)
+def test_a_late_command_keeps_the_last_request_within_the_timeout(
+    timeout: float, deadline: float, braking: bool, keeps: bool
+) -> None:
+    """bus-sim in real time, a period without a new command, the last one arrived at
+    10.0 s: the vehicle keeps applying it while the contract's ``command_timeout`` has not
+    run out when bus-sim stops waiting (``deadline``), and brakes once it has."""
+    assert keeps_last(deadline, 10.0, timeout, braking) is keeps
+
+
+def test_bus_sim_starts_the_monitors_links_after_its_backlog() -> None:
+    """bus-sim in real time, before its lock: the socket holds the monitor's frames from
+    before the drive, across a drop (a full socket buffer while bus-sim started in a slow
+    guest: counters 0-7, then 11-12).  Its next frames (13) are taken, and nothing
+    after the backlog is refused; before, the references stayed at 7 and every frame of
+    each message read COUNTER_SKIPPED until the counter came round (1.3 s)."""
+    assert set(monitor_messages()) == {"SpeedCommand", "MonitorStatus", "AccStatus"}
+    name = channel()
+    monitor_bus = can.Bus(interface="virtual", channel=name)
+    sim_bus = can.Bus(interface="virtual", channel=name)
+    try:
+        sim = BusSim(sim_bus, CONFIG)
+        codec = Codec()
+        signals = {m: SAMPLES[m] for m in monitor_messages()}
+
+        def period(send: bool) -> None:
+            for message, values in signals.items():
+                frame = codec.encode(message, values)
+                if send:
+                    monitor_bus.send(frame)
+
+        for k in range(13):
+            period(send=k < 8 or k >= 11)  # 8, 9, 10 dropped
+        sim._start_links()
+        refused_before = sum(sim._rejected.values())
+        period(send=True)
+        got = [sim._recv(time.monotonic() + 5.0) for _ in signals]  # queued already
+        assert [g[0] for g in got if g is not None] == list(signals)
+        assert [g[1]["Counter"] for g in got if g is not None] == [13, 13, 13]
+        assert sum(sim._rejected.values()) == refused_before  # counted, the backlog's only
+    finally:
+        monitor_bus.shutdown()
+        sim_bus.shutdown()
