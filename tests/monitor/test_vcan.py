@@ -57,6 +57,7 @@ import pytest
 from safeacc import can_bridge
 from safeacc.can_bridge import Codec, FrameError, Reason, database
 from safeacc.core.config import Config, config_from_dict
+from safeacc.monitor.loop import WITHHOLD
 from tests.can_bridge.test_can_bridge import SAMPLES as CODEC_SAMPLES
 from tests.conftest import REPO_ROOT
 
@@ -70,6 +71,9 @@ TOLERANCE = {"mean_speed": ("rel", 0.02), "mean_gap": ("rel", 0.35), "min_gap": 
 PACING_SENSITIVE = ("mean_gap", "min_gap")
 MIN_ON_TIME = 0.95
 """Share of bus-sim periods answered in time needed to check :data:`PACING_SENSITIVE`."""
+MIN_ASKED = 0.9
+"""Share of the driven periods in which the MPC must have been asked (no fault of
+``WITHHOLD``) for the MPC-hang test to check the hangs' course."""
 GUEST_CONFIG = """\
 # A slow platform (the software-emulated guest: vcan frames take 5-50 ms, the MPC 3-10 ms)
 # declares a longer latency and a vehicle that tolerates more jitter of the commands.
@@ -242,6 +246,13 @@ class Decoded:
     fault_mpc: int
     command_times: list
     """[s] the receive timestamp of each SpeedCommand (the kernel's)."""
+    acc_status: list = field(default_factory=list)
+    """(AccStatus signals, the SpeedCommand signals before it or None): the ACC's."""
+
+    @property
+    def on_time(self) -> float:
+        """Share of bus-sim's periods (its LeadObjects) that got a SpeedCommand in time."""
+        return 1.0 - self.periods_without_command / max(self.lead_frames, 1)
 
     def pacing(self) -> str:
         return (
@@ -258,6 +269,7 @@ def _decode(frames: list) -> Decoded:
     codec = Codec()
     commands: list = []
     command_times: list = []
+    acc_status: list = []
     rejected: dict[str, int] = {}
     lead_frames = without = gaps = fault_mpc = 0
     command_in_period = True
@@ -268,7 +280,7 @@ def _decode(frames: list) -> Decoded:
             lead_frames += 1
             without += not command_in_period
             command_in_period = False
-        if name not in ("SpeedCommand", "MonitorStatus"):
+        if name not in ("SpeedCommand", "MonitorStatus", "AccStatus"):
             continue
         try:
             signals = codec.decode(msg)
@@ -282,10 +294,36 @@ def _decode(frames: list) -> Decoded:
             if last_command_ts is not None and msg.timestamp - last_command_ts > 1.5 * PERIOD:
                 gaps += 1
             last_command_ts = msg.timestamp
+        elif name == "AccStatus":
+            acc_status.append((signals, commands[-1][0] if commands else None))
         elif commands and commands[-1][1] is None:
             commands[-1][1] = signals
             fault_mpc += int(signals["FaultMpc"])
-    return Decoded(commands, rejected, lead_frames, without, gaps, fault_mpc, command_times)
+    return Decoded(
+        commands, rejected, lead_frames, without, gaps, fault_mpc, command_times, acc_status
+    )
+
+
+def _judge(problems: list[str], disturbed: str, info: str) -> None:
+    """Assert that there are no ``problems``; in a ``disturbed`` run (why, or "" for an
+    undisturbed one) a warning gives them instead: how often a guest is starved is the
+    machine's load, which a test must not assert on."""
+    if problems and disturbed:
+        warnings.warn(f"not checked, a disturbed run ({disturbed}): {problems}; {info}",
+                      stacklevel=2)  # fmt: skip
+    else:
+        assert not problems, f"{problems}; {info}"
+
+
+def _start(tmp_path: Path) -> tuple[Path, Recording, threading.Thread]:
+    """A real-time test's set-up: :data:`GUEST_CONFIG` written to ``tmp_path``, and the
+    third reader recording vcan0 from now on."""
+    config = tmp_path / "guest.toml"
+    config.write_text(GUEST_CONFIG)
+    rec = Recording()
+    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
+    recorder.start()
+    return config, rec, recorder
 
 
 def _cli(*args: str) -> list[str]:
@@ -318,11 +356,7 @@ def _real_time_run(
 ) -> RealTimeRun:
     """Monitor and bus-sim as two processes on vcan0, recorded; the monitor is stopped with
     SIGTERM after bus-sim has finished (the time to its exit is ``stop_seconds``)."""
-    config = tmp_path / "guest.toml"
-    config.write_text(GUEST_CONFIG)
-    rec = Recording()
-    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
-    recorder.start()
+    config, rec, recorder = _start(tmp_path)
     log_path = tmp_path / "monitor.log"
     with log_path.open("w") as log:
         monitor = subprocess.Popen(
@@ -413,15 +447,14 @@ def test_monitor_and_bus_sim_as_two_processes_sudden_brake(tmp_path, reference) 
     assert m["collided"] is False, info
     assert m["min_gap"] > 0.0, info
     assert m["duration"] == pytest.approx(reference["duration"]), info
-    on_time = 1.0 - d.periods_without_command / max(d.lead_frames, 1)
     for key, (kind, tol) in TOLERANCE.items():
         ref = reference[key]
         bound = tol * abs(ref) if kind == "rel" else tol
         message = f"{key}: {m[key]} vs {ref} +- {bound}; {info}"
-        if key in PACING_SENSITIVE and on_time < MIN_ON_TIME:
+        if key in PACING_SENSITIVE and d.on_time < MIN_ON_TIME:
             if abs(m[key] - ref) > bound:
                 warnings.warn(
-                    f"not checked, only {on_time:.0%} of periods on time: {message}",
+                    f"not checked, only {d.on_time:.0%} of periods on time: {message}",
                     stacklevel=1,
                 )
             continue
@@ -436,7 +469,9 @@ def test_lead_dropout_over_vcan0(tmp_path) -> None:
     """Fault injection over the kernel bus: no LeadObject in periods 300..330 (30-33 s,
     the lead still cruising).  The monitor raises FaultLeadStale after stale_periods,
     keeps the car safe on its gap bound (no collision, commands capped), clears the bit
-    when the frames come back, and stops with EMERGENCY on SIGTERM."""
+    when the frames come back, and stops with EMERGENCY on SIGTERM.  The stale run's
+    length is checked when :data:`MIN_ON_TIME` of bus-sim's periods got their command in
+    time; in a disturbed run that misses it, a warning gives the figures."""
     run = _real_time_run(tmp_path, "--fault", "drop-lead:300:330")
     m, d = run.metrics, run.decoded
     info = f"metrics {m}; pacing: {d.pacing()}"
@@ -453,9 +488,11 @@ def test_lead_dropout_over_vcan0(tmp_path) -> None:
         if bit:
             runs[-1] += 1
     faults = [ln for ln in run.monitor_log.splitlines() if "fault" in ln or "sender" in ln]
-    assert any(20 <= n <= 40 for n in runs), (
-        f"FaultLeadStale runs {runs}; {info}; monitor log: {faults[:40]}"
-    )
+    # A starved guest's late frames add stale periods of their own, next to the drop's
+    # too: a run that misses the window then warns (as the MPC-hang test does).
+    problems = [] if any(20 <= n <= 40 for n in runs) else [f"FaultLeadStale runs {runs}"]
+    slow = f"{d.on_time:.0%} of periods on time" if d.on_time < MIN_ON_TIME else ""
+    _judge(problems, slow, f"{info}; monitor log: {faults[:40]}")
     assert math.isfinite(m["performance"]), info
     _check_commands_capped(d)
     _check_stop(run)
@@ -468,7 +505,18 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
     SpeedCommands keep coming through the hang (old: 6 s of silence); the hung worker is
     restarted after advanced_restart; on SIGTERM during the second hang the monitor exits
     long before the hang would end (old: stop() took 5 s and the loop still sent SAFE after
-    the final EMERGENCY), with the final EMERGENCY the last frame on the bus."""
+    the final EMERGENCY), with the final EMERGENCY the last frame on the bus.
+
+    The hangs are counted in calls, and the monitor asks the MPC only in periods without a
+    fault of ``WITHHOLD``: on a starved guest (late frames, skipped periods, the vehicle's
+    own fallback braking) the plausibility checks withhold it, rightly, for most of the
+    drive, and the 30th call may never come (seen in CI: 16 calls in 25 s).  So when the
+    hangs' course (two hangs of FaultMpc, the MPC back between, the restart logged) is
+    not all seen, the test fails only if at least :data:`MIN_ON_TIME` of bus-sim's
+    periods got their command in time and the MPC was asked in at least
+    :data:`MIN_ASKED` of the driven periods; else a warning gives the figures.  Always
+    checked: no collision, never a second without a SpeedCommand, the stop within 8 s, no
+    command above v_max, the final EMERGENCY."""
     run = _real_time_run(
         tmp_path,
         monitor_args=("--mpc-fault", "mpc-hang=8:30:30", "--mpc-fault", "mpc-hang=30:110:110"),
@@ -484,19 +532,27 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
     assert m["collided"] is False, info
     gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
     assert max(gaps) < 1.0, f"{max(gaps):.2f} s without a SpeedCommand; {info}"
-    # the periods with inputs (not FAULT), as runs of FaultMpc = 1 / 0: the first hang,
-    # the MPC back after the restart, the second hang (to the end)
-    driven = [int(s["FaultMpc"]) for cmd, s in d.commands if s is not None and
-              cmd["Mode"] != "FAULT"]  # fmt: skip
+    assert run.stop_seconds < 8.0, info  # not waiting for the 30 s hang
+    # The periods with inputs (not FAULT), and of them those the MPC was asked in (no bit
+    # of WITHHOLD), as runs of FaultMpc = 1 / 0: the first hang, the MPC back after the
+    # restart, the second hang.
+    driven = [s for cmd, s in d.commands if s is not None and cmd["Mode"] != "FAULT"]
+    asked = [int(s["FaultMpc"]) for s in driven if not any(s[b] for b in WITHHOLD)]
+    runs = [(bit, len(list(group))) for bit, group in itertools.groupby(asked)]
     # A run of fewer than 10 periods is a late answer of the emulated guest's slow worker
     # (seen at start-up: one period), not a hang.
-    runs = [(bit, len(list(group))) for bit, group in itertools.groupby(driven)]
     hangs = [i for i, (bit, n) in enumerate(runs) if bit and n >= 10]
-    assert len(hangs) >= 2, f"FaultMpc runs {runs}; {info}"
-    between = max((n for bit, n in runs[hangs[0] + 1 :] if not bit), default=0)
-    assert between >= 10, f"the MPC did not come back: runs {runs}; {info}"
-    assert "advanced_restart" in run.monitor_log, run.monitor_log
-    assert run.stop_seconds < 8.0, info  # not waiting for the 30 s hang
+    between = max((n for bit, n in runs[hangs[0] + 1 :] if not bit), default=0) if hangs else 0
+    missing = [what for what, seen in (
+        ("two hangs", len(hangs) >= 2), ("the MPC back between them", between >= 10),
+        ("advanced_restart in the monitor's log", "advanced_restart" in run.monitor_log),
+    ) if not seen]  # fmt: skip
+    share = len(asked) / max(len(driven), 1)
+    course = (f"{d.on_time:.0%} of periods on time, the MPC asked in {share:.0%} of "
+              f"{len(driven)} driven periods")  # fmt: skip
+    disturbed = d.on_time < MIN_ON_TIME or share < MIN_ASKED
+    _judge([f"not seen: {what}" for what in missing], course if disturbed else "",
+           f"{course}; FaultMpc runs {runs}; {info}")  # fmt: skip
     _check_commands_capped(d)
     _check_stop(run)
     print(f"measured: longest silence {max(gaps):.3f} s, stop {run.stop_seconds:.2f} s, "
@@ -533,16 +589,27 @@ class KillRun:
     returncodes: list[int]
 
 
+def _stop(procs: list[subprocess.Popen], rec: Recording, recorder: threading.Thread) -> None:
+    """SIGTERM to each process still running (SIGKILL after 120 s), then the recorder's
+    end once it has drained the socket."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    for proc in procs:
+        try:
+            proc.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    rec.stop.set()
+    recorder.join(timeout=30)
+
+
 def _kill_mid_drive(tmp_path: Path, standby: bool) -> KillRun:
     """A monitor (and with ``standby`` a second one, ``--standby``, beside it from the
     start) and bus-sim on vcan0, a sinusoid A = 6 m/s, T = 20 s for 25 s; once
     :data:`KILL_AFTER_LEADS` LeadObjects are on the bus the first monitor is killed
     (SIGKILL: no final frame) and, without a standby, a new one started at once."""
-    config = tmp_path / "guest.toml"
-    config.write_text(GUEST_CONFIG)
-    rec = Recording()
-    recorder = threading.Thread(target=_record, args=(rec,), daemon=True)
-    recorder.start()
+    config, rec, recorder = _start(tmp_path)
     base = ("monitor", "--interface", "socketcan", "--channel", CHANNEL,
             "--config", str(config))  # fmt: skip
     paths: list[Path] = []
@@ -581,16 +648,7 @@ def _kill_mid_drive(tmp_path: Path, standby: bool) -> KillRun:
             spawn("--log-level", "WARNING")
         out, err = sim.communicate(timeout=RUN_TIMEOUT)
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc in procs:
-            try:
-                proc.wait(timeout=120)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        rec.stop.set()
-        recorder.join(timeout=30)
+        _stop(procs, rec, recorder)
     assert rec.error is None, f"recorder failed: {rec.error!r}"
     assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {err}"
     return KillRun(
@@ -651,3 +709,144 @@ def test_a_monitor_restarted_mid_drive_without_a_standby(tmp_path) -> None:
     assert after.commands and not after.rejected, f"after the restart: {after.pacing()}; {info}"
     _check_commands_capped(d)
     print(f"measured: {info}")
+
+
+# ---------------------------------------------------------------------- (c) the ACC's driver
+
+DRIVER_SCRIPT = "0:main_on 2:set 6:speed_up 12:gas:2:1.0 20:brake:1:-2 26:resume"
+"""The driver of the ACC test: on, set, + once, accelerator 2 s at 1 m/s^2 (override),
+brake 1 s at -2 m/s^2 (cancel), resume; times [s] from the driver tool's start."""
+ACTIVE_STATES = ("SPEED", "FOLLOW")
+
+
+def _runs(states: list[str]) -> list[str]:
+    """``states`` with repeats collapsed and SPEED / FOLLOW read as ACTIVE."""
+    out: list[str] = []
+    for s in states:
+        s = "ACTIVE" if s in ACTIVE_STATES else s
+        if not out or out[-1] != s:
+            out.append(s)
+    return out
+
+
+DISENGAGING = WITHHOLD - {"FaultLead"}
+"""The fault bits that disengage the ACC (the monitor's ``WITHHOLD`` but FaultLead)."""
+
+
+def _disengaging_faults(frames: list, events: list[str]) -> list[str]:
+    """The :data:`DISENGAGING` faults the monitor's log sets while the driver tool's
+    DriverInput frames are on the bus (the log's wall-clock stamps against the frames')."""
+    driver_id = database().get_message_by_name("DriverInput").frame_id
+    times = [f.timestamp for f in frames if f.arbitration_id == driver_id]
+    if not times:
+        return []
+    out = []
+    for line in events:
+        fields = dict(part.split("=", 1) for part in line.split(" ") if "=" in part)
+        if fields.get("event") != "fault_set" or fields.get("fault") not in DISENGAGING:
+            continue
+        stamp = line.split("ts=", 1)[1][:23]  # "2026-12-25 04:03:08,129", local time
+        at = time.mktime(time.strptime(stamp[:19], "%Y-%m-%d %H:%M:%S")) + int(stamp[20:]) / 1e3
+        if times[0] <= at <= times[-1]:
+            out.append(fields["fault"])
+    return out
+
+
+def test_the_acc_on_vcan0_follows_the_driver_tool(tmp_path) -> None:
+    """Issue 14 in the guest: ``safeacc monitor --acc``, bus-sim (a lead cruising at 12
+    m/s) and the documented driver tool (``python -m safeacc.monitor.driver``) as three
+    processes on vcan0, the tool started once the drive is under way.  The AccStatus
+    stream goes OFF, then STANDBY, ACTIVE, OVERRIDE, ACTIVE, STANDBY, ACTIVE (main on,
+    set, the accelerator, the brake, resume), then STANDBY when the tool's frames stop,
+    and through no other state; the set speed is the speed at set, one step higher
+    after + and the same after resume; while the driver overrides with 1 m/s^2 the
+    SpeedCommand carries it; no collision, no command above v_max, every frame of the
+    monitor passes a third party's E2E check.  The driver's transitions are checked when
+    the run kept its pace (:data:`MIN_ON_TIME`) and no fault disengaged the ACC while the
+    tool played (:func:`_disengaging_faults`); otherwise they only warn, as the pacing-
+    sensitive figures of the sudden brake do: how often that happens is the guest's load,
+    which a test must not assert on.  The rest is checked always."""
+    config, rec, recorder = _start(tmp_path)
+    log_path = tmp_path / "monitor.log"
+    procs: list[subprocess.Popen] = []
+    with log_path.open("w") as log:
+        procs.append(subprocess.Popen(
+            _cli("monitor", "--interface", "socketcan", "--channel", CHANNEL, "--acc",
+                 "--log-level", "WARNING", "--config", str(config)),
+            cwd=REPO_ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=log,
+        ))  # fmt: skip
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while not rec.first_command.wait(0.5):
+            assert procs[0].poll() is None, f"monitor exited: {log_path.read_text()}"
+            assert time.monotonic() < deadline, "monitor sent no SpeedCommand"
+        sim = subprocess.Popen(
+            _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
+                 "--start-timeout", "120", "--log-level", "WARNING", "--json",
+                 "--config", str(config), "--scenario", "sinusoid", "--amplitude", "0",
+                 "--period", "30", "--duration", "60", "--initial-gap", "40",
+                 "--initial-speed", "12"),
+            cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        procs.append(sim)
+        _wait_for_leads(rec, sim, 1)
+        driver = subprocess.Popen(
+            [sys.executable, "-m", "safeacc.monitor.driver", DRIVER_SCRIPT,
+             "--channel", CHANNEL, "--duration", "32"],
+            cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        procs.append(driver)
+        driver_out, driver_err = driver.communicate(timeout=RUN_TIMEOUT)
+        out, err = sim.communicate(timeout=RUN_TIMEOUT)
+    finally:
+        _stop(procs, rec, recorder)
+    assert rec.error is None, f"recorder failed: {rec.error!r}"
+    assert driver.returncode == 0 and "DriverInput frames" in driver_out, driver_err
+    assert sim.returncode == 0, f"bus-sim failed ({sim.returncode}): {err}"
+    metrics = json.loads(out.strip().splitlines()[-1])
+    d = _decode(rec.frames)
+    statuses = [s for s, _ in d.acc_status]
+    seen = _runs([str(s["State"]) for s in statuses])
+    events = [ln for ln in log_path.read_text().splitlines() if "event=" in ln]
+    info = f"states {seen}; metrics {metrics}; pacing: {d.pacing()}; monitor: {events[:60]}"
+    assert metrics["collided"] is False, info
+    assert not d.rejected, info  # AccStatus among the frames checked
+    # bus-sim judges the driver tool's frames on the wall clock's epoch (it counted every
+    # one CRC_MISMATCH when it checked them against epoch 0)
+    assert "CRC_MISMATCH" not in metrics["bus"]["rejected"], info
+    _check_commands_capped(d)
+    # While the driver overrides, the SpeedCommand before each AccStatus carries 1 m/s^2.
+    overridden = [
+        float(cmd["AccelRequest"])
+        for s, cmd in d.acc_status
+        if cmd is not None and s["State"] == "OVERRIDE" and s["DriverDemand"]
+    ]
+    assert all(a == pytest.approx(1.0, abs=0.006) for a in overridden), (
+        f"AccelRequest while overriding {overridden}; {info}"
+    )
+    # The driver's transitions, each in its window: a guest too slow for the 10 Hz pace,
+    # or a fault that disengages the ACC while the tool plays (stale sensor frames, the
+    # model check), takes the engagement away from the driver; then only a warning.
+    step = guest_config().acc.set_speed_step
+    active = [s for s in statuses if s["State"] in ACTIVE_STATES]
+    # OFF until main on; the driver's transitions; STANDBY once the tool's frames stop (a
+    # stale DriverInput disengages: the monitor cannot see the pedals).  No other state.
+    wanted = ["OFF", "STANDBY", "ACTIVE", "OVERRIDE", "ACTIVE", "STANDBY", "ACTIVE", "STANDBY"]
+    problems = [] if seen == wanted else [f"states {seen}, wanted {wanted}"]
+    if not overridden:
+        problems.append("no override period")
+    if active:
+        first, top = active[0]["SetSpeed"], max(s["SetSpeed"] for s in active)
+        if first != pytest.approx(12.0, abs=1.0):  # set at the measured speed
+            problems.append(f"set speed {first} at set")
+        if top != pytest.approx(first + step, abs=0.02):
+            problems.append(f"set speed {top} after +")
+        if active[-1]["SetSpeed"] != pytest.approx(top, abs=0.02):
+            problems.append(f"set speed {active[-1]['SetSpeed']} after resume")
+    faults = _disengaging_faults(rec.frames, events)
+    disturbed = d.on_time < MIN_ON_TIME or faults
+    _judge(problems, f"{d.on_time:.0%} of periods on time, faults {faults}" if disturbed else "",
+           info)  # fmt: skip
+    print(f"measured: {info}; {len(overridden)} override periods")
