@@ -42,7 +42,11 @@ Two wall-clock figures (real time on the machine as it is; never asserted by a t
 * ``--start N``: N fresh Python processes, each imports the monitor, starts it on the
   wall clock on a virtual bus with a sender of LeadObject and EgoState every 50 ms, and
   reports the time from the process's spawn to its first SpeedCommand and to its first
-  decided one (not FAULT), and the import time;
+  decided one (not FAULT), and the import time.  Two baselines, spawned in the same
+  rounds (each round one process of each kind, in turn): ``python``, the interpreter
+  alone (spawn -> its first statement), and ``python-can``, the least a monitor on
+  python-can can do (spawn -> the return of one ``send`` on a virtual bus, after
+  ``import can``); the ratios are the monitor's first command over each;
 * ``--flood RATE``: the monitor on the wall clock for ``--seconds`` with the sensor frames
   every period, first without a flood, then with RATE frames/s of other ids (0x700-0x7FF,
   8 zero bytes) on the same bus: the intervals between SpeedCommands (p50, p99, p99.9,
@@ -73,6 +77,7 @@ import sys
 import time
 import uuid
 from collections.abc import Sequence
+from typing import Any
 
 import can
 import numpy as np
@@ -304,26 +309,82 @@ if __name__ == "__main__":
 """
 
 
-def start_times(runs: int) -> dict[str, object]:
-    """``--start``: spawn -> first command of ``runs`` fresh processes (module docstring)."""
-    import os
+PYTHON_CHILD = """
+import sys, time
+print(time.time() - float(sys.argv[1]))
+"""
+"""``--start``'s first baseline: spawn -> the interpreter's first statement [s]."""
+
+CAN_CHILD = """
+import sys, time
+spawn = float(sys.argv[1])
+import can
+bus = can.Bus(interface="virtual", channel="start-baseline")
+bus.send(can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False))
+print(time.time() - spawn)
+bus.shutdown()
+"""
+"""``--start``'s second baseline: spawn -> the return of one ``send`` after ``import
+can`` on a virtual bus [s]: what a monitor on python-can cannot go below."""
+
+
+def _spawn(child: str) -> tuple[str, float]:
+    """Run ``child`` in a fresh interpreter with its spawn instant (``time.time()``) as
+    its argument; its last line of output and its CPU time [s] (user + system)."""
+    import resource
     import subprocess
 
-    rows = []
+    def cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
+    before, spawn = cpu(), time.time()
+    out = subprocess.run(
+        [sys.executable, "-c", child, repr(spawn)], capture_output=True, text=True,
+        check=True, timeout=120,
+    )  # fmt: skip
+    return out.stdout.strip().splitlines()[-1], cpu() - before
+
+
+def _spread(values: Sequence[float]) -> dict[str, float]:
+    return {"median": float(np.median(values)), "max": float(max(values))}
+
+
+def start_times(runs: int) -> dict[str, Any]:
+    """``--start``: spawn -> first command of ``runs`` fresh processes, and the two
+    baselines spawned in the same rounds (module docstring)."""
+    import os
+
+    load = os.getloadavg()
+    rows: list[dict[str, float]] = []
+    python: list[float] = []
+    bare_can: list[float] = []
+    cpu: dict[str, list[float]] = {"monitor": [], "python": [], "can_send": []}
     for _ in range(runs):
-        spawn = time.time()
-        out = subprocess.run(
-            [sys.executable, "-c", START_CHILD, repr(spawn)], capture_output=True, text=True,
-            check=True, timeout=120,
-        )  # fmt: skip
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        line, used = _spawn(START_CHILD)
+        rows.append(json.loads(line))
+        cpu["monitor"].append(used)
+        line, used = _spawn(PYTHON_CHILD)
+        python.append(float(line))
+        cpu["python"].append(used)
+        line, used = _spawn(CAN_CHILD)
+        bare_can.append(float(line))
+        cpu["can_send"].append(used)
     keys = ("import_s", "start_s", "first_command_s", "first_decided_s")
-    return {
+    out: dict[str, Any] = {
         "runs": runs,
-        "load_average": os.getloadavg(),
-        **{k: {"median": float(np.median([r[k] for r in rows])),
-               "max": float(max(r[k] for r in rows))} for k in keys},
-    }  # fmt: skip
+        "load_average": load,
+        "load_average_end": os.getloadavg(),
+        **{k: _spread([r[k] for r in rows]) for k in keys},
+        "baseline_python_s": _spread(python),
+        "baseline_can_send_s": _spread(bare_can),
+        # the whole child's CPU: the monitor's runs on until its first decided command
+        "cpu_s": {k: _spread(v) for k, v in cpu.items()},
+    }
+    first = float(np.median([r["first_command_s"] for r in rows]))
+    out["first_command_over_python"] = first / float(np.median(python))
+    out["first_command_over_can_send"] = first / float(np.median(bare_can))
+    return out
 
 
 FLOOD_CHILD = """
