@@ -347,6 +347,7 @@ def _spawn(child: str) -> tuple[str, float]:
 
 
 def _spread(values: Sequence[float]) -> dict[str, float]:
+    """The median and the largest of ``values``."""
     return {"median": float(np.median(values)), "max": float(max(values))}
 
 
@@ -355,23 +356,21 @@ def start_times(runs: int) -> dict[str, Any]:
     baselines spawned in the same rounds (module docstring)."""
     import os
 
+    children = {"monitor": START_CHILD, "python": PYTHON_CHILD, "can_send": CAN_CHILD}
+    lines: dict[str, list[str]] = {kind: [] for kind in children}
+    cpu: dict[str, list[float]] = {kind: [] for kind in children}
     load = os.getloadavg()
-    rows: list[dict[str, float]] = []
-    python: list[float] = []
-    bare_can: list[float] = []
-    cpu: dict[str, list[float]] = {"monitor": [], "python": [], "can_send": []}
     for _ in range(runs):
-        line, used = _spawn(START_CHILD)
-        rows.append(json.loads(line))
-        cpu["monitor"].append(used)
-        line, used = _spawn(PYTHON_CHILD)
-        python.append(float(line))
-        cpu["python"].append(used)
-        line, used = _spawn(CAN_CHILD)
-        bare_can.append(float(line))
-        cpu["can_send"].append(used)
+        for kind, child in children.items():
+            line, used = _spawn(child)
+            lines[kind].append(line)
+            cpu[kind].append(used)
+    rows = [json.loads(line) for line in lines["monitor"]]
+    python = [float(line) for line in lines["python"]]
+    bare_can = [float(line) for line in lines["can_send"]]
+    first = float(np.median([r["first_command_s"] for r in rows]))
     keys = ("import_s", "start_s", "first_command_s", "first_decided_s")
-    out: dict[str, Any] = {
+    return {
         "runs": runs,
         "load_average": load,
         "load_average_end": os.getloadavg(),
@@ -379,12 +378,10 @@ def start_times(runs: int) -> dict[str, Any]:
         "baseline_python_s": _spread(python),
         "baseline_can_send_s": _spread(bare_can),
         # the whole child's CPU: the monitor's runs on until its first decided command
-        "cpu_s": {k: _spread(v) for k, v in cpu.items()},
+        "cpu_s": {kind: _spread(v) for kind, v in cpu.items()},
+        "first_command_over_python": first / float(np.median(python)),
+        "first_command_over_can_send": first / float(np.median(bare_can)),
     }
-    first = float(np.median([r["first_command_s"] for r in rows]))
-    out["first_command_over_python"] = first / float(np.median(python))
-    out["first_command_over_can_send"] = first / float(np.median(bare_can))
-    return out
 
 
 FLOOD_CHILD = """
