@@ -231,6 +231,18 @@ class _Process:
             self.proc.join(0.05)
 
 
+def _discard(worker: _Process | None) -> None:
+    """Kill a worker that was started after a stop (in a background thread).  A failure
+    then (the interpreter may be exiting) is logged at DEBUG: nobody waits for it, and a
+    thread that raised would print a traceback."""
+    if worker is None:
+        return
+    try:
+        worker.kill()
+    except Exception as exc:  # whatever closing a pipe or a process raises at exit
+        log.debug(event("advanced_discard_failed", error=repr(exc)))
+
+
 @dataclass
 class _InFlight:
     """An observation sent to the worker whose answer the loop has not used."""
@@ -275,6 +287,8 @@ class AdvancedWorker:
         self._restarting = False
         self._starting = False
         self.restarts = 0
+        self.start_error = ""
+        """Why the last worker could not be started in the background ("" if it could)."""
 
     def start(
         self,
@@ -303,12 +317,12 @@ class AdvancedWorker:
                     with self._lock:
                         if not self._starting:
                             return  # stopped meanwhile
-                worker = _Process(self._factory, 0, self.virtual)
+                worker = self._spawn(0)
                 with self._lock:
                     if self._starting:
                         self._worker, self._starting = worker, False
                         return
-                worker.kill()  # stopped meanwhile
+                _discard(worker)  # stopped meanwhile
 
             threading.Thread(target=run, name="safeacc-advanced-start", daemon=True).start()
             return
@@ -317,6 +331,22 @@ class AdvancedWorker:
             reason = self._worker.failed or f"not ready within {timeout} s"
             self.stop()
             raise RuntimeError(f"the advanced controller's worker did not start: {reason}")
+
+    def _spawn(self, first_call: int) -> _Process | None:
+        """A new worker process (in a background thread), or None when none can be started
+        (``multiprocessing`` raised: no memory, no processes left, or the interpreter
+        exiting after a stop): then :meth:`propose` answers "dead" with the reason,
+        logged unless the worker was stopped meanwhile, and the proved layer drives.  A
+        thread that raised would print a traceback and leave the state "starting"."""
+        try:
+            return _Process(self._factory, first_call, self.virtual)
+        except Exception as exc:  # whatever Process.start raises: the monitor runs on
+            with self._lock:
+                wanted = self._starting or self._restarting
+                self.start_error = repr(exc)
+            if wanted:
+                log.error(event("advanced_start_failed", error=repr(exc)))
+            return None
 
     def stop(self) -> None:
         """Terminate the worker now (never waits for a solve)."""
@@ -339,14 +369,15 @@ class AdvancedWorker:
         def run() -> None:
             if old is not None:
                 old.kill()
-            new = _Process(self._factory, calls, self.virtual)
-            new.poll_ready(START_TIMEOUT)
+            new = self._spawn(calls)
+            if new is not None:
+                new.poll_ready(START_TIMEOUT)
             with self._lock:
                 if self._restarting:
                     self._worker = new
                     self._restarting = False
                     return
-            new.kill()  # stopped meanwhile
+            _discard(new)  # stopped meanwhile
 
         if self.virtual:
             run()
@@ -361,7 +392,9 @@ class AdvancedWorker:
             worker = self._worker
             if worker is None:
                 status = "starting" if self._starting else "dead"
-                return Proposal(None, "restarting" if self._restarting else status, None)
+                if self._restarting:
+                    return Proposal(None, "restarting", None)
+                return Proposal(None, status, None, self.start_error if status == "dead" else "")
         if not worker.ready and not worker.poll_ready(0.0):
             return Proposal(None, "dead" if worker.failed else "starting", None, worker.failed)
         try:

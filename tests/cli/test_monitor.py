@@ -93,7 +93,7 @@ def test_monitor_daemon_stops_cleanly_on_a_signal(sig: signal.Signals) -> None:
     b = Config().safe.emergency_brake
     assert "final_mode=EMERGENCY" in stop[0] and f"final_accel=-{b:g}" in stop[0]
     assert "periods=" in stop[0] and "logger=monitor" in stop[0]
-    assert "Traceback" not in rest
+    assert "Traceback" not in rest, rest  # the whole stderr: which thread raised
 
 
 def test_bus_sim_with_monitor_prints_json_metrics() -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
 import uuid
 from collections import Counter
@@ -34,8 +35,8 @@ from safeacc.control.controllers import MPCController
 from safeacc.control.interface import Observation
 from safeacc.core.config import Config, ConfigError
 from safeacc.core.model import Plant
+from safeacc.monitor import advanced, glue
 from safeacc.monitor import faults as F
-from safeacc.monitor import glue
 from safeacc.monitor.advanced import AdvancedWorker
 from safeacc.monitor.bus_sim import BusErrors, bus_world
 from safeacc.monitor.faults import values
@@ -1021,6 +1022,63 @@ def test_a_worker_started_in_the_background_is_starting_then_answers() -> None:
         assert status == "ok"
     finally:
         worker.stop()
+
+
+def _join_start_thread() -> None:
+    """Wait for the background start thread (a guard against a hang, not a timing)."""
+    for thread in threading.enumerate():
+        if thread.name == "safeacc-advanced-start":
+            thread.join(60.0)
+            assert not thread.is_alive()
+
+
+def test_a_background_start_that_raises_is_dead_with_the_reason(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``multiprocessing`` raising in the start thread (CI once: a SIGTERM while the
+    thread started the worker, a traceback on stderr): no exception leaves the thread,
+    the worker is "dead" with the reason, and it is logged."""
+    escaped: list[threading.ExceptHookArgs] = []
+    monkeypatch.setattr(threading, "excepthook", escaped.append)
+
+    def cannot(*_: object) -> None:
+        raise OSError("no processes left")
+
+    monkeypatch.setattr(advanced, "_Process", cannot)
+    worker = AdvancedWorker(base_factory(), restart_after=1.0)
+    with caplog.at_level("ERROR", logger="monitor.advanced"):
+        worker.start(wait=False)
+        _join_start_thread()
+    proposal = worker.propose(OBS, time.perf_counter(), 0.0)
+    assert proposal.status == "dead" and "no processes left" in proposal.detail
+    assert not escaped and "event=advanced_start_failed" in caplog.text
+    worker.stop()
+
+
+def test_a_background_start_that_raises_after_a_stop_is_silent(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The same failure after :meth:`AdvancedWorker.stop` (the interpreter exiting):
+    nothing escapes the thread and nothing is logged."""
+    escaped: list[threading.ExceptHookArgs] = []
+    monkeypatch.setattr(threading, "excepthook", escaped.append)
+    entered, release = threading.Event(), threading.Event()
+
+    def late(*_: object) -> None:
+        entered.set()
+        release.wait(60.0)
+        raise RuntimeError("the forkserver is gone")
+
+    monkeypatch.setattr(advanced, "_Process", late)
+    worker = AdvancedWorker(base_factory(), restart_after=1.0)
+    with caplog.at_level("ERROR", logger="monitor.advanced"):
+        worker.start(wait=False)
+        assert entered.wait(60.0)
+        worker.stop()
+        release.set()
+        _join_start_thread()
+    assert not escaped and "advanced_start_failed" not in caplog.text
+    assert worker.propose(OBS, time.perf_counter(), 0.0).status == "dead"
 
 
 def test_a_worker_that_cannot_start_is_an_error() -> None:
