@@ -71,6 +71,10 @@ TOLERANCE = {"mean_speed": ("rel", 0.02), "mean_gap": ("rel", 0.35), "min_gap": 
 PACING_SENSITIVE = ("mean_gap", "min_gap")
 MIN_ON_TIME = 0.95
 """Share of bus-sim periods answered in time needed to check :data:`PACING_SENSITIVE`."""
+STALL = 0.3
+"""[s] bus-sim's longest interval between LeadObjects (:attr:`Decoded.lead_stall`, 3
+periods) beyond which a real-time run counts as disturbed for the monitor's own silence:
+the guest stopped a process independent of the monitor that long."""
 MIN_ASKED = 0.9
 """Share of the driven periods in which the MPC must have been asked (no fault of
 ``WITHHOLD``) for the MPC-hang test to check the hangs' course."""
@@ -248,6 +252,15 @@ class Decoded:
     """[s] the receive timestamp of each SpeedCommand (the kernel's)."""
     acc_status: list = field(default_factory=list)
     """(AccStatus signals, the SpeedCommand signals before it or None): the ACC's."""
+    lead_times: list = field(default_factory=list)
+    """[s] the receive timestamp of each LeadObject (the kernel's)."""
+
+    @property
+    def lead_stall(self) -> float:
+        """[s] bus-sim's longest interval between two LeadObjects: it sends one every
+        period and waits for no monitor, so beyond a period this is how long the guest
+        stopped a process that does not depend on the monitor."""
+        return max((b - a for a, b in itertools.pairwise(self.lead_times)), default=0.0)
 
     @property
     def on_time(self) -> float:
@@ -271,6 +284,7 @@ def _decode(frames: list) -> Decoded:
     command_times: list = []
     acc_status: list = []
     rejected: dict[str, int] = {}
+    lead_times: list = []
     lead_frames = without = gaps = fault_mpc = 0
     command_in_period = True
     last_command_ts = None
@@ -278,6 +292,7 @@ def _decode(frames: list) -> Decoded:
         name = names.get(msg.arbitration_id)
         if name == "LeadObject":
             lead_frames += 1
+            lead_times.append(msg.timestamp)
             without += not command_in_period
             command_in_period = False
         if name not in ("SpeedCommand", "MonitorStatus", "AccStatus"):
@@ -300,8 +315,9 @@ def _decode(frames: list) -> Decoded:
             commands[-1][1] = signals
             fault_mpc += int(signals["FaultMpc"])
     return Decoded(
-        commands, rejected, lead_frames, without, gaps, fault_mpc, command_times, acc_status
-    )
+        commands, rejected, lead_frames, without, gaps, fault_mpc, command_times, acc_status,
+        lead_times,
+    )  # fmt: skip
 
 
 def _judge(problems: list[str], disturbed: str, info: str) -> None:
@@ -515,8 +531,11 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
     not all seen, the test fails only if at least :data:`MIN_ON_TIME` of bus-sim's
     periods got their command in time and the MPC was asked in at least
     :data:`MIN_ASKED` of the driven periods; else a warning gives the figures.  Always
-    checked: no collision, never a second without a SpeedCommand, the stop within 8 s, no
-    command above v_max, the final EMERGENCY."""
+    checked: no collision, the stop within 8 s, no command above v_max, the final
+    EMERGENCY; and never a second without a SpeedCommand unless bus-sim, which waits for
+    no monitor, was itself stopped :data:`STALL` or more (seen once on 2026-12-25, 1.28 s
+    of silence with the guest starved: then a warning; an MPC hang that blocked the loop
+    would be seconds of silence while bus-sim kept its pace)."""
     run = _real_time_run(
         tmp_path,
         monitor_args=("--mpc-fault", "mpc-hang=8:30:30", "--mpc-fault", "mpc-hang=30:110:110"),
@@ -531,7 +550,9 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
             f"bits {dict(bits)}; monitor log:\n{log_tail}")  # fmt: skip
     assert m["collided"] is False, info
     gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
-    assert max(gaps) < 1.0, f"{max(gaps):.2f} s without a SpeedCommand; {info}"
+    stalled = f"bus-sim itself stalled {d.lead_stall:.2f} s" if d.lead_stall >= STALL else ""
+    silence = [f"{max(gaps):.2f} s without a SpeedCommand"] if max(gaps) >= 1.0 else []
+    _judge(silence, stalled, info)
     assert run.stop_seconds < 8.0, info  # not waiting for the 30 s hang
     # The periods with inputs (not FAULT), and of them those the MPC was asked in (no bit
     # of WITHHOLD), as runs of FaultMpc = 1 / 0: the first hang, the MPC back after the
@@ -559,9 +580,12 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
           f"FaultMpc runs {runs}, {info}")  # fmt: skip
 
 
+RESTART_DRIVE = 40.0
+"""[s] the drive of the restart test without a standby: 30 s after the kill for the new
+process's start in the guest."""
 KILL_AFTER_LEADS = 100
 """The restart tests kill the monitor once bus-sim has sent this many LeadObjects (10 s
-into its 25 s drive)."""
+into its drive)."""
 
 
 def _wait_for_leads(rec: Recording, sim: subprocess.Popen, count: int) -> None:
@@ -604,11 +628,12 @@ def _stop(procs: list[subprocess.Popen], rec: Recording, recorder: threading.Thr
     recorder.join(timeout=30)
 
 
-def _kill_mid_drive(tmp_path: Path, standby: bool) -> KillRun:
+def _kill_mid_drive(tmp_path: Path, standby: bool, duration: float = 25.0) -> KillRun:
     """A monitor (and with ``standby`` a second one, ``--standby``, beside it from the
-    start) and bus-sim on vcan0, a sinusoid A = 6 m/s, T = 20 s for 25 s; once
-    :data:`KILL_AFTER_LEADS` LeadObjects are on the bus the first monitor is killed
-    (SIGKILL: no final frame) and, without a standby, a new one started at once."""
+    start) and bus-sim on vcan0, a sinusoid A = 6 m/s, T = 20 s for ``duration`` [s];
+    once :data:`KILL_AFTER_LEADS` LeadObjects are on the bus the first monitor is killed
+    (SIGKILL: no final frame) and, without a standby, a new one started at once (its log
+    at INFO: its ``event=start`` says when its imports were done)."""
     config, rec, recorder = _start(tmp_path)
     base = ("monitor", "--interface", "socketcan", "--channel", CHANNEL,
             "--config", str(config))  # fmt: skip
@@ -637,7 +662,7 @@ def _kill_mid_drive(tmp_path: Path, standby: bool) -> KillRun:
             _cli("bus-sim", "--interface", "socketcan", "--channel", CHANNEL,
                  "--start-timeout", "120", "--log-level", "WARNING", "--json",
                  "--config", str(config), "--scenario", "sinusoid", "--amplitude", "6",
-                 "--period", "20", "--duration", "25"),
+                 "--period", "20", "--duration", f"{duration:g}"),
             cwd=REPO_ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True,
         )  # fmt: skip
@@ -645,7 +670,7 @@ def _kill_mid_drive(tmp_path: Path, standby: bool) -> KillRun:
         first.kill()
         killed = time.time()  # the frames' kernel timestamps are on this base
         if not standby:
-            spawn("--log-level", "WARNING")
+            spawn("--log-level", "INFO")
         out, err = sim.communicate(timeout=RUN_TIMEOUT)
     finally:
         _stop(procs, rec, recorder)
@@ -696,12 +721,20 @@ def test_a_monitor_restarted_mid_drive_without_a_standby(tmp_path) -> None:
     once. Until its first command the vehicle's own timeout brakes (bus-sim's fallback);
     then the new monitor drives from the measurements alone (no history): no collision,
     no command above v_max, one sequence from a second after its first command. The
-    silence is measured, not bounded: it is the new process's start in the guest."""
-    run = _kill_mid_drive(tmp_path, standby=False)
+    silence is measured, not bounded: it is the new process's start in the guest (11.6 s
+    once, more than 15 s on a starved guest on 2026-12-25), so the drive goes on for
+    :data:`RESTART_DRIVE` s, 30 s after the kill, and a new monitor that sent nothing
+    fails the test only if its log says it had started (else a warning: its imports
+    outlasted the drive)."""
+    run = _kill_mid_drive(tmp_path, standby=False, duration=RESTART_DRIVE)
     m, d = run.metrics, run.decoded
     resumed = next((t for t in d.command_times if t > run.killed), None)
     info = f"metrics {m}; pacing: {d.pacing()}"
-    assert resumed is not None, f"the new monitor sent nothing; {info}"
+    if resumed is None:
+        started = "event=start " in run.logs[1]
+        not_started = "" if started else "the new monitor's imports outlasted the drive"
+        _judge(["the new monitor sent nothing"], not_started, f"{info}; log {run.logs[1]}")
+        return
     info += f"; silence across the restart {resumed - run.killed:.2f} s after the kill"
     assert "Traceback" not in run.logs[1], run.logs[1]
     assert m["collided"] is False, info
