@@ -68,7 +68,11 @@ PERIOD = 0.1
 VMAX_STEP = 0.1
 """MonitorStatus.VMax resolution: VMax is v_max rounded down to it (safeacc.monitor.outputs)."""
 TOLERANCE = {"mean_speed": ("rel", 0.02), "mean_gap": ("rel", 0.35), "min_gap": ("abs", 1.0)}
-PACING_SENSITIVE = ("mean_gap", "min_gap")
+PACING_SENSITIVE = ("mean_speed", "mean_gap", "min_gap")
+"""The metrics that move with the pacing: a period whose command comes late is the
+vehicle's own fallback braking (bus-sim), which lowers the speed and changes the gaps
+(a starved guest on 2026-12-25: 403 of 675 periods without their command in time, the
+mean speed 13 % below the reference).  ``mean_speed`` was checked always until then."""
 MIN_ON_TIME = 0.95
 """Share of bus-sim periods answered in time needed to check :data:`PACING_SENSITIVE`."""
 STALL = 0.3
@@ -272,7 +276,8 @@ class Decoded:
             f"{len(self.commands)} SpeedCommands, {self.lead_frames} LeadObjects, "
             f"{self.periods_without_command} bus-sim periods without a command, "
             f"{self.command_gaps} monitor periods skipped, {self.fault_mpc} FaultMpc, "
-            f"rejected {self.rejected}"
+            f"rejected {self.rejected}, bus-sim's longest LeadObject interval "
+            f"{self.lead_stall:.2f} s"
         )
 
 
