@@ -336,6 +336,16 @@ def _judge(problems: list[str], disturbed: str, info: str) -> None:
         assert not problems, f"{problems}; {info}"
 
 
+def _judge_silence(d: Decoded, info: str) -> None:
+    """Never a second without a SpeedCommand, judged (:func:`_judge`) as disturbed when
+    bus-sim, which waits for no monitor, was itself stopped :data:`STALL` or more: a
+    monitor loop blocked by its own fault is seconds of silence while bus-sim keeps its
+    pace."""
+    longest = max((b - a for a, b in itertools.pairwise(d.command_times)), default=0.0)
+    stalled = f"bus-sim itself stalled {d.lead_stall:.2f} s" if d.lead_stall >= STALL else ""
+    _judge([f"{longest:.2f} s without a SpeedCommand"] if longest >= 1.0 else [], stalled, info)
+
+
 def _start(tmp_path: Path) -> tuple[Path, Recording, threading.Thread]:
     """A real-time test's set-up: :data:`GUEST_CONFIG` written to ``tmp_path``, and the
     third reader recording vcan0 from now on."""
@@ -555,9 +565,7 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
             f"bits {dict(bits)}; monitor log:\n{log_tail}")  # fmt: skip
     assert m["collided"] is False, info
     gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
-    stalled = f"bus-sim itself stalled {d.lead_stall:.2f} s" if d.lead_stall >= STALL else ""
-    silence = [f"{max(gaps):.2f} s without a SpeedCommand"] if max(gaps) >= 1.0 else []
-    _judge(silence, stalled, info)
+    _judge_silence(d, info)
     assert run.stop_seconds < 8.0, info  # not waiting for the 30 s hang
     # The periods with inputs (not FAULT), and of them those the MPC was asked in (no bit
     # of WITHHOLD), as runs of FaultMpc = 1 / 0: the first hang, the MPC back after the
@@ -713,7 +721,7 @@ def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
     assert after.commands and not after.rejected, f"after the kill: {after.pacing()}; {info}"
     if d.rejected:
         warnings.warn(f"frames refused before the kill (two senders): {info}", stacklevel=1)
-    assert max(gaps) < 1.0, info
+    _judge_silence(d, info)
     _check_commands_capped(d)
     last, status = d.commands[-1]
     assert status is None and last["Mode"] == "EMERGENCY", last  # the standby's stop
