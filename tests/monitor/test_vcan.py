@@ -705,7 +705,7 @@ def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
     into the drive (100 LeadObjects) the primary is killed (SIGKILL: no final frame).
     The standby takes over (logged); from a second after the kill every frame passes a
     third party's E2E check (one sequence); no collision, no command above v_max, and
-    no silence of a second."""
+    no silence of a second (:func:`_judge_silence`)."""
     run = _kill_mid_drive(tmp_path, standby=True)
     m, d, standby_log = run.metrics, run.decoded, run.logs[1]
     gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
