@@ -333,11 +333,12 @@ class AdvancedWorker:
             raise RuntimeError(f"the advanced controller's worker did not start: {reason}")
 
     def _spawn(self, first_call: int) -> _Process | None:
-        """A new worker process (in a background thread), or None when none can be started
+        """A new worker process, or None when none can be started
         (``multiprocessing`` raised: no memory, no processes left, or the interpreter
         exiting after a stop): then :meth:`propose` answers "dead" with the reason,
-        logged unless the worker was stopped meanwhile, and the proved layer drives.  A
-        thread that raised would print a traceback and leave the state "starting"."""
+        logged unless the worker was stopped meanwhile, and the proved layer drives.  On
+        the wall clock it runs in the start and restart threads, where an exception
+        would print a traceback and leave the state "starting"."""
         try:
             return _Process(self._factory, first_call, self.virtual)
         except Exception as exc:  # whatever Process.start raises: the monitor runs on

@@ -53,6 +53,7 @@ Frames from the monitor are decoded with bus-sim's own :class:`can_bridge.Codec`
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -251,9 +252,10 @@ class BusSimStats:
     """Frames from the bus that bus-sim's codec refused, by reason."""
 
 
+@functools.cache
 def monitor_messages() -> tuple[str, ...]:
     """The messages the monitor sends (the DBC's sender MONITOR), whose alive counters
-    bus-sim supervises."""
+    bus-sim supervises (read once: every timeout resets them)."""
     return tuple(m.name for m in database().messages if "MONITOR" in m.senders)
 
 

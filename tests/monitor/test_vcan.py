@@ -240,6 +240,11 @@ def _record(rec: Recording) -> None:
         rec.error = exc
 
 
+def _longest_interval(times: list) -> float:
+    """[s] the longest interval between two consecutive of ``times`` (0 for fewer)."""
+    return max((b - a for a, b in itertools.pairwise(times)), default=0.0)
+
+
 @dataclass
 class Decoded:
     """The monitor's output on the recording, and what it says about the pacing."""
@@ -264,7 +269,12 @@ class Decoded:
         """[s] bus-sim's longest interval between two LeadObjects: it sends one every
         period and waits for no monitor, so beyond a period this is how long the guest
         stopped a process that does not depend on the monitor."""
-        return max((b - a for a, b in itertools.pairwise(self.lead_times)), default=0.0)
+        return _longest_interval(self.lead_times)
+
+    @property
+    def silence(self) -> float:
+        """[s] the longest interval between two SpeedCommands."""
+        return _longest_interval(self.command_times)
 
     @property
     def on_time(self) -> float:
@@ -341,9 +351,9 @@ def _judge_silence(d: Decoded, info: str) -> None:
     bus-sim, which waits for no monitor, was itself stopped :data:`STALL` or more: a
     monitor loop blocked by its own fault is seconds of silence while bus-sim keeps its
     pace."""
-    longest = max((b - a for a, b in itertools.pairwise(d.command_times)), default=0.0)
     stalled = f"bus-sim itself stalled {d.lead_stall:.2f} s" if d.lead_stall >= STALL else ""
-    _judge([f"{longest:.2f} s without a SpeedCommand"] if longest >= 1.0 else [], stalled, info)
+    problems = [f"{d.silence:.2f} s without a SpeedCommand"] if d.silence >= 1.0 else []
+    _judge(problems, stalled, info)
 
 
 def _start(tmp_path: Path) -> tuple[Path, Recording, threading.Thread]:
@@ -564,7 +574,6 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
     info = (f"metrics {m}; pacing: {d.pacing()}; stop {run.stop_seconds:.2f} s; "
             f"bits {dict(bits)}; monitor log:\n{log_tail}")  # fmt: skip
     assert m["collided"] is False, info
-    gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
     _judge_silence(d, info)
     assert run.stop_seconds < 8.0, info  # not waiting for the 30 s hang
     # The periods with inputs (not FAULT), and of them those the MPC was asked in (no bit
@@ -589,7 +598,7 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
            f"{course}; FaultMpc runs {runs}; {info}")  # fmt: skip
     _check_commands_capped(d)
     _check_stop(run)
-    print(f"measured: longest silence {max(gaps):.3f} s, stop {run.stop_seconds:.2f} s, "
+    print(f"measured: longest silence {d.silence:.3f} s, stop {run.stop_seconds:.2f} s, "
           f"FaultMpc runs {runs}, {info}")  # fmt: skip
 
 
@@ -708,8 +717,7 @@ def test_a_hot_standby_takes_over_from_a_killed_primary(tmp_path) -> None:
     no silence of a second (:func:`_judge_silence`)."""
     run = _kill_mid_drive(tmp_path, standby=True)
     m, d, standby_log = run.metrics, run.decoded, run.logs[1]
-    gaps = [b - a for a, b in itertools.pairwise(d.command_times)]
-    info = f"metrics {m}; pacing: {d.pacing()}; longest silence {max(gaps):.3f} s"
+    info = f"metrics {m}; pacing: {d.pacing()}; longest silence {d.silence:.3f} s"
     assert "takeover" in standby_log, standby_log
     assert "Traceback" not in standby_log, standby_log
     assert run.returncodes[1] == 0, standby_log
