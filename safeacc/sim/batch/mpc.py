@@ -70,10 +70,10 @@ class BatchMPC:
             lower = np.empty((rows, 2 * n))
             upper = np.empty((rows, 2 * n))
             lower[:, :n], upper[:, :n] = self._u_min, self._u_max
-            observed = (gap, speed, accel, lead_speed, lead_accel)
-            obs = (np.ascontiguousarray(x, dtype=float) for x in observed)
-            self._fill_rows(self._kt, self._times, self._reach_hi, self._reach_lo, *obs,
-                            affine, lower, upper)  # fmt: skip
+            observed = np.stack([gap, speed, accel, lead_speed, lead_accel], axis=1)
+            self._fill_rows(self._kt, self._times, self._reach_hi, self._reach_lo,
+                            observed.astype(float, copy=False).ravel(), affine.ravel(),
+                            lower.ravel(), upper.ravel())  # fmt: skip
             return np.ascontiguousarray(affine[:, :n]), lower, upper
         braking = lead_accel < 0.0
         t_stop = np.full(gap.shape, np.inf)

@@ -42,8 +42,10 @@ next the program moves little), so :meth:`ActiveSetQP.solve` proceeds as follows
 Where numba is installed (the optional extra "fast"), steps 1-2 run compiled instead,
 row by row (:func:`safeacc.control.compiled_qp.solve_rows`: the same KKT certificate
 and tolerances, the same primal-dual update, range-space evaluation with P^-1 and
-C P^-1 C' computed once), which costs about 0.5 us a row against 10-15 us for the
-grouped numpy evaluation; step 3 is unchanged.  ``ActiveSetQP.method`` says which runs
+C P^-1 C' computed once, each row's factorisation of H_WW kept while its working set
+stays), which costs about 0.6 us a row (1.5 million recorded programs of the benchmark's
+scenarios, 2026-12-25; it was 1.1 us) against 10-15 us for the grouped numpy
+evaluation; step 3 is unchanged.  ``ActiveSetQP.method`` says which runs
 ("compiled" or "numpy"); ``method="numpy"`` asks for the numpy path (the reference).
 
 Why not a batched first-order method over one factorisation (ADMM or a dual projected
@@ -183,6 +185,10 @@ class ActiveSetQP:
             else:
                 scratch = np.zeros(compiled_qp.scratch_size(n, self.m))
                 self._kernel = (compiled_qp.solve_rows, compiled_qp.maps(p, c), scratch)
+                self._factors = np.zeros((0, compiled_qp.factor_size(n)))
+                """Each row's last factorisation (``compiled_qp.solve_rows``' ``factors``),
+                kept from call to call while the batch keeps its size: a factor is a
+                function of its working set alone, so one left by another row is exact."""
                 self.method = "compiled"
         if method == "compiled" and self._kernel is None:
             raise ValueError("method compiled needs the first n rows of C to be the bounds")
@@ -354,12 +360,19 @@ class ActiveSetQP:
         """Steps 1-2 compiled, row by row; step 3 (DAQP) for the rows left."""
         solve_rows, (ct, p_inv, gt, h), scratch = self._kernel  # type: ignore[misc]
         rows = q.shape[0]
+        if self._factors.shape[0] != rows:
+            self._factors = np.zeros((rows, self._factors.shape[1]))
         x = np.empty((rows, self.n))
-        rounds = np.empty(rows, dtype=np.int64)
+        rounds = np.empty(rows)
+        # The kernel's arrays are flat (row-major): ravel is a view of a contiguous array,
+        # a copy of any other, so the working sets are copied back when they were copied.
+        flat_sides = np.ascontiguousarray(sides)
         solve_rows(  # type: ignore[operator]
-            ct, p_inv, gt, h, np.ascontiguousarray(q), np.ascontiguousarray(lo),
-            np.ascontiguousarray(hi), sides, x, rounds, scratch,
+            ct, p_inv, gt, h, *(np.ascontiguousarray(a).ravel() for a in (q, lo, hi)),
+            flat_sides.ravel(), x.ravel(), rounds, scratch, self._factors.ravel(),
         )  # fmt: skip
+        if flat_sides is not sides:
+            sides[...] = flat_sides
         ok = rounds > 0
         stats = QPStats(
             warm=int((rounds == 1).sum()), updated=int((rounds > 1).sum()), method=self.method

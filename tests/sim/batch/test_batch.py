@@ -447,6 +447,105 @@ def test_compiled_and_numpy_qp_paths_agree() -> None:
     np.testing.assert_allclose(out["compiled"], out["numpy"], rtol=0.0, atol=1e-9)
 
 
+def _assert_factors_match_their_sets(factors: np.ndarray, h: np.ndarray, n: int) -> None:
+    """Each row of the compiled kernel's ``factors`` is the Cholesky factor of H_WW of the
+    set it names (its count, its rows), or names none (-1)."""
+    for row in factors:
+        k = int(row[0])
+        if k < 0:
+            continue
+        idx = row[1 : 1 + k].astype(int)
+        packed = row[1 + n :]
+        want = np.linalg.cholesky(h[np.ix_(idx, idx)]) if k else np.zeros((0, 0))
+        got = np.array([[packed[a * (a + 1) // 2 + b] if b <= a else 0.0 for b in range(k)]
+                        for a in range(k)]).reshape(k, k)  # fmt: skip
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+
+
+def test_a_kept_factorisation_gives_the_floats_of_a_new_one() -> None:
+    """The compiled kernel keeps each row's factorisation of H_WW from call to call and
+    reuses it while the row's working set stays: a sequence of batches solved with the
+    factors kept (the same programs come back, so some are reused, and random ones in
+    between change each row's set) gives, bit for bit, what the kernel gives with every
+    factor computed afresh, rounds and working sets included; after every call each kept
+    factor is that of the set it names."""
+    compiled_qp = pytest.importorskip("safeacc.control.compiled_qp")
+    config = Config()
+    batch = BatchMPC(config)
+    n, horizon = 400, config.mpc.horizon
+    m = 2 * horizon
+    rng = np.random.default_rng(11)
+    programs = [batch.build(*_observations(rng, n)) for _ in range(3)]
+    maps = compiled_qp.maps(batch.p, batch.a)
+    h = maps[3].reshape(m, m)
+    scratch = np.zeros(compiled_qp.scratch_size(horizon, m))
+    size = compiled_qp.factor_size(horizon)
+    kept = np.zeros((n, size))
+    sides = {"kept": np.zeros((n, m), dtype=np.int8), "new": np.zeros((n, m), dtype=np.int8)}
+    reused = 0
+    for i in [0, 1, 0, 0, 2, 1, 1]:
+        out = {}
+        for name, factors in (("kept", kept), ("new", np.zeros((n, size)))):
+            x, rounds = np.empty((n, horizon)), np.empty(n)
+            before = factors.copy()
+            args = (*(a.ravel() for a in programs[i]), sides[name].ravel(), x.ravel(), rounds)
+            compiled_qp.solve_rows(*maps, *args, scratch, factors.ravel())
+            out[name] = (x, rounds)
+            if name == "kept":
+                reused += int(((rounds == 1) & (factors == before).all(axis=1)).sum())
+        assert np.array_equal(out["kept"][1], out["new"][1])
+        certified = out["new"][1] > 0  # (the others' x is the caller's to fill, by DAQP)
+        assert certified.mean() > 0.5
+        assert out["kept"][0][certified].tobytes() == out["new"][0][certified].tobytes()
+        assert np.array_equal(sides["kept"], sides["new"])
+        _assert_factors_match_their_sets(kept, h, horizon)
+    assert reused > n  # rows certified at once on a factor they kept (not one rewritten)
+
+
+def test_a_factorisation_that_fails_leaves_no_factor_named_for_another_set() -> None:
+    """A dependent working set (u_0's bound and v_1's, rows parallel in C, with u_1's
+    and v_2's: every try of the kernel meets a dependent set) fails its factorisation
+    part way, after overwriting the start of the row's kept factor, that of {u_2}: the
+    row then names no set, or one whose factor it holds."""
+    compiled_qp = pytest.importorskip("safeacc.control.compiled_qp")
+    config = Config()
+    batch = BatchMPC(config)
+    horizon = config.mpc.horizon
+    m = 2 * horizon
+    maps = compiled_qp.maps(batch.p, batch.a)
+    h = maps[3].reshape(m, m)
+    factors = np.zeros((1, compiled_qp.factor_size(horizon)))
+    factors[0, :2] = 1, 2  # {u_2}: H_WW = h[2, 2]
+    factors[0, 1 + horizon] = math.sqrt(h[2, 2])
+    _assert_factors_match_their_sets(factors, h, horizon)
+    q, lower, upper = batch.build(*(np.array([v]) for v in (30.0, 20.0, 0.0, 20.0, 0.0)))
+    sides = np.zeros((1, m), dtype=np.int8)
+    sides[0, [0, 1, horizon, horizon + 1]] = 1
+    rounds, x = np.empty(1), np.empty((1, horizon))
+    args = (q.ravel(), lower.ravel(), upper.ravel(), sides.ravel(), x.ravel(), rounds)
+    scratch = np.zeros(compiled_qp.scratch_size(horizon, m))
+    compiled_qp.solve_rows(*maps, *args, scratch, factors.ravel())
+    assert rounds[0] == -1
+    _assert_factors_match_their_sets(factors, h, horizon)
+
+
+def test_a_working_set_that_is_not_contiguous_is_updated_in_place() -> None:
+    """The compiled kernel works on flat copies of arrays that are not contiguous; the
+    working sets it finds are written back into the caller's array."""
+    config = Config()
+    batch = BatchMPC(config)
+    n, m = 50, 2 * config.mpc.horizon
+    program = batch.build(*_observations(np.random.default_rng(12), n))
+    strided = np.zeros((n, 2 * m), dtype=np.int8)[:, ::2]
+    contiguous = np.zeros((n, m), dtype=np.int8)
+    x_strided, _, _ = batch.qp.solve(*program, strided)
+    fresh = ActiveSetQP(batch.p, batch.a, config.mpc.horizon, config.mpc.max_iter)
+    x_contiguous, _, _ = fresh.solve(*program, contiguous)
+    assert np.abs(strided).sum() > 0
+    assert np.array_equal(strided, contiguous)
+    assert x_strided.tobytes() == x_contiguous.tobytes()
+
+
 def test_qp_method_is_checked() -> None:
     with pytest.raises(ValueError, match="method must be"):
         ActiveSetQP(np.eye(2), np.vstack([np.eye(2), np.ones((1, 2))]), 2, 100, "fast")
