@@ -89,6 +89,20 @@ _FILLED_SIGNATURE = types.Tuple((int64, float64))(float64[::1])
 _OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
+# Compiled, so that the kernels and the Python side share one formula each.
+@njit(**_OPTIONS)
+def scratch_size(n: int, m: int) -> int:
+    """Floats :func:`solve_rows` needs in ``scratch`` for n unknowns and m constraints."""
+    return 2 * n + 4 * m
+
+
+@njit(**_OPTIONS)
+def factor_size(n: int) -> int:
+    """Floats of a row of :func:`solve_rows`' ``factors`` for n unknowns (at most n active
+    constraints): their number, their rows and the packed lower triangle of the factor."""
+    return 1 + n + n * (n + 1) // 2
+
+
 @njit(**_OPTIONS)
 def offsets(n: int) -> tuple[int, ...]:
     """Start of each block of the workspace (``WORKSPACE_BLOCKS``) and its end (work[0]
@@ -111,8 +125,8 @@ def offsets(n: int) -> tuple[int, ...]:
     o14 = o13 + m  # sides
     o15 = o14 + n  # x
     o16 = o15 + 1  # rounds
-    o17 = o16 + 1 + n + n * (n + 1) // 2  # factor (factor_size)
-    o18 = o17 + 2 * n + 4 * m  # scratch (scratch_size)
+    o17 = o16 + factor_size(n)  # factor
+    o18 = o17 + scratch_size(n, m)  # scratch
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18)
 
 
@@ -228,7 +242,7 @@ def solve_rows(
     :func:`step` gives its workspace's affine block, q first.)"""
     batch = rounds.size
     n, m = x.size // batch, lower.size // batch
-    size = 1 + n + n * (n + 1) // 2
+    size = factor_size(n)
     # scratch: x_free [0, n), s_free [n, n + m), s [n + m, n + 2m), the active
     # constraints as floats [n + 2m, n + 3m), lambda_W [n + 3m, 2n + 3m), the working set
     # a try starts from [2n + 3m, 2n + 4m).
@@ -442,28 +456,17 @@ def load_step() -> None:
 
 
 def flat_k(k_stack: np.ndarray) -> np.ndarray:
-    """``MPC._k`` stacked (N+1 x 3N x 7) as :func:`fill` reads it: transposed, flat."""
+    """``MPC._k`` stacked (N+1 x 3N x 7) as :func:`fill_rows` reads it: transposed, flat."""
     return np.ascontiguousarray(k_stack.transpose(0, 2, 1)).ravel()
 
 
 def maps(p: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(C', P^-1, C P^-1, C P^-1 C') for :func:`solve`, each flat, row-major; P^-1 and H
+    """(C', P^-1, C P^-1, C P^-1 C') for :func:`solve_rows`, each flat, row-major; P^-1 and H
     symmetrised."""
     p_inv = np.linalg.inv(p)
     p_inv = 0.5 * (p_inv + p_inv.T)
     h = c @ p_inv @ c.T
     return tuple(np.ascontiguousarray(a).ravel() for a in (c.T, p_inv, c @ p_inv, 0.5 * (h + h.T)))
-
-
-def scratch_size(n: int, m: int) -> int:
-    """Floats :func:`solve_rows` needs in ``scratch`` for n unknowns and m constraints."""
-    return 2 * n + 4 * m
-
-
-def factor_size(n: int) -> int:
-    """Floats of a row of :func:`solve_rows`' ``factors`` for n unknowns (at most n active
-    constraints): their number, their rows and the packed lower triangle of the factor."""
-    return 1 + n + n * (n + 1) // 2
 
 
 class Workspace:
