@@ -23,8 +23,9 @@ Pacing:
 * lock-step (a :class:`safeacc.monitor.clock.LockstepClock` shared with a Monitor in the same
   process): after sending period k's frames bus-sim releases the monitor's period k at
   the simulated instant k Delta, waits until every monitor has finished it (up to
-  ``answer_timeout`` of wall time: only a hung monitor takes that long) and takes its
-  SpeedCommand and MonitorStatus (the frames on the bus by then, or within
+  ``answer_timeout`` of wall time: only a hung monitor takes that long; a hot standby's
+  period after the primary's, with the count of the primary's frames bus-sim has read)
+  and takes the first SpeedCommand and MonitorStatus (the frames on the bus by then, or within
   ``ANSWER_GRACE`` for a kernel's delivery).  Deterministic, faster than real time: the monitor's
   advanced controller runs on the same virtual time (a slow or hung solve costs its
   injected duration in periods, :mod:`safeacc.monitor.advanced`).
@@ -57,7 +58,7 @@ import functools
 import logging
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -76,6 +77,7 @@ from safeacc.monitor.faults import values as values_of
 from safeacc.monitor.inputs import input_ids
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, half_step, validate_options
+from safeacc.monitor.standby import WATCHED
 from safeacc.sim.scenarios import Scenario
 from safeacc.sim.simulation import Trace, simulate
 from safeacc.sim.world import SENSOR_KINDS, World
@@ -95,6 +97,13 @@ BUS_CHANNELS = ("Distance", "RelativeSpeed", "Speed", "Accel")
 _LEAD_SIGNALS = ("Valid", "Distance", "RelativeSpeed", "SampleTime")
 WORST_SIGN = {"Distance": 1.0, "RelativeSpeed": 1.0, "Speed": -1.0, "Accel": -1.0}
 """The sign of the error that makes the monitor optimistic, per bus signal."""
+
+
+def _arrived(msg: can.Message) -> float:
+    """``time.monotonic`` of ``msg``'s arrival: the bus's receive timestamp (kernel for
+    socketcan, send time for virtual) where it has one (at most 1 s back), else now."""
+    age = time.time() - msg.timestamp if msg.timestamp > 0.0 else 0.0
+    return time.monotonic() - min(max(age, 0.0), 1.0)
 
 
 def _in_range(value: float, message: str, name: str) -> float:
@@ -321,6 +330,10 @@ class BusSim:
         self._record = record
         self._auth = self.options.authenticator()
         self._wanted = set(input_ids())
+        self._watched_ids = {self._codec.database.get_message_by_name(n).frame_id
+                             for n in WATCHED}  # fmt: skip
+        self._watched_seen = 0  # lock-step: the leader's watched frames (_count_watched)
+        self._early: deque[tuple[can.Message, float]] = deque()  # read, not yet taken
         self.records: list[BusPeriod] = []
         self.stats = BusSimStats()
         self._rejected: Counter[str] = Counter()
@@ -354,13 +367,13 @@ class BusSim:
         frame before ``deadline`` (monotonic), or None.  The arrival is the bus's receive
         timestamp (kernel for socketcan, send time for virtual) where it has one."""
         while True:
-            remaining = deadline - time.monotonic()
-            msg = self._bus.recv(timeout=max(remaining, 0.0))
-            if msg is None:
-                return None
-            mono = time.monotonic()
-            age = time.time() - msg.timestamp if msg.timestamp > 0.0 else 0.0
-            arrived = mono - min(max(age, 0.0), 1.0)
+            if self._early:
+                msg, arrived = self._early.popleft()
+            else:
+                received = self._bus.recv(timeout=max(deadline - time.monotonic(), 0.0))
+                if received is None:
+                    return None
+                msg, arrived = received, _arrived(received)
             if now is not None:  # the monitor's answer: lock-step, just after the instant
                 self._log(msg, now + 1e-4 if self._clock is not None else msg.timestamp)
             # A stamped frame (another node's DriverInput) is checked against the epoch of
@@ -375,6 +388,19 @@ class BusSim:
                 continue
             name = self._codec.database.get_message_by_frame_id(msg.arbitration_id).name
             return name, signals, arrived
+
+    def _count_watched(self) -> int:
+        """Lock-step, once the leading monitor has finished the period: read what is on
+        the bus now (its answer, kept for :meth:`_recv`) and return how many frames of
+        the messages a standby watches were read here in all: the follower's store waits
+        for that many (:meth:`safeacc.monitor.clock.LockstepClock.settle`).  On the
+        virtual bus a send is in every other bus's queue when it returns, so the count is
+        exact; on a kernel bus a frame still in delivery is not counted."""
+        while (msg := self._bus.recv(timeout=0.0)) is not None:
+            self._early.append((msg, _arrived(msg)))
+            if msg.arbitration_id in self._watched_ids and not msg.is_extended_id:
+                self._watched_seen += 1
+        return self._watched_seen
 
     def _start_links(self) -> None:
         """Real time, before the lock: decode and drop what the socket holds from before the
@@ -535,7 +561,7 @@ class BusSim:
             # what it sent is on the bus; the simulated time does not move meanwhile, so
             # however long a loaded machine takes for the period, no command is missing
             # for it (a wall-clock deadline here made one missing at 5 s).
-            if not self._clock.settle(self._answer_timeout):
+            if not self._clock.settle(self._answer_timeout, self._count_watched):
                 log.warning(event("monitor_late", period=k))  # a monitor still in its period
             deadline = time.monotonic() + ANSWER_GRACE
         command, status, arrived = self._answer(deadline, at)

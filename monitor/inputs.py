@@ -64,13 +64,10 @@ def can_filters(watched: Sequence[str] = ()) -> list[dict[str, int | bool]]:
 @dataclass(frozen=True)
 class Watched:
     """A queued frame of a watched message (another node's output, e.g. the primary
-    monitor's SpeedCommand for a standby): the frame, its arrival [s], and how many
-    frames of the other ids the store had been handed before it (lock-step: the frames
-    of the periods it follows)."""
+    monitor's SpeedCommand for a standby): the frame and its arrival [s]."""
 
     msg: can.Message
     arrival: float
-    seen_before: int
 
 
 @dataclass(frozen=True)
@@ -122,9 +119,13 @@ class InputStore(can.Listener):
         self._known = {m.frame_id: m.name for m in database().messages}
         self._inputs = input_ids()
         # Watched messages: queued apart, not counted in frames_seen (lock-step's barrier
-        # counts the simulator's frames only), at most KEEP.
+        # counts the simulator's frames and, for a follower, the watched ones apart), at
+        # most KEEP (the oldest dropped and counted).
         self._watched_ids = {database().get_message_by_name(n).frame_id for n in watched}
-        self._watched: deque[Watched] = deque(maxlen=KEEP)
+        self._watched: deque[Watched] = deque()
+        self._watched_seen = 0
+        self.watched_dropped = 0
+        """Watched frames dropped unread (more than :data:`KEEP` between two periods)."""
         self._cond = threading.Condition()
         # MAC messages first, so that a frame's MAC is known when the frame is judged
         self._take_order = sorted(self._inputs, key=lambda i: (self._inputs[i] in INPUTS, i))
@@ -145,7 +146,12 @@ class InputStore(can.Listener):
             name = self._inputs.get(frame_id) if plain else None
             with self._cond:
                 if plain and frame_id in self._watched_ids:
-                    self._watched.append(Watched(msg, _arrival(msg), self._frames_seen))
+                    if len(self._watched) >= KEEP:
+                        self._watched.popleft()
+                        self.watched_dropped += 1
+                    self._watched.append(Watched(msg, _arrival(msg)))
+                    self._watched_seen += 1
+                    self._cond.notify_all()
                     return
                 self._frames_seen += 1
                 if name is not None:
@@ -180,15 +186,11 @@ class InputStore(can.Listener):
             self._dropped.clear()
             return taken
 
-    def take_watched(self, before: int | None = None) -> list[Watched]:
-        """The queued frames of the watched messages, oldest first, that arrived before
-        the store had been handed ``before`` frames of the other ids (None: all); the
-        rest stay queued."""
+    def take_watched(self) -> list[Watched]:
+        """The queued frames of the watched messages, oldest first; the queue is emptied."""
         with self._cond:
-            taken = [w for w in self._watched if before is None or w.seen_before < before]
-            rest = [w for w in self._watched if before is not None and w.seen_before >= before]
+            taken = list(self._watched)
             self._watched.clear()
-            self._watched.extend(rest)
             return taken
 
     def refuse(self, reason: Reason) -> None:
@@ -218,13 +220,17 @@ class InputStore(can.Listener):
                 frames_seen=self._frames_seen,
             )
 
-    def wait_frames(self, count: int, timeout: float) -> bool:
-        """Block until ``count`` frames have been handed to the store, or ``timeout`` [s].
+    def wait_frames(self, count: int, timeout: float, watched: int | None = None) -> bool:
+        """Block until ``count`` frames of the other ids and ``watched`` of the watched
+        messages (None: any number) have been handed to the store, or ``timeout`` [s].
 
         Returns False on timeout (the caller runs the period with what it has).
         """
+        least = 0 if watched is None else watched
         with self._cond:
-            return self._cond.wait_for(lambda: self._frames_seen >= count, timeout)
+            return self._cond.wait_for(
+                lambda: self._frames_seen >= count and self._watched_seen >= least, timeout
+            )
 
 
 def _arrival(msg: can.Message) -> float:

@@ -345,9 +345,8 @@ class Monitor:
         self._safe = SafeLayer(self.config)
         self._codec = Codec()
         standby = self.options.standby
-        self._watch = PrimaryWatch(self.options.timeout(self.config)) if standby else None
+        self._watch = PrimaryWatch() if standby else None
         self._store = InputStore(WATCHED if standby else ())
-        self._previous_tick: float | None = None  # [s]: the last tick's instant (standby)
         self._receiver = Receiver(
             self._codec,
             self.options.clock_error,
@@ -534,7 +533,7 @@ class Monitor:
             if tick is None:
                 return
             if tick.frames is not None and not self._store.wait_frames(
-                tick.frames, self.options.barrier_timeout
+                tick.frames, self.options.barrier_timeout, tick.watched
             ):
                 self._count("barrier_timeouts")
                 log.warning(event("barrier_timeout", period=tick.index, frames=tick.frames))
@@ -558,20 +557,19 @@ class Monitor:
 
     def _watch_primary(self, tick: Tick) -> None:
         """A standby's step 0 (:mod:`safeacc.monitor.standby`): the primary's frames of
-        the period, and the takeover at the first tick it is not alive (once it has been
-        seen)."""
+        the period; while passive, on the wall clock, the next tick put a period and
+        ``options.standby_phase`` after the primary's last command; the takeover at the first tick without a
+        command since the last (once the primary has been seen)."""
         watch = self._watch
         if watch is None:
             return
-        # Lock-step: the frames before the simulator's of this period answered the last.
-        previous = self._previous_tick if self._previous_tick is not None else tick.time
-        self._previous_tick = tick.time
-        if tick.wall:
-            watch.observe(self._store.take_watched(), None)
-        else:
-            watch.observe(self._store.take_watched(tick.frames), previous)
-        seen = watch.last_arrival is not None
-        if watch.active or not seen or watch.alive(tick.time):
+        # Lock-step: the standby's period runs after the primary's, whose answer it holds.
+        answered = watch.observe(self._store.take_watched(), None if tick.wall else tick.time)
+        if watch.active or watch.last_arrival is None:
+            return
+        if answered:
+            phase = self.options.standby_phase(self.config)
+            self._clock.align(watch.last_arrival + self._period_s + phase)
             return
         watch.take_over(self._codec, tick.index)
         with self._lock:

@@ -28,7 +28,8 @@ Every key, its unit and its default::
     second_gap_error = 0.5      # m, its Distance error (default: uncertainty.gap_error)
     second_relative_speed_error = 0.3  # m/s, its RelativeSpeed error (default: as the radar's)
     standby = false             # hot standby: decide every period, send only once the
-                                #    primary's SpeedCommand stops (safeacc.monitor.standby)
+                                #    primary's SpeedCommand stops (safeacc.monitor.standby;
+                                #    needs command_timeout > control.period)
 
 **The latency budget.**  The decision (``safeacc.core.hybrid.decide``) assumes every
 measurement reaches the actuator, as a request computed from it, within
@@ -155,8 +156,8 @@ class MonitorOptions:
 
     standby: bool = False
     """Run as the hot standby of another monitor (:mod:`safeacc.monitor.standby`): decide
-    every period, send nothing while the primary's SpeedCommand is alive, take over
-    (latched) at the first tick it is not."""
+    every period, ticking :meth:`standby_phase` after the primary's commands, send nothing
+    while they come, take over at the first tick without one since the last."""
 
     def second_errors(self, config: Config) -> tuple[float, float]:
         """[m], [m/s]: the second source's Distance and RelativeSpeed error bounds."""
@@ -199,6 +200,15 @@ class MonitorOptions:
         if self.command_timeout is None:
             return config.control.period + COMMAND_JITTER
         return self.command_timeout
+
+    def standby_phase(self, config: Config) -> float:
+        """[s]: how long after each of the primary's SpeedCommands a hot standby ticks
+        (:mod:`safeacc.monitor.standby`): the vehicle's jitter allowance
+        ``command_timeout - control.period``, at most half a period, so that the command
+        the primary misses is replaced before the vehicle brakes (a command later than
+        this is taken over) and the standby ticks once a period."""
+        period = config.control.period
+        return min(self.timeout(config) - period, 0.5 * period)
 
     def path(self, config: Config) -> float:
         """[s]: the fixed part of the latency after the tick (module docstring)."""
@@ -283,6 +293,12 @@ def validate_options(options: MonitorOptions, config: Config) -> MonitorOptions:
             "monitor.command_timeout",
             f"{timeout!r} s is below control.period = {period} s: the vehicle would brake "
             "between two commands",
+        )
+    if options.standby and not timeout > period:
+        raise ConfigError(
+            "monitor.command_timeout",
+            f"{timeout!r} s leaves a hot standby no time to tick after the primary's "
+            f"commands: it must exceed control.period = {period} s",
         )
     most = sensor_range_max()
     if options.sensor_range > most:

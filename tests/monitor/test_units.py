@@ -39,6 +39,7 @@ from safeacc.monitor import advanced, glue
 from safeacc.monitor import faults as F
 from safeacc.monitor.advanced import AdvancedWorker
 from safeacc.monitor.bus_sim import BusErrors, bus_world
+from safeacc.monitor.clock import WallClock
 from safeacc.monitor.faults import values
 from safeacc.monitor.inputs import KEEP, InputStore, can_filters
 from safeacc.monitor.options import MonitorOptions, load, options_from_dict, validate_options
@@ -126,6 +127,18 @@ def test_the_paper_idealisation_cannot_run_on_the_bus() -> None:
     with pytest.raises(ConfigError) as info:
         validate_options(MonitorOptions(), load_config("examples/paper.toml"))
     assert info.value.key.startswith("uncertainty.")
+
+
+def test_a_standby_ticks_inside_the_vehicles_jitter_allowance() -> None:
+    """The standby's phase is ``command_timeout - period`` (10 ms by default), at most half a
+    period; a vehicle that allows no jitter leaves a standby no phase: refused."""
+    period = CONFIG.control.period
+    assert MonitorOptions().standby_phase(CONFIG) == pytest.approx(0.01)
+    assert MonitorOptions(command_timeout=0.25).standby_phase(CONFIG) == 0.5 * period
+    validate_options(MonitorOptions(command_timeout=period), CONFIG)  # without a standby
+    with pytest.raises(ConfigError) as info:
+        validate_options(MonitorOptions(command_timeout=period, standby=True), CONFIG)
+    assert info.value.key == "monitor.command_timeout"
 
 
 def test_unknown_option_is_refused() -> None:
@@ -831,6 +844,60 @@ def test_wait_frames() -> None:
     store.on_message_received(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b""))
     assert store.wait_frames(1, timeout=0.0)
     assert not store.wait_frames(2, timeout=0.0)
+
+
+def test_wait_frames_counts_the_watched_messages_apart() -> None:
+    """A standby's store: the watched frames (the primary's SpeedCommand) are not counted
+    among the other ids' and are waited for on their own count; more than KEEP between
+    two takes drop the oldest, counted."""
+    store = InputStore(("SpeedCommand",))
+    primary = Codec()
+    command = {"Mode": "MPC", "TargetSpeed": 10.0, "AccelRequest": 0.0}
+    store.on_message_received(primary.encode("SpeedCommand", command))
+    assert store.wait_frames(0, timeout=0.0, watched=1)
+    assert not store.wait_frames(1, timeout=0.0, watched=1)
+    assert not store.wait_frames(0, timeout=0.0, watched=2)
+    for _ in range(KEEP + 2):
+        store.on_message_received(primary.encode("SpeedCommand", command))
+    taken = store.take_watched()
+    assert len(taken) == KEEP and store.watched_dropped == 3
+    assert store.take_watched() == [] and store.snapshot().frames_seen == 0
+
+
+class VirtualTime:
+    """A monotonic clock and a wall clock that move only when told (``advance``)."""
+
+    def __init__(self) -> None:
+        self.mono, self.wall = 100.0, 5000.0
+
+    def advance(self, dt: float) -> None:
+        self.mono += dt
+        self.wall += dt
+
+
+def test_wall_clock_skips_late_periods_and_follows_an_aligned_phase() -> None:
+    """On virtual time (no tick waits: each is due when asked): a period more than a
+    whole period late is skipped and counted; ``align`` puts the next tick at the instant
+    given on the ticks' time base and the later ones a period apart."""
+    t = VirtualTime()
+    clock = WallClock(0.1, lambda: t.mono, lambda: t.wall)
+    stop = threading.Event()
+    clock.start()
+    first = clock.wait(stop)
+    assert first is not None and (first.index, first.skipped, first.time) == (0, 0, 5000.0)
+    t.advance(0.25)  # period 1 was due at +0.1 and 2 at +0.2
+    late = clock.wait(stop)
+    assert late is not None and (late.index, late.skipped) == (2, 1)
+    clock.align(t.wall + 0.03)  # period 3 due 30 ms from now, not 50 ms
+    t.advance(0.03 + 0.099)  # just before period 4 on the new phase: period 3, on time
+    on_time = clock.wait(stop)
+    assert on_time is not None and (on_time.index, on_time.skipped) == (3, 0)
+    t.advance(0.002)  # 0.131 after the alignment: period 4 (due at 0.13) is due
+    nxt = clock.wait(stop)
+    assert nxt is not None and (nxt.index, nxt.skipped) == (4, 0)
+    t.advance(0.2)  # period 5 due at 0.23, 6 at 0.33 after the alignment; now 0.331
+    skipped = clock.wait(stop)
+    assert skipped is not None and (skipped.index, skipped.skipped) == (6, 1)
 
 
 # ---------------------------------------------------------------------- faults
