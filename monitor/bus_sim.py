@@ -268,6 +268,14 @@ def monitor_messages() -> tuple[str, ...]:
     return tuple(m.name for m in database().messages if "MONITOR" in m.senders)
 
 
+def dbc_filters() -> list[dict[str, int | bool]]:
+    """python-can ``can_filters`` that pass the DBC's messages (standard ids) only: what
+    bus-sim, as the vehicle's side, reads and records (on SocketCAN the kernel drops every
+    other id, so a flood of foreign ids costs its process nothing)."""
+    ids = sorted(m.frame_id for m in database().messages if not m.is_extended_frame)
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+
+
 def keeps_last(deadline: float, last_arrival: float, timeout: float, braking: bool) -> bool:
     """The vehicle's contract in real time for a period without a new command: True when
     bus-sim stopped waiting (``deadline`` [s]) before ``timeout`` [s] had run out since

@@ -33,8 +33,9 @@ sees one sequence), logs ``takeover`` and keeps its period in
 command the primary missed is replaced within that period: in lock-step no period is
 without a command; on the wall clock the vehicle waits a period and the phase plus the
 standby's own tick-to-send time (with the defaults its timeout fires for that time).
-A primary whose command comes more than the phase late is taken over while it lives.  Nothing is proved about the handover; its accounting is the
-primary's (the standby's decision already ran on the actuator's requests).
+A primary whose command comes more than the phase late is taken over while it lives.
+Nothing is proved about the handover; its accounting is the primary's (the standby's
+decision already ran on the actuator's requests).
 
 A standby that has never seen the primary stays silent (so two monitors started at
 once never both send while the primary imports; start the primary first; until one of

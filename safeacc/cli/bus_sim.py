@@ -76,7 +76,7 @@ def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
 def cmd_bus_sim(args: argparse.Namespace) -> int:
     """Play the scenario; print the metrics; 1 if the bus cannot open or no monitor answers."""
     from safeacc.monitor import faults
-    from safeacc.monitor.bus_sim import BusSimError, bus_world, run_bus_sim
+    from safeacc.monitor.bus_sim import BusSimError, bus_world, dbc_filters, run_bus_sim
     from safeacc.monitor.clock import LockstepClock
     from safeacc.monitor.loop import Monitor
     from safeacc.monitor.options import load
@@ -106,7 +106,11 @@ def cmd_bus_sim(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"safeacc bus-sim: error: --record {args.record}: {exc}", file=sys.stderr)
         return 2
-    bus = open_bus_or_none(args, "bus-sim")
+    # On SocketCAN the DBC's ids only: the kernel drops a flood of foreign ones.  Not
+    # where python-can filters in software: there a recv(timeout=0), which bus-sim's reads
+    # of what is already on the bus use, returns None at the first filtered frame.
+    kernel = args.interface == "socketcan"
+    bus = open_bus_or_none(args, "bus-sim", **({"can_filters": dbc_filters()} if kernel else {}))
     if bus is None:
         return 1
     monitor_bus = None

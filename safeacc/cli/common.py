@@ -293,12 +293,13 @@ def setup_logging(level: str) -> None:
     logging.basicConfig(level=level, format=LOG_FORMAT, stream=sys.stderr, force=True)
 
 
-def open_bus_or_none(args: argparse.Namespace, command: str) -> Any:
-    """The bus, or None after printing why it cannot be opened."""
+def open_bus_or_none(args: argparse.Namespace, command: str, **kwargs: Any) -> Any:
+    """The bus (``kwargs`` to ``can.Bus``, e.g. ``can_filters``), or None after printing
+    why it cannot be opened."""
     from safeacc.can_bridge import BusError, open_bus
 
     try:
-        return open_bus(args.interface, args.channel, args.bitrate)
+        return open_bus(args.interface, args.channel, args.bitrate, **kwargs)
     except BusError as exc:
         print(f"safeacc {command}: error: {exc}", file=sys.stderr)
         return None

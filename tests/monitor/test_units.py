@@ -38,7 +38,7 @@ from safeacc.core.model import Plant
 from safeacc.monitor import advanced, glue
 from safeacc.monitor import faults as F
 from safeacc.monitor.advanced import AdvancedWorker
-from safeacc.monitor.bus_sim import BusErrors, bus_world
+from safeacc.monitor.bus_sim import BusErrors, bus_world, dbc_filters
 from safeacc.monitor.clock import WallClock
 from safeacc.monitor.faults import values
 from safeacc.monitor.inputs import KEEP, InputStore, can_filters
@@ -758,6 +758,22 @@ def test_input_store_passes_only_input_ids_to_the_bus_filters() -> None:
     assert passed == {"LeadObject", "LeadObjectMac", "LeadCamera", "EgoState", "EgoStateMac",
                       "AdvancedCommand", "DriverInput"}  # fmt: skip
     assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in can_filters())
+
+
+def test_bus_sims_filters_pass_the_dbcs_messages_and_drop_foreign_ids() -> None:
+    """bus-sim's bus (the CLI opens it with ``dbc_filters``): on a virtual bus python-can
+    applies the filters itself, as the kernel does on SocketCAN."""
+    ch = uuid.uuid4().hex
+    ids = [m.frame_id for m in database().messages]
+    with can.Bus(interface="virtual", channel=ch, can_filters=dbc_filters()) as rx, \
+            can.Bus(interface="virtual", channel=ch) as tx:  # fmt: skip
+        for frame_id in [0x700, *ids, 0x7FF, 0x121 | 0x400]:
+            tx.send(can.Message(arbitration_id=frame_id, is_extended_id=False, data=bytes(8)))
+        tx.send(can.Message(arbitration_id=0x120, is_extended_id=True, data=bytes(8)))
+        got = []  # (every frame is queued already; the timeout bounds the last wait only)
+        while (msg := rx.recv(timeout=0.5)) is not None:
+            got.append(msg.arbitration_id)
+    assert got == ids
 
 
 def test_input_store_survives_bus_errors_and_odd_timestamps() -> None:

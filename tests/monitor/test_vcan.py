@@ -57,6 +57,7 @@ import pytest
 from safeacc import can_bridge
 from safeacc.can_bridge import Codec, FrameError, Reason, database
 from safeacc.core.config import Config, config_from_dict
+from safeacc.monitor.bus_sim import dbc_filters
 from safeacc.monitor.loop import WITHHOLD
 from tests.can_bridge.test_can_bridge import SAMPLES as CODEC_SAMPLES
 from tests.conftest import REPO_ROOT
@@ -211,7 +212,7 @@ def test_damaged_frames_refused_after_vcan0(bus_pair) -> None:
 
 @dataclass
 class Recording:
-    """Every frame seen on vcan0 by a third reader: (monotonic arrival, frame)."""
+    """Every frame of the DBC's messages seen on vcan0 by a third reader."""
 
     frames: list = field(default_factory=list)
     stop: threading.Event = field(default_factory=threading.Event)
@@ -223,8 +224,8 @@ def _record(rec: Recording) -> None:
     import can
 
     command_id = database().get_message_by_name("SpeedCommand").frame_id
-    try:
-        bus = can.Bus(interface="socketcan", channel=CHANNEL)
+    try:  # the DBC's ids only: a flood of other ids is the kernel's to drop
+        bus = can.Bus(interface="socketcan", channel=CHANNEL, can_filters=dbc_filters())
         try:
             while True:
                 msg = bus.recv(timeout=0.2)
@@ -600,6 +601,59 @@ def test_an_mpc_hang_does_not_stop_the_commands_nor_stop(tmp_path) -> None:
     _check_stop(run)
     print(f"measured: longest silence {d.silence:.3f} s, stop {run.stop_seconds:.2f} s, "
           f"FaultMpc runs {runs}, {info}")  # fmt: skip
+
+
+FLOOD_RATE = 8000.0
+"""[frames/s] of the flood test: about what a 1 Mbit/s CAN bus carries of 8-byte frames."""
+
+
+def test_a_flood_of_other_ids_over_vcan0(tmp_path) -> None:
+    """Issue 15's flood row over the kernel bus: from another process on a raw socket
+    (``benchmarks.monitor_latency``'s flooder), :data:`FLOOD_RATE` frames/s of ids no node
+    reads (0x700-0x7FF) from before the monitor's start to after its stop, during a 30 s
+    sinusoid.  The kernel's filters keep every flood frame from the monitor's process:
+    the count of rejected frames in MonitorStatus does not grow.  No collision, no
+    command above v_max, no EMERGENCY but the final one; no interval between two
+    SpeedCommands longer than two periods, judged (:func:`_judge`): a run in which
+    bus-sim, which waits for no monitor, was itself held up more than half a period (the
+    emulated guest's CPUs, shared with the flooder) warns with the figures instead."""
+    from benchmarks.monitor_latency import FLOOD_CHILD
+
+    flooder = subprocess.Popen(
+        [sys.executable, "-c", FLOOD_CHILD, CHANNEL, f"{FLOOD_RATE:g}"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert flooder.stdout is not None and flooder.stdout.readline().strip() == "ready"
+        run = _real_time_run(
+            tmp_path,
+            scenario=("--scenario", "sinusoid", "--amplitude", "6", "--period", "20",
+                      "--duration", "30"),
+        )  # fmt: skip
+    finally:
+        flooder.send_signal(signal.SIGTERM)
+        out, _ = flooder.communicate(timeout=60)
+    flood = json.loads(out.strip().splitlines()[-1])
+    m, d = run.metrics, run.decoded
+    rate = flood["sent"] / flood["seconds"]
+    info = (f"flood {rate:.0f} frames/s ({FLOOD_RATE:g} asked, its CPU {flood['cpu_s']:.1f} "
+            f"s in {flood['seconds']:.1f} s); metrics {m}; pacing: {d.pacing()}; longest "
+            f"silence {d.silence:.3f} s")  # fmt: skip
+    assert flood["sent"] > 0, info
+    assert m["collided"] is False, info
+    # RejectedFrames counts since the start; python-can binds the socket before it sets
+    # the filters, so a flood frame may slip in then: the count must not grow after it.
+    counted = [int(s["RejectedFrames"]) for _, s in d.commands if s is not None]
+    assert counted and len(set(counted)) == 1, f"RejectedFrames grew: {sorted(set(counted))}"
+    info += f"; rejected at the start {counted[0]}"
+    emergencies = [c["Mode"] for c, _ in d.commands[:-1]].count("EMERGENCY")
+    assert emergencies == 0, f"{emergencies} EMERGENCY commands before the stop; {info}"
+    _check_commands_capped(d)
+    _check_stop(run)
+    problems = [f"{d.silence:.3f} s between two SpeedCommands"] if d.silence > 2 * PERIOD else []
+    held = f"bus-sim held up {d.lead_stall:.2f} s" if d.lead_stall > 1.5 * PERIOD else ""
+    _judge(problems, held, info)
+    print(f"measured: {info}")
 
 
 RESTART_DRIVE = 40.0
