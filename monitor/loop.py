@@ -110,6 +110,13 @@ NOTIFIER_TIMEOUT = 0.02
 """[s]: the Notifier's receive timeout, so that :meth:`Monitor.stop` stops it at once."""
 
 
+def bus_filters(options: MonitorOptions) -> list[dict[str, int | bool]]:
+    """python-can ``can_filters`` of a monitor with ``options``: its input ids, and a
+    standby's watched messages.  :meth:`Monitor.start` sets them; opening the bus with them
+    (``safeacc monitor`` does) keeps foreign frames out of the socket from its start."""
+    return can_filters(WATCHED if options.standby else ())
+
+
 @dataclass(frozen=True)
 class CommandPlan:
     """An ``AdvancedCommand`` as a plan for ``decide`` (:class:`safeacc.monitor.advanced.Plan`)."""
@@ -424,8 +431,7 @@ class Monitor:
             )
         )
         try:  # only the input ids pass (the kernel drops the rest on SocketCAN)
-            watched = WATCHED if self._watch is not None else ()
-            self._bus.set_filters(cast(Any, can_filters(watched)))
+            self._bus.set_filters(cast(Any, bus_filters(self.options)))
         except (can.CanError, OSError, NotImplementedError) as exc:
             log.warning(event("filters_not_set", error=repr(exc)))
         listeners: list[can.Listener] = [self._store]

@@ -93,7 +93,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
-    from safeacc.monitor.loop import Monitor
+    from safeacc.monitor.loop import Monitor, bus_filters
     from safeacc.monitor.options import load, validate_options
 
     setup_logging(args.log_level)
@@ -107,7 +107,7 @@ def _run_monitor(args: argparse.Namespace, stop: threading.Event) -> int:
     except ValueError as exc:
         print(f"safeacc monitor: error: {exc}", file=sys.stderr)
         return 2
-    bus = open_bus_or_none(args, "monitor")
+    bus = open_bus_or_none(args, "monitor", can_filters=bus_filters(options))
     if bus is None:
         return 1
     import can

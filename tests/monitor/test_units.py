@@ -42,6 +42,7 @@ from safeacc.monitor.bus_sim import BusErrors, bus_world, dbc_filters
 from safeacc.monitor.clock import WallClock
 from safeacc.monitor.faults import values
 from safeacc.monitor.inputs import KEEP, InputStore, can_filters
+from safeacc.monitor.loop import bus_filters
 from safeacc.monitor.options import MonitorOptions, load, options_from_dict, validate_options
 from safeacc.monitor.outputs import FAULT_BITS, Output, floor_to
 from safeacc.monitor.plausibility import DRIFT_WINDOW, EgoObserver, GapObserver
@@ -758,6 +759,14 @@ def test_input_store_passes_only_input_ids_to_the_bus_filters() -> None:
     assert passed == {"LeadObject", "LeadObjectMac", "LeadCamera", "EgoState", "EgoStateMac",
                       "AdvancedCommand", "DriverInput"}  # fmt: skip
     assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in can_filters())
+
+
+def test_a_monitors_bus_filters_pass_a_standby_its_primarys_messages_too() -> None:
+    names = {m.frame_id: m.name for m in database().messages}
+    primary = {names[f["can_id"]] for f in bus_filters(MonitorOptions())}
+    standby = {names[f["can_id"]] for f in bus_filters(MonitorOptions(standby=True))}
+    assert primary == {names[f["can_id"]] for f in can_filters()}
+    assert standby - primary == {"SpeedCommand", "MonitorStatus", "AccStatus"}
 
 
 def test_bus_sims_filters_pass_the_dbcs_messages_and_drop_foreign_ids() -> None:

@@ -612,7 +612,8 @@ def test_a_flood_of_other_ids_over_vcan0(tmp_path) -> None:
     (``benchmarks.monitor_latency``'s flooder), :data:`FLOOD_RATE` frames/s of ids no node
     reads (0x700-0x7FF) from before the monitor's start to after its stop, during a 30 s
     sinusoid.  The kernel's filters keep every flood frame from the monitor's process:
-    the count of rejected frames in MonitorStatus does not grow.  No collision, no
+    the count of rejected frames in MonitorStatus does not grow after the first second
+    (python-can sets the filters after it binds the socket).  No collision, no
     command above v_max, no EMERGENCY but the final one; no interval between two
     SpeedCommands longer than two periods, judged (:func:`_judge`): a run in which
     bus-sim, which waits for no monitor, was itself held up more than half a period (the
@@ -642,10 +643,14 @@ def test_a_flood_of_other_ids_over_vcan0(tmp_path) -> None:
     assert flood["sent"] > 0, info
     assert m["collided"] is False, info
     # RejectedFrames counts since the start; python-can binds the socket before it sets
-    # the filters, so a flood frame may slip in then: the count must not grow after it.
+    # the filters, so flood frames slip in then (168 in the guest once, counted in the
+    # first periods): the count must not grow after the first second.
     counted = [int(s["RejectedFrames"]) for _, s in d.commands if s is not None]
-    assert counted and len(set(counted)) == 1, f"RejectedFrames grew: {sorted(set(counted))}"
-    info += f"; rejected at the start {counted[0]}"
+    start = round(1.0 / PERIOD)
+    assert len(counted) > start and len(set(counted[start:])) == 1, (
+        f"RejectedFrames grew after the start: {sorted(set(counted))}; {info}"
+    )
+    info += f"; rejected frames counted in the first second {counted[start]}"
     emergencies = [c["Mode"] for c, _ in d.commands[:-1]].count("EMERGENCY")
     assert emergencies == 0, f"{emergencies} EMERGENCY commands before the stop; {info}"
     _check_commands_capped(d)
