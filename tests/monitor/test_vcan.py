@@ -614,7 +614,7 @@ def test_a_flood_of_other_ids_over_vcan0(tmp_path) -> None:
     sinusoid.  The kernel's filters keep every flood frame from the monitor's process:
     the count of rejected frames in MonitorStatus does not grow after the first second
     (python-can sets the filters after it binds the socket).  No collision, no
-    command above v_max, no EMERGENCY but the final one; no interval between two
+    command above v_max, no EMERGENCY in the drive; no interval between two
     SpeedCommands longer than two periods, judged (:func:`_judge`): a run in which
     bus-sim, which waits for no monitor, was itself held up more than half a period (the
     emulated guest's CPUs, shared with the flooder) warns with the figures instead."""
@@ -651,8 +651,12 @@ def test_a_flood_of_other_ids_over_vcan0(tmp_path) -> None:
         f"RejectedFrames grew after the start: {sorted(set(counted))}; {info}"
     )
     info += f"; rejected frames counted in the first second {counted[start]}"
-    emergencies = [c["Mode"] for c, _ in d.commands[:-1]].count("EMERGENCY")
-    assert emergencies == 0, f"{emergencies} EMERGENCY commands before the stop; {info}"
+    # the drive: from bus-sim's first LeadObject to its last (before and after it the
+    # monitor has no inputs, or stale ones, and brakes as for a lost sensor)
+    driving = [c["Mode"] for (c, _), t in zip(d.commands, d.command_times, strict=True)
+               if d.lead_times[0] <= t <= d.lead_times[-1]]  # fmt: skip
+    emergencies = driving.count("EMERGENCY")
+    assert emergencies == 0, f"{emergencies} EMERGENCY commands in the drive; {info}"
     _check_commands_capped(d)
     _check_stop(run)
     problems = [f"{d.silence:.3f} s between two SpeedCommands"] if d.silence > 2 * PERIOD else []
