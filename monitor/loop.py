@@ -299,6 +299,9 @@ class MonitorStats:
     """``standby``: times it gave the bus back to a primary that sent again."""
     watched_refused: int = 0
     """``standby``: the primary's frames refused by the E2E check."""
+    watched_dropped: int = 0
+    """``standby``: the primary's frames dropped unread (more than ``inputs.KEEP`` between
+    two ticks)."""
 
 
 class Monitor:
@@ -520,6 +523,7 @@ class Monitor:
         if self._watch is not None:
             s.takeovers, s.yields = self._watch.takeovers, self._watch.yields
             s.watched_refused = self._watch.refused
+            s.watched_dropped = self._store.watched_dropped
         if self._advanced is not None:
             s.advanced_restarts = self._advanced.restarts
         return s

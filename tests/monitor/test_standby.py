@@ -149,6 +149,7 @@ def test_the_standby_is_silent_while_the_primary_sends(handover: Pair) -> None:
         assert s[k].accel_request == handover.primary[k].accel_request
     stats = handover.standby_monitor.stats
     assert stats.passive_periods == DEATH and stats.watched_refused == 0
+    assert stats.watched_dropped == 0
 
 
 def test_the_standby_takes_over_in_the_period_the_primary_misses(handover: Pair) -> None:
