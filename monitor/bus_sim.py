@@ -403,7 +403,9 @@ class BusSim:
         the messages a standby watches were read here in all: the follower's store waits
         for that many (:meth:`safeacc.monitor.clock.LockstepClock.settle`).  On the
         virtual bus a send is in every other bus's queue when it returns, so the count is
-        exact; on a kernel bus a frame still in delivery is not counted."""
+        exact; on a kernel bus a frame still in delivery is not counted, and on a bus that
+        python-can filters in software ``recv(timeout=0)`` stops at a filtered frame (the
+        lock-step buses have no filters)."""
         while (msg := self._bus.recv(timeout=0.0)) is not None:
             self._early.append((msg, _arrived(msg)))
             if msg.arbitration_id in self._watched_ids and not msg.is_extended_id:
