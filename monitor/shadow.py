@@ -5,8 +5,9 @@ suffix: candump ``.log``, ``.asc``, ``.blf``, ``.csv``, ``.mf4`` where ``asammdf
 installed) and feeds its frames to a real :class:`safeacc.monitor.loop.Monitor` in
 lock-step (:class:`safeacc.monitor.clock.LockstepClock`): period k runs at ``t0 + k
 Delta`` of the log's time (``t0``: the first frame's timestamp), after every frame stamped
-up to that instant.  So the run is deterministic and as fast as the machine allows; the
-advanced controller runs on the same virtual time.  The monitor is on a private virtual
+up to that instant.  So the run is deterministic and as fast as the machine allows (or,
+``real_time``, at the log's own pace, with the same result); the advanced controller runs
+on the same virtual time.  The monitor is on a private virtual
 bus: what it would have commanded goes nowhere but into the result (:class:`ShadowResult`:
 the commands and statuses, the modes, the fault bits, the rejected frames by reason).
 Frames the log holds that the DBC does not know are counted by the monitor like any
@@ -116,9 +117,13 @@ def shadow(
     solver: Factory | None = None,
     record: can.Listener | None = None,
     acc: bool = False,
+    real_time: bool = False,
 ) -> ShadowResult:
     """Run the monitor on the recorded ``log`` (module docstring); ``acc``: its ACC too,
-    on the log's DriverInput frames (:mod:`safeacc.monitor.driver`).
+    on the log's DriverInput frames (:mod:`safeacc.monitor.driver`); ``real_time``: feed
+    the frames at the log's own pace (python-can's ``MessageSync``; a silence of more than
+    60 s is cut to 60 s), the periods still released by the log's clock, so the result is
+    the fast replay's, bit for bit.
 
     Raises:
         ShadowError: unknown format, unreadable or damaged log, or a log without frames.
@@ -144,7 +149,8 @@ def shadow(
             t0: float | None = None
             k = ticked = 0
             on: Channel | None = None  # the log's channel, which the commands are written on
-            for msg in _frames(path):
+            frames = _frames(path)
+            for msg in can.MessageSync(frames) if real_time else frames:
                 if t0 is None:
                     t0, on = msg.timestamp, msg.channel
                 while msg.timestamp > t0 + k * period + 1e-9:  # the periods before it

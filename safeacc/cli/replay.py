@@ -35,6 +35,11 @@ def add_shadow_flags(p: argparse.ArgumentParser) -> None:
         help="the folder for commands.<suffix of LOG>, report.json and report.png (default: "
         "LOG without its suffix, plus -shadow)",
     )  # fmt: skip
+    p.add_argument(
+        "--real-time", action="store_true",
+        help="feed the log at its own pace (python-can MessageSync) instead of as fast as "
+        "possible; the commands are the same",
+    )  # fmt: skip
 
 
 def add_subcommand(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -84,7 +89,8 @@ def run(log: Path, args: argparse.Namespace, prog: str) -> int:
                 if msg.arbitration_id in ours:
                     commands.append(msg)
 
-        result = shadow(log, config, options, solver=solver, record=_Keep(), acc=args.acc)
+        result = shadow(log, config, options, solver=solver, record=_Keep(), acc=args.acc,
+                        real_time=args.real_time)  # fmt: skip
     except (ShadowError, ValueError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2

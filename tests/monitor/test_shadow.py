@@ -58,6 +58,45 @@ def test_a_recorded_drive_replays_to_the_same_commands(tmp_path, suffix: str) ->
     assert report["other_frames"] == 2 * replay.periods
 
 
+class PlayerTime:
+    """``time`` for python-can's ``MessageSync`` on a virtual clock: ``sleep`` advances
+    ``perf_counter`` and is summed, nothing waits."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.slept = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+        self.slept += seconds
+
+
+def test_a_real_time_replay_paces_the_log_and_commands_the_same(tmp_path, monkeypatch) -> None:
+    """``real_time``: the frames come at the log's own pace (python-can's MessageSync on a
+    virtual clock here: its sleeps add up to the log's span) and the commands are the
+    fast replay's, bit for bit (the periods are still released by the log's clock)."""
+    import can.io.player
+
+    path = tmp_path / "drive.asc"
+    recorded(path)
+    fast = shadow(path, CONFIG)
+    player = PlayerTime()
+    monkeypatch.setattr(can.io.player, "time", player)
+    paced = shadow(path, CONFIG, real_time=True)
+    stamps = [m.timestamp for m in can.LogReader(path)]
+    # (MessageSync does not sleep less than 0.1 ms: the last command is 0.1 ms after a frame)
+    assert player.slept == pytest.approx(stamps[-1] - stamps[0], abs=2e-4)
+    key = [(r.mode, r.target_speed, r.accel_request, r.faults) for r in fast.records]
+    assert [(r.mode, r.target_speed, r.accel_request, r.faults) for r in paced.records] == key
+    assert paced.report() == fast.report()
+    out = tmp_path / "paced"  # the flag of `safeacc replay` and `monitor --shadow`
+    assert main(["replay", str(path), "--out", str(out), "--real-time"]) == 0
+    assert json.loads((out / "report.json").read_text()) == fast.report()
+
+
 def test_the_cli_writes_the_commands_and_a_report(tmp_path) -> None:
     path = tmp_path / "drive.asc"
     live = recorded(path)
