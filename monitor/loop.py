@@ -568,8 +568,9 @@ class Monitor:
     def _watch_primary(self, tick: Tick) -> None:
         """A standby's step 0 (:mod:`safeacc.monitor.standby`): the primary's frames of
         the period; while passive, on the wall clock, the next tick put a period and
-        ``options.standby_phase`` after the primary's last command; the takeover at the
-        first tick without a command since the last (once the primary has been seen)."""
+        ``options.standby_phase`` (``standby_delay``) after the primary's last command;
+        the takeover at the first tick without a command since the last (once the
+        primary has been seen)."""
         watch = self._watch
         if watch is None:
             return

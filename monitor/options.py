@@ -28,8 +28,10 @@ Every key, its unit and its default::
     second_gap_error = 0.5      # m, its Distance error (default: uncertainty.gap_error)
     second_relative_speed_error = 0.3  # m/s, its RelativeSpeed error (default: as the radar's)
     standby = false             # hot standby: decide every period, send only once the
-                                #    primary's SpeedCommand stops (safeacc.monitor.standby;
-                                #    needs command_timeout > control.period)
+                                #    primary's SpeedCommand stops (safeacc.monitor.standby)
+    standby_delay = 0.01        # s, its tick after the primary's command is due: a later
+                                #    one is taken over (default: command_timeout -
+                                #    control.period, at most half a period)
 
 **The latency budget.**  The decision (``safeacc.core.hybrid.decide``) assumes every
 measurement reaches the actuator, as a request computed from it, within
@@ -156,8 +158,12 @@ class MonitorOptions:
 
     standby: bool = False
     """Run as the hot standby of another monitor (:mod:`safeacc.monitor.standby`): decide
-    every period, ticking :meth:`standby_phase` after the primary's commands, send nothing
-    while they come, take over at the first tick without one since the last."""
+    every period, ticking a period and :meth:`standby_phase` after the primary's commands,
+    send nothing while they come, take over at the first tick without one since the last."""
+    standby_delay: float | None = None
+    """[s]: a standby's phase after the primary's expected command: a primary command
+    later than this is taken over (:meth:`standby_phase`); None: the vehicle's jitter
+    allowance ``command_timeout - control.period``, at most half a period."""
 
     def second_errors(self, config: Config) -> tuple[float, float]:
         """[m], [m/s]: the second source's Distance and RelativeSpeed error bounds."""
@@ -202,11 +208,14 @@ class MonitorOptions:
         return self.command_timeout
 
     def standby_phase(self, config: Config) -> float:
-        """[s]: how long after each of the primary's SpeedCommands a hot standby ticks
-        (:mod:`safeacc.monitor.standby`): the vehicle's jitter allowance
-        ``command_timeout - control.period``, at most half a period, so that the command
-        the primary misses is replaced before the vehicle brakes (a command later than
-        this is taken over) and the standby ticks once a period."""
+        """[s]: how long after the primary's next SpeedCommand is due (a period after the
+        last) a hot standby ticks (:mod:`safeacc.monitor.standby`): ``standby_delay``, by
+        default the vehicle's jitter allowance ``command_timeout - control.period``, at
+        most half a period: the tick comes when the vehicle would stop waiting, and once
+        a period.  A longer delay takes a late primary over less often; the vehicle then
+        brakes for longer before the standby's command (beyond its allowance)."""
+        if self.standby_delay is not None:
+            return self.standby_delay
         period = config.control.period
         return min(self.timeout(config) - period, 0.5 * period)
 
@@ -294,11 +303,18 @@ def validate_options(options: MonitorOptions, config: Config) -> MonitorOptions:
             f"{timeout!r} s is below control.period = {period} s: the vehicle would brake "
             "between two commands",
         )
-    if options.standby and not timeout > period:
+    delay = options.standby_delay
+    if delay is not None and not (_number(delay) and 0.0 < delay < period):
+        raise ConfigError(
+            "monitor.standby_delay",
+            f"must be above 0 and below control.period = {period} s, got {delay!r}",
+        )
+    if options.standby and delay is None and not timeout > period:
         raise ConfigError(
             "monitor.command_timeout",
             f"{timeout!r} s leaves a hot standby no time to tick after the primary's "
-            f"commands: it must exceed control.period = {period} s",
+            f"commands: it must exceed control.period = {period} s (or set "
+            "monitor.standby_delay)",
         )
     most = sensor_range_max()
     if options.sensor_range > most:
@@ -378,6 +394,7 @@ def options_from_dict(data: Mapping[str, Any], config: Config) -> MonitorOptions
         default = known[key].default
         floating = isinstance(default, float) or key in (
             "command_timeout",
+            "standby_delay",
             "relative_speed_error",
             "second_gap_error",
             "second_relative_speed_error",

@@ -14,10 +14,11 @@ same period, what the actuator got, not its own.
 (the DBC's vehicle contract: one period plus 10 ms by default) and then brakes.  On the
 wall clock the standby's next tick is due a period and a phase after the arrival of the
 primary's last accepted SpeedCommand (:meth:`safeacc.monitor.clock.WallClock.align`); the
-phase (:meth:`safeacc.monitor.options.MonitorOptions.standby_phase`) is the vehicle's
-jitter allowance ``command_timeout - control.period``, at most half a period, so with
-the defaults the tick comes when the vehicle would stop waiting for the primary's next
-command (10 ms after it is due); in lock-step (one simulator,
+phase (``[monitor] standby_delay``,
+:meth:`safeacc.monitor.options.MonitorOptions.standby_phase`) is by default the
+vehicle's jitter allowance ``command_timeout - control.period``, at most half a period,
+so with the defaults the tick comes when the vehicle would stop waiting for the
+primary's next command (10 ms after it is due); in lock-step (one simulator,
 both monitors on its virtual time) the standby's period is released after the primary
 has finished the same period, with the count of the primary's frames to wait for
 (:meth:`safeacc.monitor.clock.LockstepClock.settle`).  So at each tick the standby asks

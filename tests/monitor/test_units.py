@@ -132,7 +132,8 @@ def test_the_paper_idealisation_cannot_run_on_the_bus() -> None:
 
 def test_a_standby_ticks_inside_the_vehicles_jitter_allowance() -> None:
     """The standby's phase is ``command_timeout - period`` (10 ms by default), at most half a
-    period; a vehicle that allows no jitter leaves a standby no phase: refused."""
+    period; a vehicle that allows no jitter leaves a standby no phase: refused, unless
+    ``standby_delay`` (inside the period) gives it."""
     period = CONFIG.control.period
     assert MonitorOptions().standby_phase(CONFIG) == pytest.approx(0.01)
     assert MonitorOptions(command_timeout=0.25).standby_phase(CONFIG) == 0.5 * period
@@ -140,6 +141,14 @@ def test_a_standby_ticks_inside_the_vehicles_jitter_allowance() -> None:
     with pytest.raises(ConfigError) as info:
         validate_options(MonitorOptions(command_timeout=period, standby=True), CONFIG)
     assert info.value.key == "monitor.command_timeout"
+    # standby_delay chooses the phase itself, inside the period
+    chosen = MonitorOptions(command_timeout=period, standby=True, standby_delay=0.03)
+    assert validate_options(chosen, CONFIG).standby_phase(CONFIG) == 0.03
+    for bad in (0.0, period, -0.01, float("nan")):
+        with pytest.raises(ConfigError) as info:
+            validate_options(MonitorOptions(standby_delay=bad), CONFIG)
+        assert info.value.key == "monitor.standby_delay"
+    assert options_from_dict({"standby_delay": 0.04}, CONFIG).standby_phase(CONFIG) == 0.04
 
 
 def test_unknown_option_is_refused() -> None:
