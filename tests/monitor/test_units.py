@@ -788,10 +788,12 @@ def test_bus_sims_filters_pass_the_dbcs_messages_and_drop_foreign_ids() -> None:
         for frame_id in [0x700, *ids, 0x7FF, 0x121 | 0x400]:
             tx.send(can.Message(arbitration_id=frame_id, is_extended_id=False, data=bytes(8)))
         tx.send(can.Message(arbitration_id=0x120, is_extended_id=True, data=bytes(8)))
-        got = []  # (every frame is queued already; the timeout bounds the last wait only)
-        while (msg := rx.recv(timeout=0.5)) is not None:
-            got.append(msg.arbitration_id)
-    assert got == ids
+        sentinel = can.Message(arbitration_id=ids[0], is_extended_id=False, data=b"\x01")
+        tx.send(sentinel)  # read up to it: no verdict waits on a timeout
+        got = []
+        while (msg := rx.recv(timeout=60.0)) is not None and msg.data != sentinel.data:
+            got.append(msg.arbitration_id)  # (60 s bounds a lost sentinel only)
+    assert msg is not None and got == ids
 
 
 def test_input_store_survives_bus_errors_and_odd_timestamps() -> None:

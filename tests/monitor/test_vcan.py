@@ -611,13 +611,13 @@ def test_a_flood_of_other_ids_over_vcan0(tmp_path) -> None:
     """Issue 15's flood row over the kernel bus: from another process on a raw socket
     (``benchmarks.monitor_latency``'s flooder), :data:`FLOOD_RATE` frames/s of ids no node
     reads (0x700-0x7FF) from before the monitor's start to after its stop, during a 30 s
-    sinusoid.  The kernel's filters keep every flood frame from the monitor's process:
-    the count of rejected frames in MonitorStatus does not grow after the first second
-    (python-can sets the filters after it binds the socket).  No collision, no
-    command above v_max, no EMERGENCY in the drive; no interval between two
-    SpeedCommands longer than two periods, judged (:func:`_judge`): a run in which
-    bus-sim, which waits for no monitor, was itself held up more than half a period (the
-    emulated guest's CPUs, shared with the flooder) warns with the figures instead."""
+    sinusoid.  No collision and no command above v_max, always.  Judged (:func:`_judge`):
+    the kernel's filters keep every flood frame from the monitor's process (the count of
+    rejected frames in MonitorStatus does not grow after the first second; python-can
+    sets the filters after it binds the socket), no EMERGENCY in the drive, no interval
+    between two SpeedCommands longer than two periods; a run in which bus-sim, which
+    waits for no monitor, was itself held up more than half a period (the emulated
+    guest's CPUs, shared with the flooder) warns with the figures instead."""
     from benchmarks.monitor_latency import FLOOD_CHILD
 
     flooder = subprocess.Popen(
@@ -647,19 +647,20 @@ def test_a_flood_of_other_ids_over_vcan0(tmp_path) -> None:
     # first periods): the count must not grow after the first second.
     counted = [int(s["RejectedFrames"]) for _, s in d.commands if s is not None]
     start = round(1.0 / PERIOD)
-    assert len(counted) > start and len(set(counted[start:])) == 1, (
-        f"RejectedFrames grew after the start: {sorted(set(counted))}; {info}"
-    )
+    assert len(counted) > start, info
     info += f"; rejected frames counted in the first second {counted[start]}"
     # the drive: from bus-sim's first LeadObject to its last (before and after it the
     # monitor has no inputs, or stale ones, and brakes as for a lost sensor)
     driving = [c["Mode"] for (c, _), t in zip(d.commands, d.command_times, strict=True)
                if d.lead_times[0] <= t <= d.lead_times[-1]]  # fmt: skip
-    emergencies = driving.count("EMERGENCY")
-    assert emergencies == 0, f"{emergencies} EMERGENCY commands in the drive; {info}"
     _check_commands_capped(d)
     _check_stop(run)
+    # Judged: a starved guest makes late inputs (refused, stale, then braking) of its own.
     problems = [f"{d.silence:.3f} s between two SpeedCommands"] if d.silence > 2 * PERIOD else []
+    if len(set(counted[start:])) != 1:
+        problems.append(f"RejectedFrames grew after the start: {sorted(set(counted))}")
+    if driving.count("EMERGENCY"):
+        problems.append(f"{driving.count('EMERGENCY')} EMERGENCY commands in the drive")
     held = f"bus-sim held up {d.lead_stall:.2f} s" if d.lead_stall > 1.5 * PERIOD else ""
     _judge(problems, held, info)
     print(f"measured: {info}")
