@@ -74,7 +74,7 @@ from safeacc.core.numeric import clip
 from safeacc.monitor.clock import LockstepClock
 from safeacc.monitor.faults import Fault, apply_all
 from safeacc.monitor.faults import values as values_of
-from safeacc.monitor.inputs import input_ids
+from safeacc.monitor.inputs import exact_filters, input_ids
 from safeacc.monitor.logfmt import event
 from safeacc.monitor.options import MonitorOptions, half_step, validate_options
 from safeacc.monitor.standby import WATCHED
@@ -272,8 +272,7 @@ def dbc_filters() -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` that pass the DBC's messages (standard ids) only: what
     bus-sim, as the vehicle's side, reads and records (on SocketCAN the kernel drops every
     other id, so a flood of foreign ids costs its process nothing)."""
-    ids = sorted(m.frame_id for m in database().messages if not m.is_extended_frame)
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+    return exact_filters(m.frame_id for m in database().messages if not m.is_extended_frame)
 
 
 def keeps_last(deadline: float, last_arrival: float, timeout: float, braking: bool) -> bool:

@@ -28,7 +28,7 @@ import math
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import can
@@ -54,11 +54,16 @@ def input_ids() -> dict[int, str]:
     return ids
 
 
+def exact_filters(ids: Iterable[int]) -> list[dict[str, int | bool]]:
+    """python-can ``can_filters`` that pass exactly ``ids`` (standard frames)."""
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(set(ids))]
+
+
 def can_filters(watched: Sequence[str] = ()) -> list[dict[str, int | bool]]:
     """python-can ``can_filters`` that pass exactly the input ids and the ``watched``
     messages (standard frames)."""
-    ids = set(input_ids()) | {database().get_message_by_name(n).frame_id for n in watched}
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
+    watched_ids = {database().get_message_by_name(n).frame_id for n in watched}
+    return exact_filters(set(input_ids()) | watched_ids)
 
 
 @dataclass(frozen=True)

@@ -356,6 +356,8 @@ class Monitor:
         self._codec = Codec()
         standby = self.options.standby
         self._watch = PrimaryWatch() if standby else None
+        # [s]: a standby's next tick after the primary's last command (_watch_primary)
+        self._follow = self._period_s + self.options.standby_phase(self.config)
         self._store = InputStore(WATCHED if standby else ())
         self._receiver = Receiver(
             self._codec,
@@ -579,8 +581,7 @@ class Monitor:
         if watch.active or watch.last_arrival is None:
             return
         if answered:
-            phase = self.options.standby_phase(self.config)
-            self._clock.align(watch.last_arrival + self._period_s + phase)
+            self._clock.align(watch.last_arrival + self._follow)
             return
         watch.take_over(self._codec, tick.index)
         with self._lock:
